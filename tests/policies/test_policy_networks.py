@@ -1,0 +1,157 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from mazone.policies.networks import (
+    ACTION_MASK_GROUP,
+    MLPPolicyModel,
+    ResidualSetModel,
+    ResidualSetNet,
+    layout_to_ranges,
+)
+
+K, D = 4, 6  # neighbor slots, features per slot
+LAYOUT = {
+    "ego": slice(0, 5),
+    **{f"neighbor_{k}": slice(5 + k * D, 5 + (k + 1) * D) for k in range(K)},
+    "route": slice(5 + K * D, 5 + K * D + 8),
+    "sensors": slice(5 + K * D + 8, 5 + K * D + 11),
+}
+F = 5 + K * D + 11
+FC = F + 7  # critic: policy features + privileged features
+GAUSS = {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": "log"}
+CAT = {"class_name": "mazone.policies.distributions:MaskedCategorical"}
+GROUPS = {"actor": ["policy"], "critic": ["critic"]}
+
+
+def _obs(n=32, seed=0, mask=None):
+    g = torch.Generator().manual_seed(seed)
+    data = {
+        "policy": torch.rand(n, F, generator=g) * 2 - 1,
+        "critic": torch.rand(n, FC, generator=g),
+    }
+    if mask is not None:
+        data[ACTION_MASK_GROUP] = mask
+    return TensorDict(data, batch_size=[n])
+
+
+def _model(obs, output_dim=2, dist=GAUSS, obs_set="actor", act="tanh"):
+    torch.manual_seed(0)
+    return ResidualSetModel(
+        obs,
+        GROUPS,
+        obs_set,
+        output_dim,
+        observation_layout=layout_to_ranges(LAYOUT),
+        encoder_dim=16,
+        hidden_dim=32,
+        distribution_cfg=dist,
+        output_activation=act,
+    )
+
+
+def test_gaussian_head_tanh_mean_state_independent_std():
+    obs = _obs()
+    model = _model(obs)
+    mean = model(obs)
+    assert mean.shape == (32, 2) and mean.abs().max() <= 1.0
+    sample = model(obs, stochastic_output=True)
+    assert sample.shape == (32, 2)
+    torch.testing.assert_close(model.output_mean, mean)
+    std = model.output_std
+    assert torch.allclose(std, torch.full_like(std, 0.5))  # same std for every state
+    assert len(list(model.distribution.parameters())) == 1
+    torch.testing.assert_close(model.actor_output(obs["policy"]), mean)
+
+
+def test_neighbor_pooling_is_permutation_invariant():
+    obs = _obs()
+    model = _model(obs)
+    x = obs["policy"]
+    perm = x.clone()
+    slots = [x[:, LAYOUT[f"neighbor_{k}"]] for k in range(K)]
+    for new_k, old_k in enumerate([2, 0, 3, 1]):
+        perm[:, LAYOUT[f"neighbor_{new_k}"]] = slots[old_k]
+    torch.testing.assert_close(model.actor_output(perm), model.actor_output(x))
+    ego_changed = x.clone()
+    ego_changed[:, 0] += 0.5
+    assert not torch.allclose(model.actor_output(ego_changed), model.actor_output(x))
+
+
+def test_one_shared_neighbor_encoder_and_three_residual_blocks():
+    net = _model(_obs()).core
+    assert isinstance(net, ResidualSetNet)
+    assert net.num_neighbors == K and net.neighbor_dim == D
+    assert len(net.blocks) == 3
+    assert net.neighbor_encoder[0].in_features == D
+
+
+def test_gradient_reaches_every_input_column():
+    # The highway paper found a concatenation bug that cut gradients to part of the input.
+    obs = _obs(n=64)
+    for obs_set, width in (("actor", F), ("critic", FC)):
+        model = _model(
+            obs,
+            output_dim=1 if obs_set == "critic" else 2,
+            dist=None if obs_set == "critic" else GAUSS,
+            obs_set=obs_set,
+            act=None if obs_set == "critic" else "tanh",
+        )
+        x = obs["policy" if obs_set == "actor" else "critic"].clone().requires_grad_(True)
+        model.actor_output(x).sum().backward()
+        assert x.grad.shape[-1] == width
+        assert torch.all(x.grad.abs().sum(0) > 0), obs_set
+
+
+def test_categorical_head_respects_mask_group():
+    mask = torch.zeros(256, 5, dtype=torch.bool)
+    mask[:, 1] = True
+    mask[::2, 3] = True
+    obs = _obs(n=256, mask=mask)
+    model = _model(obs, output_dim=5, dist=CAT, act=None)
+    for _ in range(5):
+        a = model(obs, stochastic_output=True)
+        assert a.shape == (256, 5) and torch.all(mask[torch.arange(256), a.argmax(-1)])
+    det = model(obs)
+    assert torch.all(mask[torch.arange(256), det.argmax(-1)])
+    logits = model.actor_output(obs["policy"])
+    assert logits.shape == (256, 5)
+    masked = model.actor_output(obs["policy"], mask=mask)
+    assert torch.all(masked[~mask] < -1e30)
+    # near-uniform initial policy over the allowed actions
+    model(obs, stochastic_output=True)
+    assert torch.allclose(model.distribution.probs[1::2, 1], torch.ones(128), atol=1e-6)
+    assert torch.allclose(
+        model.distribution.probs[::2, [1, 3]], torch.full((128, 2), 0.5), atol=0.05
+    )
+
+
+def test_mlp_model_heads():
+    mask = torch.ones(8, 3, dtype=torch.bool)
+    mask[:, 0] = False
+    obs = _obs(n=8, mask=mask)
+    model = MLPPolicyModel(obs, GROUPS, "actor", 3, hidden_dims=[16], distribution_cfg=CAT)
+    a = model(obs, stochastic_output=True)
+    assert torch.all(a[:, 0] == 0)
+    critic = MLPPolicyModel(obs, GROUPS, "critic", 1, hidden_dims=[16, 16])
+    assert critic(obs).shape == (8, 1)
+    with pytest.raises(ValueError, match="hidden_dims"):
+        MLPPolicyModel(obs, GROUPS, "actor", 3, hidden_dims=[])
+
+
+def test_layout_errors_are_clear():
+    obs = _obs()
+    ranges = layout_to_ranges(LAYOUT)
+    bad = dict(ranges)
+    del bad["route"]
+    with pytest.raises(ValueError, match="'route'"):
+        ResidualSetNet(F, 2, bad)
+    bad = dict(ranges, neighbor_1=[ranges["neighbor_1"][0], ranges["neighbor_1"][1] - 1])
+    with pytest.raises(ValueError, match="equal widths"):
+        ResidualSetNet(F, 2, bad)
+    with pytest.raises(ValueError, match="start < stop"):
+        ResidualSetNet(F, 2, dict(ranges, ego=[0, F + 1]))
+    with pytest.raises(ValueError, match="output_activation"):
+        _model(obs, output_dim=5, dist=CAT, act="tanh")
+    with pytest.raises(ValueError, match="contiguous"):
+        layout_to_ranges({"ego": slice(0, 4, 2)})
