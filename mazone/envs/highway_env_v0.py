@@ -1,0 +1,563 @@
+"""PettingZoo front-end for *unmodified* highway-env environments with several controlled cars.
+
+``highway_env_v0`` runs one of highway-env's own environments (``intersection-v1``,
+``highway-v0``, ...) with ``controlled_vehicles = num_learned``, highway-env's
+``MultiAgentAction`` / ``MultiAgentObservation`` wrapped around the id's own action and
+observation types, and turns it into a PettingZoo ``ParallelEnv``. It is the reference side of
+``mazone bench`` and a way to train mazone's policies against highway-env itself.
+
+Usage::
+
+    from mazone.envs import highway_env_v0
+
+    env = highway_env_v0.parallel_env("intersection-v1", num_learned=4, duration=8)
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+
+Agents
+    ``learned_<i>`` drives highway-env's ``controlled_vehicles[i]``. highway-env never adds a
+    controlled car after reset, so ``possible_agents`` is fixed and names are never revived.
+    An agent leaves ``agents`` on the step it terminates (crashed, arrived, or off road where the
+    id treats that as terminal) or when the episode reaches ``duration`` (truncation, all agents).
+    Its car stays in highway-env's simulation (highway-env itself has no way to remove a
+    controlled car): a crashed car brakes to a stop as highway-env's dynamics make it, a car that
+    arrived keeps driving with the neutral action (zero acceleration and steering, or ``IDLE``).
+
+Rewards and terminations (computed here, per agent)
+    highway-env's single-agent ids (``highway-v0``, ``exit-v0``, ``racetrack-v0``) compute the
+    reward and termination of ``controlled_vehicles[0]`` only. mazone evaluates the id's own
+    ``_reward`` / ``_rewards`` / ``_is_terminated`` once per agent with that agent's car placed
+    first, so every agent gets exactly the number highway-env would give it as the ego car.
+    Intersection ids use highway-env's per-vehicle ``_agent_reward`` / ``_agent_rewards`` /
+    ``_agent_is_terminal`` (the numbers in its ``info["agents_rewards"]``); parking ids use the
+    per-car goal distance and crash penalty of ``ParkingEnv._reward``.
+
+Spaces
+    One observation space object and one action space object, shared by all agents: one element
+    of highway-env's ``Tuple`` spaces (for example ``Box(-inf, inf, (5, 8), float32)`` and
+    ``Box(-1, 1, (2,), float32)`` for ``intersection-v1``).
+
+Infos (per agent)
+    ``reward_terms`` (dict name -> float: the id's named reward components for that car),
+    ``event`` (None | "collision" | "off_road" | "arrived" | "timeout"), ``speed`` [m/s],
+    ``crashed`` (bool), ``vehicle_index`` (index into ``controlled_vehicles``).
+
+Constructor arguments
+    ``env_id`` (a highway-env Gymnasium id), ``num_learned`` (>= 1; at most 4 on intersection
+    ids, whose layout has one approach lane per arm), ``render_mode`` (None, "rgb_array",
+    "human"), and any highway-env config key as a keyword argument (``duration`` [s],
+    ``policy_frequency`` [Hz], ``simulation_frequency`` [Hz], ``action`` / ``observation``:
+    the per-agent type dicts, wrapped in the multi-agent types here).
+
+Process-wide state
+    ``IntersectionEnv._make_vehicles`` assigns ``DISTANCE_WANTED``, ``COMFORT_ACC_MAX`` and
+    ``COMFORT_ACC_MIN`` on the ``IDMVehicle`` class, which changes every other highway-env (or
+    mazone reference) in the process. This wrapper snapshots the public class attributes of every
+    highway-env vehicle class around each call into highway-env: inside a call the env sees the
+    values it saw when it last ran (so its own dynamics are exactly highway-env's), outside the
+    classes are left as the rest of the process set them.
+
+Version history
+    v0: initial release (highway-env 1.12).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import inspect
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import highway_env
+import numpy as np
+from gymnasium import spaces
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.common.action import (
+    ActionType,
+    ContinuousAction,
+    DiscreteAction,
+    DiscreteMetaAction,
+)
+from highway_env.envs.intersection_env import IntersectionEnv
+from highway_env.envs.parking_env import ParkingEnv
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import RoadObject
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+__all__ = ["HighwayEnvParallel", "env", "parallel_env", "raw_env"]
+
+_MULTI_ACTION = "MultiAgentAction"
+_MULTI_OBSERVATION = "MultiAgentObservation"
+
+# ---------------------------------------------------------------------------------------------
+# Shield for highway-env's mutation of vehicle class attributes.
+# ---------------------------------------------------------------------------------------------
+
+_ClassState = dict[type, dict[str, Any]]
+
+
+def _vehicle_classes() -> list[type]:
+    """Every class derived from highway-env's ``RoadObject`` loaded in the process (and itself)."""
+    found: list[type] = [RoadObject]
+    index = 0
+    while index < len(found):
+        for sub in found[index].__subclasses__():
+            if sub not in found:
+                found.append(sub)
+        index += 1
+    return found
+
+
+def _is_plain_attribute(name: str, value: object) -> bool:
+    """True for the data attributes highway-env's envs assign (``COMFORT_ACC_MAX`` etc.)."""
+    if name.startswith("_"):
+        return False
+    return not (
+        inspect.isroutine(value)
+        or isinstance(value, (classmethod, staticmethod, property, type))
+    )
+
+
+def _snapshot() -> _ClassState:
+    """The public data attributes defined on each vehicle class itself (not inherited)."""
+    return {
+        cls: {
+            name: copy.copy(value)
+            for name, value in vars(cls).items()
+            if _is_plain_attribute(name, value)
+        }
+        for cls in _vehicle_classes()
+    }
+
+
+def _restore(state: _ClassState) -> None:
+    """Make each class in ``state`` define exactly the data attributes recorded there."""
+    for cls, attributes in state.items():
+        current = {name for name, value in vars(cls).items() if _is_plain_attribute(name, value)}
+        for name in current - attributes.keys():
+            delattr(cls, name)
+        for name, value in attributes.items():
+            setattr(cls, name, copy.copy(value))
+
+
+class _ClassAttributeShield:
+    """Gives one highway-env instance its own view of the vehicle class attributes.
+
+    On entry the process-wide values are saved and the instance's last seen values applied; on
+    exit the instance's values (whatever highway-env assigned) are saved and the process-wide ones
+    put back.
+    """
+
+    def __init__(self) -> None:
+        self._own: _ClassState | None = None
+
+    @contextlib.contextmanager
+    def active(self) -> Iterator[None]:
+        outside = _snapshot()
+        if self._own is not None:
+            _restore(self._own)
+        try:
+            yield
+        finally:
+            self._own = _snapshot()
+            _restore(outside)
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-layout rules: how to read one car's reward and termination out of a highway-env id.
+# ---------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _as_ego(highway: AbstractEnv, vehicle: Vehicle) -> Iterator[None]:
+    """Temporarily make ``vehicle`` highway-env's ``env.vehicle`` (``controlled_vehicles[0]``)."""
+    original = highway.controlled_vehicles
+    highway.controlled_vehicles = [vehicle] + [v for v in original if v is not vehicle]
+    try:
+        yield
+    finally:
+        highway.controlled_vehicles = original
+
+
+def _float_terms(terms: dict[str, Any]) -> dict[str, float]:
+    return {name: float(value) for name, value in terms.items()}
+
+
+@dataclass(frozen=True)
+class _AgentRules:
+    """How a family of highway-env ids scores and ends one controlled car.
+
+    Attributes:
+        max_controlled: most controlled cars the layout can place without stacking them
+            (None: no limit beyond what the id itself places).
+        reward: (env, action, vehicle, agent_obs) -> that car's scalar reward.
+        terms: (env, action, vehicle, agent_obs) -> that car's named reward components.
+        terminated: (env, vehicle, agent_obs) -> whether that car's episode is over.
+        arrived: (env, vehicle, agent_obs) -> whether that car reached its goal.
+
+    """
+
+    max_controlled: int | None
+    reward: Callable[[AbstractEnv, Any, Vehicle, Any], float]
+    terms: Callable[[AbstractEnv, Any, Vehicle, Any], dict[str, float]]
+    terminated: Callable[[AbstractEnv, Vehicle, Any], bool]
+    arrived: Callable[[AbstractEnv, Vehicle, Any], bool]
+
+
+def _ego_reward(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> float:
+    with _as_ego(highway, vehicle):
+        return float(highway._reward(action))
+
+
+def _ego_terms(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> dict[str, float]:
+    with _as_ego(highway, vehicle):
+        try:
+            return _float_terms(highway._rewards(action))
+        except NotImplementedError:
+            return {}
+
+
+def _ego_terminated(highway: AbstractEnv, vehicle: Vehicle, obs: Any) -> bool:
+    with _as_ego(highway, vehicle):
+        return bool(highway._is_terminated())
+
+
+def _ego_arrived(highway: AbstractEnv, vehicle: Vehicle, obs: Any) -> bool:
+    success = getattr(highway, "_is_success", None)
+    if success is None or inspect.signature(success).parameters:
+        return False
+    with _as_ego(highway, vehicle):
+        return bool(success())
+
+
+_EGO_RULES = _AgentRules(
+    max_controlled=None,
+    reward=_ego_reward,
+    terms=_ego_terms,
+    terminated=_ego_terminated,
+    arrived=_ego_arrived,
+)
+
+_INTERSECTION_RULES = _AgentRules(
+    # One incoming lane per arm: the fifth controlled car is placed on arm 0 again, ~5 m from the
+    # first one (IntersectionEnv._make_vehicles uses ego_id % 4).
+    max_controlled=4,
+    reward=lambda h, a, v, o: float(h._agent_reward(a, v)),
+    terms=lambda h, a, v, o: _float_terms(h._agent_rewards(a, v)),
+    terminated=lambda h, v, o: bool(h._agent_is_terminal(v)),
+    arrived=lambda h, v, o: bool(h.has_arrived(v)),
+)
+
+
+def _parking_reward(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> float:
+    terms = _parking_terms(highway, action, vehicle, obs)
+    return terms["goal_reward"] + highway.config["collision_reward"] * terms["collision_reward"]
+
+
+def _parking_terms(
+    highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any
+) -> dict[str, float]:
+    goal = highway.compute_reward(obs["achieved_goal"], obs["desired_goal"], {})
+    return {"goal_reward": float(goal), "collision_reward": float(vehicle.crashed)}
+
+
+def _parking_arrived(highway: AbstractEnv, vehicle: Vehicle, obs: Any) -> bool:
+    return bool(highway._is_success(obs["achieved_goal"], obs["desired_goal"]))
+
+
+_PARKING_RULES = _AgentRules(
+    # ParkingEnv._create_vehicles puts controlled car i at x = (i - n // 2) * 10 m between the two
+    # rows of 14 spots; from the eighth car on, two cars share the outermost spot and highway-env
+    # fails with "list.remove(x): x not in list".
+    max_controlled=7,
+    reward=_parking_reward,
+    terms=_parking_terms,
+    terminated=lambda h, v, o: bool(v.crashed) or _parking_arrived(h, v, o),
+    arrived=_parking_arrived,
+)
+
+
+def _rules_for(cls: type) -> _AgentRules:
+    if issubclass(cls, IntersectionEnv):
+        return _INTERSECTION_RULES
+    if issubclass(cls, ParkingEnv):
+        return _PARKING_RULES
+    return _EGO_RULES
+
+
+def _neutral_action(action_type: ActionType) -> Any:
+    """The action that keeps a finished car's speed and heading (or lane and target speed)."""
+    if isinstance(action_type, DiscreteAction):
+        grid = np.stack(
+            np.meshgrid(
+                *[np.linspace(-1.0, 1.0, action_type.actions_per_axis)] * action_type.size,
+                indexing="ij",
+            ),
+            axis=-1,
+        ).reshape(-1, action_type.size)
+        return int(np.argmin(np.linalg.norm(grid, axis=1)))
+    if isinstance(action_type, ContinuousAction):
+        return np.zeros(action_type.space().shape, dtype=np.float32)
+    if isinstance(action_type, DiscreteMetaAction):
+        return int(action_type.actions_indexes["IDLE"])
+    raise ValueError(f"unsupported highway-env action type {type(action_type).__name__}")
+
+
+def _single_agent_config(config: dict[str, Any], key: str, multi_type: str, inner: str) -> dict:
+    """The per-agent type dict of ``config[key]`` (unwrapping an id's own multi-agent type)."""
+    value = config[key]
+    if not isinstance(value, dict) or "type" not in value:
+        raise ValueError(f"{key} must be a highway-env type dict with a 'type' key, got {value!r}")
+    return dict(value[inner]) if value["type"] == multi_type else dict(value)
+
+
+def _env_class(env_id: str) -> type:
+    highway_env._register_highway_envs()
+    if env_id not in gymnasium.registry:
+        raise ValueError(f"env_id {env_id!r} is not a registered Gymnasium id")
+    spec = gymnasium.spec(env_id)
+    entry = spec.entry_point
+    cls = gymnasium.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    if not (isinstance(cls, type) and issubclass(cls, AbstractEnv)):
+        raise ValueError(f"env_id {env_id!r} is not a highway-env environment (entry {entry!r})")
+    parameters = inspect.signature(cls.__init__).parameters
+    if not {"config", "render_mode"} <= parameters.keys():
+        raise ValueError(
+            f"env_id {env_id!r} is not supported: its constructor {cls.__name__}.__init__ does not "
+            "take highway-env's config and render_mode arguments"
+        )
+    return cls
+
+
+class HighwayEnvParallel(ParallelEnv):
+    """PettingZoo ParallelEnv around one highway-env instance (see the module docstring)."""
+
+    metadata = {
+        "name": "highway_env_v0",
+        "render_modes": ["rgb_array", "human"],
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        env_id: str = "intersection-v1",
+        num_learned: int = 4,
+        render_mode: str | None = None,
+        **highway_config: Any,
+    ) -> None:
+        if not isinstance(num_learned, (int, np.integer)) or isinstance(num_learned, bool):
+            raise ValueError(f"num_learned must be an int >= 1, got {num_learned!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode must be one of None, 'rgb_array', 'human', got {render_mode!r}"
+            )
+        cls = _env_class(env_id)
+        self._rules = _rules_for(cls)
+        limit = self._rules.max_controlled
+        if num_learned < 1 or (limit is not None and num_learned > limit):
+            upper = "" if limit is None else f" and <= {limit}"
+            raise ValueError(
+                f"num_learned must be >= 1{upper} for {env_id!r}, got {num_learned}"
+                + ("" if limit is None else f": its layout places at most {limit} controlled cars")
+            )
+        if render_mode is not None:
+            # SDL's "dummy" driver makes highway-env skip drawing (black frames); "offscreen"
+            # draws into memory without a display.
+            os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+        config = cls.default_config()
+        unknown = sorted(set(highway_config) - set(config) - {"controlled_vehicles"})
+        if unknown:
+            raise ValueError(
+                f"unknown highway-env config key(s) {unknown} for {env_id!r}; "
+                f"valid keys: {sorted(config)}"
+            )
+        if "controlled_vehicles" in highway_config:
+            raise ValueError("pass num_learned instead of controlled_vehicles")
+        config.update(copy.deepcopy(highway_config))
+        config["controlled_vehicles"] = int(num_learned)
+        config["action"] = {
+            "type": _MULTI_ACTION,
+            "action_config": _single_agent_config(config, "action", _MULTI_ACTION, "action_config"),
+        }
+        config["observation"] = {
+            "type": _MULTI_OBSERVATION,
+            "observation_config": _single_agent_config(
+                config, "observation", _MULTI_OBSERVATION, "observation_config"
+            ),
+        }
+
+        self.env_id = env_id
+        self.render_mode = render_mode
+        self._shield = _ClassAttributeShield()
+        with self._shield.active():
+            # AbstractEnv.__init__ already resets once, placing the controlled cars.
+            self.highway: AbstractEnv = cls(config=config, render_mode=render_mode)
+        placed = len(self.highway.controlled_vehicles)
+        if placed != num_learned:
+            self.highway.close()
+            raise ValueError(
+                f"num_learned={num_learned} but {env_id!r} places {placed} controlled car(s): "
+                "its layout creates a fixed number of ego cars"
+            )
+
+        self.possible_agents = [f"learned_{i}" for i in range(int(num_learned))]
+        self.agents: list[str] = []
+        self._observation_space = self.highway.observation_space[0]
+        self._action_space = self.highway.action_space[0]
+        self._neutral = _neutral_action(self.highway.action_type.agents_action_types[0])
+
+    # -- spaces ---------------------------------------------------------------------------------
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        self._check_agent(agent)
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Space:
+        self._check_agent(agent)
+        return self._action_space
+
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self.possible_agents:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    # -- properties -----------------------------------------------------------------------------
+
+    @property
+    def dt(self) -> float:
+        """Policy period [s]: simulated time between two ``step`` calls."""
+        return 1.0 / float(self.highway.config["policy_frequency"])
+
+    @property
+    def agent_vehicles(self) -> dict[str, Vehicle]:
+        """Agent name -> its highway-env vehicle (finished agents included)."""
+        return dict(zip(self.possible_agents, self.highway.controlled_vehicles, strict=True))
+
+    # -- PettingZoo API -------------------------------------------------------------------------
+
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, Any], dict[str, dict]]:
+        """Reset highway-env (its ``np_random`` drives every random draw) and the agent list.
+
+        ``seed`` also seeds the shared action and observation spaces; ``options`` is passed to
+        highway-env (``{"config": {...}}`` reconfigures it).
+        """
+        with self._shield.active():
+            obs, _ = self.highway.reset(seed=seed, options=options)
+        if seed is not None:
+            self._action_space.seed(seed)
+            self._observation_space.seed(seed)
+        self.agents = list(self.possible_agents)
+        vehicles = self.highway.controlled_vehicles
+        infos = {
+            agent: self._info(vehicles[i], i, terms={}, event=None)
+            for i, agent in enumerate(self.agents)
+        }
+        return {agent: obs[i] for i, agent in enumerate(self.agents)}, infos
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]]:
+        """Step all controlled cars once (``1 / policy_frequency`` seconds).
+
+        ``actions`` must hold an action for every live agent; actions of agents that already
+        finished are ignored (their cars get the neutral action).
+        """
+        unknown = set(actions) - set(self.possible_agents)
+        if unknown:
+            raise ValueError(f"actions for unknown agents {sorted(unknown)}")
+        missing = [agent for agent in self.agents if agent not in actions]
+        if missing:
+            raise ValueError(f"actions missing for live agents {missing}")
+        live = list(self.agents)
+        joint = tuple(
+            actions[agent] if agent in live else self._neutral for agent in self.possible_agents
+        )
+        with self._shield.active():
+            obs, _, _, _, _ = self.highway.step(joint)
+            truncated = bool(self.highway._is_truncated())
+            vehicles = self.highway.controlled_vehicles
+            observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
+            for agent in live:
+                i = self.possible_agents.index(agent)
+                vehicle, agent_obs = vehicles[i], obs[i]
+                done = self._rules.terminated(self.highway, vehicle, agent_obs)
+                observations[agent] = agent_obs
+                rewards[agent] = self._rules.reward(self.highway, joint, vehicle, agent_obs)
+                terminations[agent] = done
+                truncations[agent] = truncated and not done
+                infos[agent] = self._info(
+                    vehicle,
+                    i,
+                    terms=self._rules.terms(self.highway, joint, vehicle, agent_obs),
+                    event=self._event(vehicle, agent_obs, done, truncated),
+                )
+        self.agents = [a for a in live if not (terminations[a] or truncations[a])]
+        return observations, rewards, terminations, truncations, infos
+
+    def _event(self, vehicle: Vehicle, obs: Any, terminated: bool, truncated: bool) -> str | None:
+        if not terminated:
+            return "timeout" if truncated else None
+        if vehicle.crashed:
+            return "collision"
+        if self._rules.arrived(self.highway, vehicle, obs) or vehicle.on_road:
+            return "arrived"
+        return "off_road"
+
+    @staticmethod
+    def _info(vehicle: Vehicle, index: int, terms: dict[str, float], event: str | None) -> dict:
+        return {
+            "reward_terms": terms,
+            "event": event,
+            "speed": float(vehicle.speed),
+            "crashed": bool(vehicle.crashed),
+            "vehicle_index": index,
+        }
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame ``[H, W, 3]`` uint8 for ``render_mode="rgb_array"`` (None otherwise)."""
+        if self.render_mode is None:
+            return None
+        with self._shield.active():
+            return self.highway.render()
+
+    def close(self) -> None:
+        self.highway.close()
+
+
+def raw_env(
+    env_id: str = "intersection-v1",
+    num_learned: int = 4,
+    render_mode: str | None = None,
+    **highway_config: Any,
+) -> HighwayEnvParallel:
+    """The unwrapped :class:`HighwayEnvParallel`."""
+    return HighwayEnvParallel(env_id, num_learned, render_mode, **highway_config)
+
+
+def parallel_env(
+    env_id: str = "intersection-v1",
+    num_learned: int = 4,
+    render_mode: str | None = None,
+    **highway_config: Any,
+) -> HighwayEnvParallel:
+    """PettingZoo ParallelEnv over highway-env's ``env_id`` with ``num_learned`` controlled cars."""
+    return raw_env(env_id, num_learned, render_mode, **highway_config)
+
+
+def env(
+    env_id: str = "intersection-v1",
+    num_learned: int = 4,
+    render_mode: str | None = None,
+    **highway_config: Any,
+) -> Any:
+    """AEC form of :func:`parallel_env` (PettingZoo's ``parallel_to_aec``)."""
+    return parallel_to_aec(parallel_env(env_id, num_learned, render_mode, **highway_config))
