@@ -279,3 +279,23 @@ def empty_vehicle_frame() -> VehicleFrame:
         width=f,
         learned=np.zeros(0, dtype=bool),
     )
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """Something that happened to one vehicle at one step.
+
+    Attributes:
+        kind: event name, e.g. ``"collision"``, ``"off_road"``, ``"arrived"``, ``"timeout"``.
+        vehicle_id: id of the vehicle (as in :class:`~mazone.viz.frame.VehicleFrame.id`).
+        x: where it happened [m].
+        y: where it happened [m].
+        agent: agent name for learned cars, ``None`` for scripted ones.
+
+    """
+
+    kind: str
+    vehicle_id: int
+    x: float
+    y: float
+    agent: str | None = None

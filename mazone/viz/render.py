@@ -116,7 +116,7 @@ def _visible_runs(pix: np.ndarray, width: int, height: int, margin: float) -> li
     ]
 
 
-def _dashes(polyline: np.ndarray) -> np.ndarray:
+def dash_segments(polyline: np.ndarray) -> np.ndarray:
     """Dash end points ``[D, 2, 2]`` [m] of a striped marking along ``polyline`` ``[P, 2]``.
 
     Dashes start every :data:`STRIPE_PERIOD_M` of arc length from the polyline's first point.
@@ -136,8 +136,8 @@ def _lane_dashes(drawing: RoadDrawing) -> tuple[list[np.ndarray], list[np.ndarra
     cached = _DASH_CACHE.get(drawing)
     if cached is None:
         cached = (
-            [_dashes(b) for b in drawing.left_boundaries],
-            [_dashes(b) for b in drawing.right_boundaries],
+            [dash_segments(b) for b in drawing.left_boundaries],
+            [dash_segments(b) for b in drawing.right_boundaries],
         )
         _DASH_CACHE[drawing] = cached
     return cached

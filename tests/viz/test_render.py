@@ -44,8 +44,9 @@ def test_shape_dtype_and_road(intersection_drawing):
 def test_car_position_and_rotation(intersection_drawing):
     ppm = 5.0
     # a 10 m x 4 m learned car, 20 m east and 10 m "down" of the centre, heading along +x
-    img = render_top_down(intersection_drawing, one_car(20.0, 10.0, 0.0), center=(0.0, 0.0),
-                          pixels_per_meter=ppm)
+    img = render_top_down(
+        intersection_drawing, one_car(20.0, 10.0, 0.0), center=(0.0, 0.0), pixels_per_meter=ppm
+    )
     car = mask_of(img, LEARNED_RGB)
     rows, cols = np.nonzero(car)
     # body fill minus the dark windshield band at the front (+x)
@@ -54,8 +55,12 @@ def test_car_position_and_rotation(intersection_drawing):
     assert rows.min() == pytest.approx(300 + 8 * ppm, abs=2)
     assert rows.max() == pytest.approx(300 + 12 * ppm, abs=2)
     # rotated by +90 deg: long side now along the rows, front (band) at larger rows
-    img = render_top_down(intersection_drawing, one_car(20.0, 10.0, np.pi / 2), center=(0.0, 0.0),
-                          pixels_per_meter=ppm)
+    img = render_top_down(
+        intersection_drawing,
+        one_car(20.0, 10.0, np.pi / 2),
+        center=(0.0, 0.0),
+        pixels_per_meter=ppm,
+    )
     rows, cols = np.nonzero(mask_of(img, LEARNED_RGB))
     assert cols.max() - cols.min() == pytest.approx(4 * ppm, abs=2)
     assert rows.min() == pytest.approx(300 + 5 * ppm, abs=2)
@@ -70,21 +75,24 @@ def test_learned_and_scripted_colours(intersection_drawing, make_frame):
     assert mask_of(img, LEARNED_RGB).sum() > 0
     assert mask_of(img, SCRIPTED_RGB).sum() > 0
     scripted_only = VehicleFrame(**{**frame.__dict__, "learned": np.zeros(6, bool), "route": {}})
-    img2 = render_top_down(intersection_drawing, scripted_only, center=(0.0, 0.0),
-                           pixels_per_meter=4.0)
+    img2 = render_top_down(
+        intersection_drawing, scripted_only, center=(0.0, 0.0), pixels_per_meter=4.0
+    )
     assert mask_of(img2, LEARNED_RGB).sum() == 0
 
 
 def test_camera_follows_on_long_highway(highway_drawing):
     frame = one_car(150.0, 4.0, 0.0, learned=False, length=5.0, width=2.0)
-    img = render_top_down(highway_drawing, frame, width=200, height=100, center=(150.0, 4.0),
-                          pixels_per_meter=8.0)
+    img = render_top_down(
+        highway_drawing, frame, width=200, height=100, center=(150.0, 4.0), pixels_per_meter=8.0
+    )
     rows, cols = np.nonzero(mask_of(img, SCRIPTED_RGB))
     assert abs(cols.mean() - 100 + 2.5 * 8 * 0.25 / 2) < 3 and abs(rows.mean() - 50) < 2
     # dashes start every 7.33 m of arc length from the lane start (x = 0), wherever the camera is
     for cx in (100.0, 103.0):
-        img = render_top_down(highway_drawing, frame, width=200, height=100, center=(cx, 4.0),
-                              pixels_per_meter=8.0)
+        img = render_top_down(
+            highway_drawing, frame, width=200, height=100, center=(cx, 4.0), pixels_per_meter=8.0
+        )
         row = mask_of(img, MARKING_RGB)[50 - 16]  # the striped line between lanes 0 and 1, y = 2
         starts = np.flatnonzero(np.diff(row.astype(int)) == 1) + 1
         starts = starts[(starts > 2) & (starts < 198)]

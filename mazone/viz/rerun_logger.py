@@ -1,0 +1,557 @@
+"""Rerun logging of mazone episodes: road, vehicles, events, attribution overlays, time series.
+
+Entity paths (the recording contract; every temporal row is on the ``step`` sequence timeline)::
+
+    world/road/surface            static  LineStrips2D  one lane-wide strip per lane
+    world/road/intersection       static  LineStrips2D  the junction area, filled by scanlines
+    world/road/centers            static  LineStrips2D  lane center lines
+    world/road/markings/continuous static LineStrips2D  solid lane edges
+    world/road/markings/striped   static  LineStrips2D  one strip per dash
+    world/vehicles/learned        step    LineStrips2D  closed body outlines, labelled by agent name
+    world/vehicles/scripted       step    LineStrips2D  closed body outlines, labelled ``#<id>``
+    world/vehicles/headings       step    Arrows2D      centre -> front of every car
+    world/vehicles/trails         step    LineStrips2D  the last ``trail_length`` positions
+    world/vehicles/routes         step    LineStrips2D  learned cars' routes (on change)
+    world/events/<kind>           step    Points2D      recent collision / off_road / arrived ...
+    world/events/log              step    TextLog       one line per event
+    world/attribution/<agent>/links     step LineStrips2D ego -> neighbour, width/colour = share
+    world/attribution/<agent>/attended  step Points2D     tint disc on each attended car
+    attribution/features          step    BarChart      per-feature attribution, selected agent
+    attribution/feature_names     static  TextDocument  bar index -> feature name
+    attribution/decision          step    TextLog       "<agent>: <decision> | top features"
+    agents/<agent>/speed          step    Scalars       [m/s]
+    agents/<agent>/action/<name>  step    Scalars       each action component
+    agents/<agent>/action_prob/<name> step Scalars      each action probability
+    agents/<agent>/reward/<term>  step    Scalars       each raw reward term, and ``total``
+
+A default blueprint (top-down view of ``world``, time series of ``agents``, the bar chart and the
+text logs) is sent with the recording.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections import deque
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+import rerun as rr
+
+from mazone.viz.blueprint import default_blueprint
+from mazone.viz.frame import RoadDrawing, VehicleEvent, VehicleFrame
+from mazone.viz.render import (
+    LEARNED_RGB,
+    MARKING_RGB,
+    ROAD_RGB,
+    SCRIPTED_RGB,
+    dash_segments,
+)
+
+EVENT_RGB: dict[str, tuple[int, int, int]] = {
+    "collision": (255, 40, 40),
+    "off_road": (255, 150, 0),
+    "arrived": (40, 220, 120),
+    "timeout": (180, 180, 180),
+}
+"""Marker colour per event kind; other kinds are drawn white."""
+EVENT_MARKER_RADIUS_M = 1.5
+"""Radius of an event marker [m]."""
+SCANLINE_SPACING_M = 0.5
+"""Row spacing [m] of the horizontal strips that fill the intersection area."""
+ATTENTION_RADIUS_M = 3.0
+"""Radius [m] of the tint disc drawn on an attended car."""
+TRAIL_LEARNED_RGBA = (150, 230, 120, 160)
+"""Trail colour of learned cars."""
+TRAIL_SCRIPTED_RGBA = (170, 210, 255, 140)
+"""Trail colour of scripted cars."""
+_WARN_EVENTS = frozenset({"collision", "off_road"})
+
+# draw order: larger is on top
+_Z_SURFACE, _Z_AREA, _Z_CENTER, _Z_MARKING = 0.0, 0.5, 0.8, 1.0
+_Z_ROUTE, _Z_TRAIL, _Z_ATTENDED, _Z_VEHICLE, _Z_LINK, _Z_EVENT = 2.0, 3.0, 4.0, 5.0, 6.0, 7.0
+
+
+def share_colors(shares: np.ndarray, alpha: np.ndarray | float = 255) -> np.ndarray:
+    """Colours ``uint8 [K, 4]`` for attribution shares in ``[0, 1]``: yellow (0) to red (1)."""
+    s = np.clip(np.nan_to_num(shares, nan=0.0), 0.0, 1.0)
+    rgba = np.empty((s.shape[0], 4), dtype=np.uint8)
+    rgba[:, 0] = 255
+    rgba[:, 1] = np.round(230 * (1.0 - s)).astype(np.uint8)
+    rgba[:, 2] = 0
+    rgba[:, 3] = np.broadcast_to(np.asarray(alpha), s.shape).astype(np.uint8)
+    return rgba
+
+
+def polygon_scanlines(polygon: np.ndarray, spacing: float) -> np.ndarray:
+    """Horizontal segments ``[S, 2, 2]`` [m] filling ``polygon`` ``[Q, 2]`` (even-odd rule).
+
+    Rows are ``spacing`` [m] apart, centred in the polygon's y-extent.
+    """
+    if not spacing > 0:
+        raise ValueError(f"spacing must be > 0 [m], got {spacing}")
+    a = polygon
+    b = np.roll(polygon, -1, axis=0)
+    y_lo, y_hi = a[:, 1].min(), a[:, 1].max()
+    n_rows = max(1, int(np.floor((y_hi - y_lo) / spacing)))
+    ys = y_lo + (np.arange(n_rows) + 0.5) * (y_hi - y_lo) / n_rows  # [R]
+    y0, y1 = a[None, :, 1], b[None, :, 1]
+    crosses = (ys[:, None] >= np.minimum(y0, y1)) & (ys[:, None] < np.maximum(y0, y1))  # [R, Q]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ys[:, None] - y0) / (y1 - y0)
+    xs = np.where(crosses, a[None, :, 0] + t * (b[None, :, 0] - a[None, :, 0]), np.inf)
+    xs.sort(axis=1)
+    counts = crosses.sum(axis=1)  # even for a closed polygon
+    pairs = np.arange(0, xs.shape[1] - 1, 2)
+    valid = pairs[None, :] + 1 < counts[:, None]  # [R, Q//2]
+    r_idx, p_idx = np.nonzero(valid)
+    x_start = xs[r_idx, pairs[p_idx]]
+    x_end = xs[r_idx, pairs[p_idx] + 1]
+    y = ys[r_idx]
+    return np.stack([np.stack([x_start, y], -1), np.stack([x_end, y], -1)], axis=1)
+
+
+def _closed_outlines(corners: np.ndarray) -> np.ndarray:
+    """``[M, 4, 2]`` corners -> ``[M, 5, 2]`` closed loops."""
+    return np.concatenate([corners, corners[:, :1]], axis=1)
+
+
+def _as_vector(value: object, name: str) -> np.ndarray:
+    v = np.asarray(value, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+class RerunLogger:
+    """Write one mazone episode (or several, on one ``step`` timeline) to Rerun.
+
+    Args:
+        path: ``.rrd`` file to write. Data is streamed to a temporary file next to it and moved
+            into place by :meth:`close`, so readers never see a partial recording. ``None``: no
+            file; attach a sink yourself (``logger.recording.spawn()``, ``.connect_grpc()``) or
+            pass ``recording``.
+        application_id: Rerun application id of the recording (blueprints are per application).
+        recording: an existing stream to log into (its sinks and settings are the caller's);
+            default: a fresh stream of this logger's own (never the global one).
+        trail_length: positions kept per vehicle trail [steps], ``>= 2``.
+        event_persist_steps: how long an event marker stays on screen [steps], ``>= 1``.
+        selected_agent: the agent whose per-feature bar chart is logged; default: the first agent
+            attributed, then the next one each time the selected car leaves.
+        action_names: names of the action components (e.g. ``("acceleration", "steering")``);
+            default ``a0, a1, ...``. A per-agent ``"action_names"`` entry overrides it.
+
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str] | None = None,
+        application_id: str = "mazone",
+        recording: rr.RecordingStream | None = None,
+        trail_length: int = 30,
+        event_persist_steps: int = 20,
+        selected_agent: str | None = None,
+        action_names: Sequence[str] | None = None,
+    ) -> None:
+        if not (isinstance(trail_length, int) and trail_length >= 2):
+            raise ValueError(f"trail_length must be an int >= 2 [steps], got {trail_length!r}")
+        if not (isinstance(event_persist_steps, int) and event_persist_steps >= 1):
+            raise ValueError(
+                f"event_persist_steps must be an int >= 1 [steps], got {event_persist_steps!r}"
+            )
+        self.path = Path(path) if path is not None else None
+        self._tmp_path: Path | None = None
+        if recording is None:
+            recording = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+            recording.set_log_time_enabled(False)
+        self.recording = recording
+        if self.path is not None:
+            if self.path.suffix != ".rrd":
+                raise ValueError(f"path must end in .rrd, got {str(self.path)!r}")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp_path = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.tmp")
+            self.recording.save(self._tmp_path)
+        self.trail_length = trail_length
+        self.event_persist_steps = event_persist_steps
+        self.selected_agent = selected_agent
+        self._fixed_selection = selected_agent is not None
+        self.action_names = tuple(action_names) if action_names is not None else None
+        self._blueprint_sent = False
+        self._closed = False
+        self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=trail_length)
+        self._route_key: tuple[int, ...] | None = None
+        self._events: deque[tuple[int, VehicleEvent]] = deque()
+        self._event_kinds: set[str] = set()
+        self._live_agents: set[str] = set()
+        self._overlaid: set[str] = set()
+        self._feature_names: tuple[str, ...] | None = None
+        self._names_of: dict[int, str] = {}
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> RerunLogger:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Flush, finalise the file and move it to ``path`` (idempotent)."""
+        if self._closed:
+            return
+        self._ensure_blueprint(None)
+        self._closed = True
+        self.recording.flush()
+        if self._tmp_path is not None and self.path is not None:
+            self.recording.disconnect()
+            os.replace(self._tmp_path, self.path)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("RerunLogger is closed")
+
+    def _ensure_blueprint(self, bounds: tuple[float, float, float, float] | None) -> None:
+        if not self._blueprint_sent:
+            self.recording.send_blueprint(default_blueprint(bounds))
+            self._blueprint_sent = True
+
+    def _set_step(self, step: int) -> None:
+        if not (isinstance(step, int | np.integer) and step >= 0):
+            raise ValueError(f"step must be an int >= 0, got {step!r}")
+        self.recording.set_time("step", sequence=int(step))
+
+    # -- static road -------------------------------------------------------------------------
+    def log_road(
+        self,
+        drawing: RoadDrawing,
+        view_bounds: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        """Log the static road under ``world/road`` and send the blueprint.
+
+        Args:
+            drawing: the road.
+            view_bounds: ``(x_min, y_min, x_max, y_max)`` [m] the top-down view opens on
+                (default ``drawing.bounds``). Only used if no blueprint was sent yet.
+
+        """
+        self._check_open()
+        drawing.validate()
+        self._ensure_blueprint(view_bounds if view_bounds is not None else drawing.bounds)
+        rec = self.recording
+        rec.log(
+            "world/road/surface",
+            rr.LineStrips2D(
+                list(drawing.centers),
+                radii=drawing.lane_widths / 2,
+                colors=ROAD_RGB,
+                draw_order=_Z_SURFACE,
+            ),
+            static=True,
+        )
+        if drawing.intersection_area is not None:
+            rows = polygon_scanlines(drawing.intersection_area, SCANLINE_SPACING_M)
+            outline = np.concatenate([drawing.intersection_area, drawing.intersection_area[:1]])
+            rec.log(
+                "world/road/intersection",
+                rr.LineStrips2D(
+                    [*rows, outline],
+                    radii=SCANLINE_SPACING_M * 0.6,
+                    colors=ROAD_RGB,
+                    draw_order=_Z_AREA,
+                ),
+                static=True,
+            )
+        rec.log(
+            "world/road/centers",
+            rr.LineStrips2D(
+                list(drawing.centers),
+                radii=-0.5,  # negative: UI points, a hairline at any zoom
+                colors=(120, 120, 120),
+                draw_order=_Z_CENTER,
+            ),
+            static=True,
+        )
+        edges = zip(
+            drawing.left_boundaries + drawing.right_boundaries,
+            drawing.left_line_types + drawing.right_line_types,
+            strict=True,
+        )
+        solid: list[np.ndarray] = []
+        dashes: list[np.ndarray] = []
+        for boundary, kind in edges:
+            if kind == "continuous":
+                solid.append(boundary)
+            elif kind == "striped":
+                dashes.append(dash_segments(boundary))
+        marking = {"radii": 0.15, "colors": MARKING_RGB, "draw_order": _Z_MARKING}
+        rec.log("world/road/markings/continuous", rr.LineStrips2D(solid, **marking), static=True)
+        dash_strips = np.concatenate(dashes) if dashes else np.zeros((0, 2, 2))
+        rec.log("world/road/markings/striped", rr.LineStrips2D(dash_strips, **marking), static=True)
+
+    # -- per step ----------------------------------------------------------------------------
+    def log_step(
+        self,
+        step: int,
+        frame: VehicleFrame,
+        agents: Mapping[str, Mapping[str, object]] | None = None,
+        events: Sequence[VehicleEvent] | None = None,
+    ) -> None:
+        """Log the vehicles, the per-agent time series and the events of one step.
+
+        Args:
+            step: the ``step`` timeline value, ``>= 0``.
+            frame: all vehicles of the world.
+            agents: agent name -> values of this step; every key is optional:
+                ``"vehicle_id"`` (int, labels the car), ``"speed"`` [m/s], ``"action"`` (vector),
+                ``"action_names"``, ``"action_probs"`` (vector), ``"action_labels"``,
+                ``"reward_terms"`` (name -> raw term), ``"reward"`` (weighted total).
+                The keys of this mapping are the live agents: attribution overlays of agents
+                no longer listed are cleared.
+            events: what happened this step.
+
+        """
+        self._check_open()
+        self._ensure_blueprint(None)
+        frame.validate()
+        self._set_step(step)
+        agents = agents or {}
+        for name, values in agents.items():
+            if "vehicle_id" in values:
+                self._names_of[int(values["vehicle_id"])] = name
+        self._log_vehicles(frame)
+        self._log_agents(agents)
+        self._update_live_agents(set(agents))
+        self._log_events(int(step), events or ())
+
+    def _log_vehicles(self, frame: VehicleFrame) -> None:
+        rec = self.recording
+        outlines = _closed_outlines(frame.corners())
+        learned = frame.learned
+        ids = frame.id
+        names = [self._names_of.get(int(i), f"#{int(i)}") for i in ids[learned]]
+        rec.log(
+            "world/vehicles/learned",
+            rr.LineStrips2D(
+                outlines[learned],
+                radii=0.2,
+                colors=LEARNED_RGB,
+                labels=names,
+                draw_order=_Z_VEHICLE,
+            ),
+        )
+        rec.log(
+            "world/vehicles/scripted",
+            rr.LineStrips2D(
+                outlines[~learned],
+                radii=0.15,
+                colors=SCRIPTED_RGB,
+                labels=[f"#{int(i)}" for i in ids[~learned]],
+                draw_order=_Z_VEHICLE,
+            ),
+        )
+        centers = np.stack([frame.x, frame.y], axis=-1)
+        fwd = np.stack([np.cos(frame.heading), np.sin(frame.heading)], axis=-1)
+        colors = np.where(learned[:, None], LEARNED_RGB, SCRIPTED_RGB).astype(np.uint8)
+        rec.log(
+            "world/vehicles/headings",
+            rr.Arrows2D(
+                origins=centers,
+                vectors=fwd * (frame.length / 2)[:, None],
+                radii=0.12,
+                colors=colors,
+                draw_order=_Z_VEHICLE,
+            ),
+        )
+        self._history.append((ids.copy(), centers))
+        hist_ids = np.concatenate([h[0] for h in self._history])
+        hist_xy = np.concatenate([h[1] for h in self._history])
+        order = np.argsort(hist_ids, kind="stable")  # stable: keeps time order per id
+        hist_ids, hist_xy = hist_ids[order], hist_xy[order]
+        cut = np.flatnonzero(np.diff(hist_ids)) + 1
+        starts = np.concatenate([[0], cut]).astype(np.int64)
+        counts = np.diff(np.concatenate([starts, [hist_ids.shape[0]]]))
+        group_ids = hist_ids[starts] if hist_ids.size else hist_ids
+        groups = np.split(hist_xy, cut)
+        keep = np.isin(group_ids, ids) & (counts >= 2)
+        trails = [groups[i] for i in np.flatnonzero(keep)]
+        trail_colors = np.where(
+            np.isin(group_ids[keep], ids[learned])[:, None], TRAIL_LEARNED_RGBA, TRAIL_SCRIPTED_RGBA
+        ).astype(np.uint8)
+        rec.log(
+            "world/vehicles/trails",
+            rr.LineStrips2D(trails, radii=0.1, colors=trail_colors, draw_order=_Z_TRAIL),
+        )
+        route_key = tuple(sorted(frame.route))
+        if route_key != self._route_key:
+            self._route_key = route_key
+            rec.log(
+                "world/vehicles/routes",
+                rr.LineStrips2D(
+                    [frame.route[k] for k in route_key],
+                    radii=0.25,
+                    colors=(*LEARNED_RGB, 110),
+                    labels=[self._names_of.get(k, f"#{k}") for k in route_key],
+                    show_labels=False,
+                    draw_order=_Z_ROUTE,
+                ),
+            )
+
+    def _log_agents(self, agents: Mapping[str, Mapping[str, object]]) -> None:
+        rec = self.recording
+        for name, values in agents.items():
+            base = f"agents/{name}"
+            if "speed" in values:
+                rec.log(f"{base}/speed", rr.Scalars(float(values["speed"])))
+            if "action" in values:
+                action = _as_vector(values["action"], f"agents[{name!r}]['action']")
+                labels = values.get("action_names", self.action_names)
+                labels = labels or [f"a{i}" for i in range(action.shape[0])]
+                for label, v in zip(labels, action, strict=True):
+                    rec.log(f"{base}/action/{label}", rr.Scalars(v))
+            if "action_probs" in values:
+                probs = _as_vector(values["action_probs"], f"agents[{name!r}]['action_probs']")
+                labels = values.get("action_labels") or [str(i) for i in range(probs.shape[0])]
+                for label, v in zip(labels, probs, strict=True):
+                    rec.log(f"{base}/action_prob/{label}", rr.Scalars(v))
+            terms = values.get("reward_terms") or {}
+            for term, v in terms.items():
+                rec.log(f"{base}/reward/{term}", rr.Scalars(float(v)))
+            if "reward" in values:
+                rec.log(f"{base}/reward/total", rr.Scalars(float(values["reward"])))
+
+    def _update_live_agents(self, live: set[str]) -> None:
+        for gone in sorted(self._overlaid - live):
+            self.recording.log(f"world/attribution/{gone}", rr.Clear(recursive=True))
+        self._overlaid &= live
+        self._live_agents = live
+        if not self._fixed_selection and self.selected_agent not in live:
+            self.selected_agent = None
+
+    def _log_events(self, step: int, events: Sequence[VehicleEvent]) -> None:
+        rec = self.recording
+        for e in events:
+            self._events.append((step, e))
+            who = e.agent if e.agent is not None else f"#{e.vehicle_id}"
+            level = "WARN" if e.kind in _WARN_EVENTS else "INFO"
+            rec.log("world/events/log", rr.TextLog(f"{who}: {e.kind}", level=level))
+        changed = bool(events)
+        while self._events and self._events[0][0] <= step - self.event_persist_steps:
+            self._events.popleft()
+            changed = True
+        if not changed:
+            return
+        kinds = sorted({e.kind for _, e in self._events} | self._event_kinds)
+        for kind in kinds:
+            recent = [e for _, e in self._events if e.kind == kind]
+            rec.log(
+                f"world/events/{kind}",
+                rr.Points2D(
+                    [(e.x, e.y) for e in recent] if recent else np.zeros((0, 2)),
+                    radii=EVENT_MARKER_RADIUS_M,
+                    colors=EVENT_RGB.get(kind, (255, 255, 255)),
+                    labels=[e.agent or f"#{e.vehicle_id}" for e in recent],
+                    draw_order=_Z_EVENT,
+                ),
+            )
+        self._event_kinds = {k for k in kinds if any(e.kind == k for _, e in self._events)}
+
+    # -- attribution -------------------------------------------------------------------------
+    def log_attribution(
+        self,
+        step: int,
+        agent_name: str,
+        ego_xy: Sequence[float] | np.ndarray,
+        neighbor_xy: np.ndarray,
+        neighbor_shares: np.ndarray,
+        feature_names: Sequence[str],
+        feature_attr: np.ndarray,
+        decision_text: str,
+    ) -> None:
+        """Log one learned car's attribution overlay, bar chart and decision text.
+
+        Args:
+            step: the ``step`` timeline value.
+            agent_name: the agent (``learned_<n>``).
+            ego_xy: its position ``(x, y)`` [m].
+            neighbor_xy: ``[K, 2]`` [m] position of each observed neighbour slot; rows of
+                empty slots may be NaN.
+            neighbor_shares: ``[K]`` share of the decision's total absolute attribution carried
+                by each neighbour slot, in ``[0, 1]`` (NaN = empty slot).
+            feature_names: ``[F]`` names of the observation features.
+            feature_attr: ``[F]`` attribution of each feature.
+            decision_text: what the policy decided, e.g. ``"accel +1.2 m/s2, steer -0.01 rad"``.
+
+        """
+        self._check_open()
+        self._set_step(step)
+        ego = _as_vector(ego_xy, "ego_xy")
+        nb = np.asarray(neighbor_xy, dtype=np.float64).reshape(-1, 2)
+        shares = np.asarray(neighbor_shares, dtype=np.float64).reshape(-1)
+        attr = np.asarray(feature_attr, dtype=np.float64).reshape(-1)
+        if ego.shape != (2,):
+            raise ValueError(f"ego_xy must be (x, y), got shape {ego.shape}")
+        if shares.shape[0] != nb.shape[0]:
+            raise ValueError(
+                f"neighbor_shares has {shares.shape[0]} entries, neighbor_xy has "
+                f"{nb.shape[0]} rows; expected one share per neighbour"
+            )
+        if np.any(shares[np.isfinite(shares)] < -1e-6) or np.any(
+            shares[np.isfinite(shares)] > 1 + 1e-6
+        ):
+            raise ValueError(f"neighbor_shares must lie in [0, 1], got {shares}")
+        if len(feature_names) != attr.shape[0]:
+            raise ValueError(
+                f"feature_names has {len(feature_names)} entries, feature_attr has "
+                f"{attr.shape[0]}; expected one name per feature"
+            )
+        rec = self.recording
+        ok = np.all(np.isfinite(nb), axis=1) & np.isfinite(shares)
+        nb, shares = nb[ok], np.clip(shares[ok], 0.0, 1.0)
+        base = f"world/attribution/{agent_name}"
+        rec.log(
+            f"{base}/links",
+            rr.LineStrips2D(
+                np.stack([np.broadcast_to(ego, nb.shape), nb], axis=1),
+                radii=0.08 + 0.6 * shares,
+                colors=share_colors(shares),
+                labels=[f"{100 * s:.0f}%" for s in shares],
+                show_labels=False,
+                draw_order=_Z_LINK,
+            ),
+        )
+        rec.log(
+            f"{base}/attended",
+            rr.Points2D(
+                nb,
+                radii=ATTENTION_RADIUS_M,
+                colors=share_colors(shares, alpha=40 + 160 * shares),
+                draw_order=_Z_ATTENDED,
+            ),
+        )
+        self._overlaid.add(agent_name)
+        if self.selected_agent is None and (
+            not self._live_agents or agent_name in self._live_agents
+        ):
+            self.selected_agent = agent_name
+        names = tuple(feature_names)
+        if names != self._feature_names:
+            self._feature_names = names
+            table = "\n".join(f"| {i} | {n} |" for i, n in enumerate(names))
+            rec.log(
+                "attribution/feature_names",
+                rr.TextDocument(
+                    f"| bar | feature |\n|---|---|\n{table}", media_type="text/markdown"
+                ),
+                static=True,
+            )
+        if agent_name == self.selected_agent:
+            rec.log("attribution/features", rr.BarChart(attr))
+        top = np.argsort(-np.abs(attr))[:3]
+        top_text = ", ".join(f"{names[i]} {attr[i]:+.3f}" for i in top)
+        rec.log("attribution/decision", rr.TextLog(f"{agent_name}: {decision_text} | {top_text}"))
