@@ -50,9 +50,9 @@ INTEGRATION_METHODS: tuple[str, ...] = (
     "riemann_middle",
 )
 
-#: Interpolation rows per network call when ``batch_size`` is not given (bounded memory: with a
-#: 256-wide hidden layer one activation is 32 MiB).
-DEFAULT_ROWS_PER_CALL = 32768
+#: Interpolation rows per network call when ``batch_size`` is not given (fits the CPU caches better
+#: than larger calls; with a 256-wide hidden layer one activation is 12.5 MiB).
+DEFAULT_ROWS_PER_CALL = 12800
 
 #: Arithmetic of the interpolated forward/backward passes (see :func:`integrated_gradients`).
 PRECISIONS: tuple[str, ...] = ("float32", "bfloat16")
