@@ -113,6 +113,46 @@ def polygon_scanlines(polygon: np.ndarray, spacing: float) -> np.ndarray:
     return np.stack([np.stack([x_start, y], -1), np.stack([x_end, y], -1)], axis=1)
 
 
+def vehicle_trails(
+    hist_ids: np.ndarray, hist_xy: np.ndarray, current_ids: np.ndarray, max_jump: float
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Trail polylines of the vehicles in ``current_ids`` from a position history.
+
+    Args:
+        hist_ids: ``int64 [H]`` vehicle id of each history row, rows in time order.
+        hist_xy: ``[H, 2]`` positions [m].
+        current_ids: ids of the vehicles to draw trails for.
+        max_jump: a step longer than this [m] starts a new trail (a respawned car that got its
+            id back, a new episode); only each vehicle's latest trail is kept.
+
+    Returns:
+        ``(ids [T], strips)``: the vehicles with at least two trail points and their trails
+        ``[P_t, 2]``, oldest point first.
+
+    """
+    order = np.argsort(hist_ids, kind="stable")  # stable: keeps time order per id
+    ids, xy = hist_ids[order], hist_xy[order]
+    if ids.size == 0:
+        return ids, []
+    new_id = np.ones(ids.shape[0], dtype=bool)
+    new_id[1:] = ids[1:] != ids[:-1]
+    jump = np.zeros(ids.shape[0], dtype=bool)
+    jump[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=1) > max_jump
+    segment = np.cumsum(new_id | jump) - 1  # [H] segment index per row
+    id_starts = np.flatnonzero(new_id)
+    last_segment = np.maximum.reduceat(segment, id_starts)  # latest segment of each id
+    row_group = np.cumsum(new_id) - 1
+    keep = (segment == last_segment[row_group]) & np.isin(ids, current_ids)
+    ids, xy = ids[keep], xy[keep]
+    if ids.size == 0:
+        return ids, []
+    cut = np.flatnonzero(np.diff(ids)) + 1
+    starts = np.concatenate([[0], cut])
+    long_enough = np.diff(np.concatenate([starts, [ids.shape[0]]])) >= 2
+    groups = np.split(xy, cut)
+    return ids[starts][long_enough], [g for g, ok in zip(groups, long_enough, strict=True) if ok]
+
+
 def _closed_outlines(corners: np.ndarray) -> np.ndarray:
     """``[M, 4, 2]`` corners -> ``[M, 5, 2]`` closed loops."""
     return np.concatenate([corners, corners[:, :1]], axis=1)
@@ -137,6 +177,7 @@ class RerunLogger:
         recording: an existing stream to log into (its sinks and settings are the caller's);
             default: a fresh stream of this logger's own (never the global one).
         trail_length: positions kept per vehicle trail [steps], ``>= 2``.
+        max_trail_jump_m: a move longer than this in one step [m] starts a new trail.
         event_persist_steps: how long an event marker stays on screen [steps], ``>= 1``.
         selected_agent: the agent whose per-feature bar chart is logged; default: the first agent
             attributed, then the next one each time the selected car leaves.
@@ -151,6 +192,7 @@ class RerunLogger:
         application_id: str = "mazone",
         recording: rr.RecordingStream | None = None,
         trail_length: int = 30,
+        max_trail_jump_m: float = 15.0,
         event_persist_steps: int = 20,
         selected_agent: str | None = None,
         action_names: Sequence[str] | None = None,
@@ -173,7 +215,10 @@ class RerunLogger:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._tmp_path = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.tmp")
             self.recording.save(self._tmp_path)
+        if not max_trail_jump_m > 0:
+            raise ValueError(f"max_trail_jump_m must be > 0 [m], got {max_trail_jump_m!r}")
         self.trail_length = trail_length
+        self.max_trail_jump_m = float(max_trail_jump_m)
         self.event_persist_steps = event_persist_steps
         self.selected_agent = selected_agent
         self._fixed_selection = selected_agent is not None
@@ -329,6 +374,16 @@ class RerunLogger:
         self._update_live_agents(set(agents))
         self._log_events(int(step), events or ())
 
+    def reset_trails(self) -> None:
+        """Forget the position history (call at an episode boundary)."""
+        self._history.clear()
+
+    def log_message(self, step: int, text: str, level: str = "INFO") -> None:
+        """Add a line to the event log ``world/events/log`` (e.g. ``"episode 2 starts"``)."""
+        self._check_open()
+        self._set_step(step)
+        self.recording.log("world/events/log", rr.TextLog(text, level=level))
+
     def _log_vehicles(self, frame: VehicleFrame) -> None:
         rec = self.recording
         outlines = _closed_outlines(frame.corners())
@@ -369,19 +424,14 @@ class RerunLogger:
             ),
         )
         self._history.append((ids.copy(), centers))
-        hist_ids = np.concatenate([h[0] for h in self._history])
-        hist_xy = np.concatenate([h[1] for h in self._history])
-        order = np.argsort(hist_ids, kind="stable")  # stable: keeps time order per id
-        hist_ids, hist_xy = hist_ids[order], hist_xy[order]
-        cut = np.flatnonzero(np.diff(hist_ids)) + 1
-        starts = np.concatenate([[0], cut]).astype(np.int64)
-        counts = np.diff(np.concatenate([starts, [hist_ids.shape[0]]]))
-        group_ids = hist_ids[starts] if hist_ids.size else hist_ids
-        groups = np.split(hist_xy, cut)
-        keep = np.isin(group_ids, ids) & (counts >= 2)
-        trails = [groups[i] for i in np.flatnonzero(keep)]
+        trail_ids, trails = vehicle_trails(
+            np.concatenate([h[0] for h in self._history]),
+            np.concatenate([h[1] for h in self._history]),
+            ids,
+            self.max_trail_jump_m,
+        )
         trail_colors = np.where(
-            np.isin(group_ids[keep], ids[learned])[:, None], TRAIL_LEARNED_RGBA, TRAIL_SCRIPTED_RGBA
+            np.isin(trail_ids, ids[learned])[:, None], TRAIL_LEARNED_RGBA, TRAIL_SCRIPTED_RGBA
         ).astype(np.uint8)
         rec.log(
             "world/vehicles/trails",

@@ -6,7 +6,12 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from mazone.viz.frame import VehicleEvent, VehicleFrame, road_drawing_from_network
-from mazone.viz.rerun_logger import RerunLogger, polygon_scanlines, share_colors
+from mazone.viz.rerun_logger import (
+    RerunLogger,
+    polygon_scanlines,
+    share_colors,
+    vehicle_trails,
+)
 
 FEATURES = [f"f{k}" for k in range(6)]
 AREA = np.array([[-15.0, -15.0], [15.0, -15.0], [15.0, 15.0], [-15.0, 15.0]])
@@ -221,3 +226,31 @@ def test_share_colors():
     assert c.dtype == np.uint8 and c.shape == (3, 4)
     assert tuple(c[0]) == (255, 230, 0, 10) and tuple(c[1]) == (255, 0, 0, 20)
     assert tuple(c[2, :3]) == (255, 230, 0)
+
+
+def test_vehicle_trails_split_at_jumps_and_keep_current_cars():
+    # vehicle 1 drives +1 m per step, then its id is reused far away (a respawn)
+    ids = np.array([1, 2, 1, 2, 1, 2, 1], dtype=np.int64)
+    xy = np.array([[0, 0], [5, 5], [1, 0], [5, 6], [2, 0], [5, 7], [100, 0]], dtype=float)
+    got_ids, strips = vehicle_trails(ids, xy, np.array([1, 2]), max_jump=15.0)
+    assert got_ids.tolist() == [2]  # vehicle 1's new trail has one point only
+    np.testing.assert_array_equal(strips[0], [[5, 5], [5, 6], [5, 7]])
+    got_ids, strips = vehicle_trails(ids[:-1], xy[:-1], np.array([1]), max_jump=15.0)
+    assert got_ids.tolist() == [1]
+    np.testing.assert_array_equal(strips[0], [[0, 0], [1, 0], [2, 0]])
+    got_ids, strips = vehicle_trails(ids[:0], xy[:0], np.array([1]), max_jump=15.0)
+    assert got_ids.size == 0 and strips == []
+
+
+def test_log_message_and_reset_trails(tmp_path):
+    path = tmp_path / "m.rrd"
+    with RerunLogger(path) as lg:
+        lg.log_step(0, moving_frame(0))
+        lg.log_step(1, moving_frame(1))
+        lg.reset_trails()
+        lg.log_message(2, "episode 1 starts")
+        lg.log_step(2, moving_frame(2))
+    rows = read_rows(path)
+    trails = [r["LineStrips2D:strips"] for _, r in rows["/world/vehicles/trails"]]
+    assert [len(t) for t in trails] == [0, 5, 0]
+    assert rows["/world/events/log"][0][1]["TextLog:text"] == ["episode 1 starts"]
