@@ -1,0 +1,105 @@
+"""Checkpoint files written by ``mazone train``: atomic writes and safe, validated reads.
+
+A checkpoint is a ``torch.save`` of a plain dict (tensors, numbers, strings, lists, dicts only), so
+it loads with ``torch.load(..., weights_only=True)``: no pickled code is ever executed. Keys:
+
+- ``format`` (``"mazone.policy"``), ``format_version``, ``kind`` (``"training"`` = full training
+  state, ``"policy"`` = inference only), ``mazone_version``, ``scenario``;
+- ``train_config`` (:meth:`TrainConfig.to_dict`), ``env_config`` (the engine's config as a dict);
+- ``spaces``: ``obs_dim``, ``critic_obs_dim`` (rsl-rl critic input width), ``action_type``,
+  ``num_actions`` (rsl-rl action width), ``discrete``, ``feature_names``, ``observation_layout``;
+- ``rsl_cfg``: the rsl-rl runner config (``actor`` / ``critic`` model configs by ``class_name``);
+- ``iteration`` (completed PPO iterations), ``actor_state_dict``;
+- training only: ``critic_state_dict``, ``optimizer_state_dict``, ``learning_rate``, ``rng_state``,
+  ``env_state``, ``opponent_state``, ``stats_state``, ``history``.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "mazone.policy"
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("scenario", "spaces", "rsl_cfg", "actor_state_dict", "iteration", "train_config")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, truncated, not a mazone checkpoint, or for another setup."""
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` to ``path`` atomically (temp file in the same folder + ``os.replace``).
+
+    A reader never sees a partially written file, and an interrupted write leaves the previous
+    file intact.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, **payload}, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, Any]:
+    """Load and validate a checkpoint with ``weights_only=True``.
+
+    Args:
+        path: The checkpoint file.
+        scenario: If given, the checkpoint must have been trained on this scenario.
+
+    Raises:
+        CheckpointError: naming the file and what is wrong with it.
+
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} holds objects other than tensors and plain data; it is not "
+            "a mazone checkpoint and is not unpickled (no code from checkpoints is executed)"
+        ) from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else f"{type(exc).__name__} (empty file?)"
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} could not be read safely (truncated, corrupted, or not a "
+            f"torch file written by 'mazone train'): {reason}"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is not a mazone policy checkpoint "
+            "(written by 'mazone train')"
+        )
+    if int(data.get("format_version", -1)) > FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} has format version {data.get('format_version')}; "
+            f"this mazone reads versions <= {FORMAT_VERSION}"
+        )
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks the entries {missing}")
+    if scenario is not None and data["scenario"] != scenario:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained on scenario {data['scenario']!r}, "
+            f"not {scenario!r}"
+        )
+    return data

@@ -1,0 +1,326 @@
+"""Typed training configuration for ``mazone train``: PPO, network, self-play and run settings.
+
+:class:`TrainConfig` is frozen and validated; every field documents itself (``metadata["doc"]``)
+with its valid range or choices. Sources, later ones winning: the per-scenario defaults
+(:func:`default_config`), a TOML file (top-level keys are fields, the ``[env]`` table holds the
+scenario's own config keys), then command-line flags (``--learning-rate 3e-4`` for
+``learning_rate``; :func:`add_config_arguments`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCENARIOS = ("intersection", "highway")
+NETWORKS = ("residual_set", "mlp")
+OPPONENTS = ("self", "pool")
+
+
+def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None = None) -> Any:  # noqa: A002
+    meta: dict[str, Any] = {"doc": doc}
+    if range is not None:
+        meta["range"] = range
+    if choices is not None:
+        meta["choices"] = choices
+    if isinstance(default, (dict, list, tuple)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (stored inside every checkpoint)."""
+
+    scenario: str = _f("intersection", "scenario to train on", choices=SCENARIOS)
+    seed: int = _f(
+        0, "seed of the engine, the torch RNG and the opponent sampler", range=(0, 2**31 - 1)
+    )
+    num_worlds: int = _f(256, "parallel worlds W (rows = W x num_learned)", range=(1, 65536))
+    num_learned: int = _f(4, "learned cars per world", range=(1, 64))
+    env: dict = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
+    iterations: int = _f(150, "PPO iterations (rollout + update)", range=(1, 1_000_000))
+    num_steps_per_env: int = _f(32, "rollout steps per row and iteration", range=(1, 4096))
+    save_interval: int = _f(
+        25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000)
+    )
+    device: str = _f("cpu", "torch device of the engine and the networks")
+    # PPO (rsl_rl.algorithms.PPO)
+    learning_rate: float = _f(
+        1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0)
+    )
+    schedule: str = _f(
+        "adaptive", "'adaptive' (KL-driven) or 'fixed' learning rate", choices=("adaptive", "fixed")
+    )
+    desired_kl: float = _f(0.01, "target KL divergence of the adaptive schedule", range=(1e-5, 1.0))
+    num_learning_epochs: int = _f(4, "PPO epochs per iteration", range=(1, 100))
+    num_mini_batches: int = _f(4, "mini-batches per epoch", range=(1, 1024))
+    clip_param: float = _f(0.2, "PPO ratio clip", range=(0.01, 1.0))
+    gamma: float = _f(0.99, "discount per step", range=(0.0, 1.0))
+    lam: float = _f(0.95, "GAE lambda", range=(0.0, 1.0))
+    value_loss_coef: float = _f(1.0, "value loss weight", range=(0.0, 100.0))
+    entropy_coef: float = _f(0.005, "entropy bonus weight", range=(0.0, 1.0))
+    max_grad_norm: float = _f(1.0, "gradient norm clip", range=(1e-3, 100.0))
+    init_std: float = _f(
+        0.6, "initial action std of the Gaussian head (continuous actions)", range=(1e-3, 10.0)
+    )
+    # network
+    network: str = _f("residual_set", "actor/critic network", choices=NETWORKS)
+    encoder_dim: int = _f(32, "residual_set: width of each part encoder", range=(1, 4096))
+    hidden_dim: int = _f(64, "residual_set: width of the residual trunk", range=(1, 4096))
+    num_residual_blocks: int = _f(
+        3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64)
+    )
+    mlp_hidden_dims: tuple = _f((128, 128), "mlp: hidden layer widths")
+    activation: str = _f("elu", "activation function (rsl-rl names)")
+    obs_normalization: bool = _f(False, "normalize inputs with running statistics")
+    # self-play
+    opponents: str = _f(
+        "self",
+        "'self': every learned car runs the current policy; 'pool': a fraction of the learned "
+        "slots is driven by frozen snapshots sampled from earlier checkpoints (not trained on)",
+        choices=OPPONENTS,
+    )
+    opponent_fraction: float = _f(
+        0.25, "pool: fraction of learned rows driven by snapshots", range=(0.0, 0.95)
+    )
+    pool_size: int = _f(
+        8, "pool: most recent checkpoints the snapshots are sampled from", range=(1, 10_000)
+    )
+    opponent_resample_interval: int = _f(
+        5, "pool: iterations between snapshot draws", range=(1, 1_000_000)
+    )
+    opponent_checkpoints: tuple = _f((), "pool: extra checkpoint files always in the pool")
+
+    def __post_init__(self) -> None:
+        for fld in fields(self):
+            _check_field(fld, getattr(self, fld.name))
+        if not isinstance(self.env, dict):
+            raise ValueError(
+                f"config key 'env' must be a table of scenario keys (got {self.env!r})"
+            )
+        for key in ("num_learned",):
+            if key in self.env:
+                raise ValueError(
+                    f"set '{key}' at the top level of the training config, not in [env]"
+                )
+        if any(int(w) < 1 for w in self.mlp_hidden_dims) or len(self.mlp_hidden_dims) == 0:
+            raise ValueError(
+                "config key 'mlp_hidden_dims' must be positive widths "
+                f"(got {self.mlp_hidden_dims!r})"
+            )
+        rows = self.num_worlds * self.num_learned
+        if self.opponents == "pool":
+            trained = rows - round(self.opponent_fraction * rows)
+            if round(self.opponent_fraction * rows) < 1 or trained < 1:
+                raise ValueError(
+                    f"config key 'opponent_fraction' = {self.opponent_fraction} gives "
+                    f"{rows - trained} opponent rows out of {rows}; need at least one of each"
+                )
+        else:
+            trained = rows
+        if trained * self.num_steps_per_env < self.num_mini_batches:
+            raise ValueError(
+                f"config key 'num_mini_batches' = {self.num_mini_batches} exceeds the "
+                f"{trained * self.num_steps_per_env} samples per iteration"
+            )
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], source: str = "") -> TrainConfig:
+        """Build from a mapping (TOML, checkpoint); unknown keys raise ``ValueError``."""
+        where = f" in {source}" if source else ""
+        names = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise ValueError(
+                f"unknown training config key(s) {unknown}{where}; valid keys: {sorted(names)}"
+            )
+        kw = {}
+        for name, v in values.items():
+            default = _default(names[name])
+            if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            if isinstance(default, int) and not isinstance(default, bool) and isinstance(v, float):
+                v = int(v) if v.is_integer() else v
+            if isinstance(default, tuple) and isinstance(v, list):
+                v = tuple(v)
+            if isinstance(default, dict) and isinstance(v, dict):
+                v = dict(v)
+            kw[name] = v
+        try:
+            return cls(**kw)
+        except ValueError as exc:
+            raise ValueError(f"{exc}{where}") from None
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with ``changes`` applied (validated)."""
+        return type(self).from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-python view (tuples as lists): safe for TOML, JSON, ``weights_only`` loads."""
+        out = asdict(self)
+        for key, value in out.items():
+            if isinstance(value, tuple):
+                out[key] = list(value)
+        return out
+
+    @property
+    def action_type(self) -> str:
+        """The scenario ``action_type`` this run trains (``"continuous"`` unless set in ``env``)."""
+        return str(self.env.get("action_type", "continuous"))
+
+
+def default_config(scenario: str) -> TrainConfig:
+    """Per-scenario PPO defaults, tuned on the 2-core reference CPU (see docs/training.md)."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
+    if scenario == "highway":
+        return TrainConfig(scenario="highway", gamma=0.99, entropy_coef=0.01)
+    return TrainConfig(scenario="intersection")
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a training TOML file into a mapping; errors name the file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"training config file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"training config file {str(path)!r} is not valid TOML: {exc}") from None
+
+
+_CLI_SKIP = {"env", "mlp_hidden_dims", "opponent_checkpoints"}
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one ``--flag`` per :class:`TrainConfig` field (default ``None`` = not given)."""
+    group = parser.add_argument_group(
+        "training config (overrides the scenario defaults and --config)"
+    )
+    for fld in fields(TrainConfig):
+        if fld.name in _CLI_SKIP or fld.name == "scenario":
+            continue
+        default = _default(fld)
+        flag = "--" + fld.name.replace("_", "-")
+        extra = fld.metadata.get("range") or fld.metadata.get("choices")
+        help_text = f"{fld.metadata['doc']} (default {default!r}" + (
+            f"; valid {extra})" if extra else ")"
+        )
+        if isinstance(default, bool):
+            group.add_argument(
+                flag,
+                dest=fld.name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
+                help=help_text,
+            )
+        else:
+            group.add_argument(
+                flag, dest=fld.name, type=type(default), default=None, help=help_text
+            )
+    group.add_argument(
+        "--mlp-hidden-dims",
+        dest="mlp_hidden_dims",
+        type=int,
+        nargs="+",
+        default=None,
+        help="mlp: hidden layer widths (default 128 128)",
+    )
+    group.add_argument(
+        "--opponent-checkpoints",
+        dest="opponent_checkpoints",
+        nargs="+",
+        default=None,
+        help="pool: extra checkpoint files always in the opponent pool",
+    )
+    group.add_argument(
+        "--env",
+        dest="env_overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=None,
+        help="scenario config key for mazone.vector_env, e.g. --env traffic_density=0.5 "
+        "(repeatable)",
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """Scenario defaults, then ``args.config`` (TOML), then explicit flags."""
+    base = default_config(args.scenario).to_dict()
+    source = ""
+    if getattr(args, "config", None):
+        values = load_toml(args.config)
+        source = str(args.config)
+        env_table = values.pop("env", {})
+        if not isinstance(env_table, dict):
+            raise ValueError(f"'env' in {source} must be a table")
+        if "scenario" in values and values["scenario"] != args.scenario:
+            raise ValueError(
+                f"{source} sets scenario = {values['scenario']!r} "
+                f"but --scenario is {args.scenario!r}"
+            )
+        base.update(values)
+        base["env"] = {**base["env"], **env_table}
+    for fld in fields(TrainConfig):
+        value = getattr(args, fld.name, None)
+        if fld.name != "scenario" and fld.name != "env" and value is not None:
+            base[fld.name] = value
+    for item in getattr(args, "env_overrides", None) or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env expects KEY=VALUE, got {item!r}")
+        base["env"] = {**base["env"], key: _parse_value(raw)}
+    return TrainConfig.from_dict(base, source=source)
+
+
+def _parse_value(raw: str) -> Any:
+    """A TOML scalar (``0.5``, ``true``, ``"meta"``) or, failing that, the raw string."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def _default(fld: Any) -> Any:
+    return fld.default if fld.default is not MISSING else fld.default_factory()
+
+
+def _check_field(fld: Any, value: Any) -> None:
+    default = _default(fld)
+    name = fld.name
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"config key '{name}' must be a bool (got {value!r})")
+        return
+    if isinstance(default, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config key '{name}' must be a number (got {value!r})")
+        if isinstance(default, int) and not float(value).is_integer():
+            raise ValueError(f"config key '{name}' must be an integer (got {value!r})")
+        if not math.isfinite(float(value)):
+            raise ValueError(f"config key '{name}' must be finite (got {value!r})")
+    if isinstance(default, str) and not isinstance(value, str):
+        raise ValueError(f"config key '{name}' must be a string (got {value!r})")
+    if isinstance(default, tuple) and not isinstance(value, tuple):
+        raise ValueError(f"config key '{name}' must be a list (got {value!r})")
+    rng = fld.metadata.get("range")
+    if rng is not None and not (rng[0] <= value <= rng[1]):
+        raise ValueError(
+            f"config key '{name}' = {value!r} is out of range; valid range is [{rng[0]}, {rng[1]}]"
+        )
+    choices = fld.metadata.get("choices")
+    if choices is not None and value not in choices:
+        raise ValueError(
+            f"config key '{name}' = {value!r} is not valid; choose one of {list(choices)}"
+        )

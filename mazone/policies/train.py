@@ -1,0 +1,502 @@
+"""Shared-policy PPO training with rsl-rl: self-play, an opponent pool, exact resume.
+
+One policy drives every learned car (parameter sharing). :class:`SelfPlayRunner` is an rsl-rl
+:class:`~rsl_rl.runners.OnPolicyRunner` whose PPO, models and rollout storage are rsl-rl's own; it
+replaces the runner's loop to add, per iteration: the opponent-pool draw, one log line, tensorboard
+scalars, and atomic checkpoints (``last.pt`` every iteration, ``model_<iteration>.pt`` every
+``save_interval``) that hold the complete training state, so ``resume`` continues exactly.
+
+With ``opponents = "pool"`` a seeded fraction of the learned rows is driven by a frozen snapshot
+drawn from the run's recent checkpoints (plus ``opponent_checkpoints``); those rows act in the
+worlds but are hidden from rsl-rl by :class:`~mazone.policies.rsl_adapter.MazoneVecEnv`, so they
+are never trained on.
+
+Run layout (``out_dir``): ``config.toml`` (the resolved :class:`TrainConfig`), ``last.pt``,
+``model_<iteration>.pt``, ``policy.pt`` (inference-only final policy), ``history.json`` (one
+record per iteration) and ``tb/`` (tensorboard).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import check_nan
+
+import mazone
+from mazone.policies.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+from mazone.policies.config import TrainConfig
+from mazone.policies.loader import Policy, load_policy
+from mazone.policies.networks import layout_to_ranges
+from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
+
+LAST = "last.pt"
+FINAL_POLICY = "policy.pt"
+
+
+def make_env(cfg: TrainConfig) -> MazoneVecEnv:
+    """The training environment of ``cfg``: ``mazone.vector_env`` wrapped for rsl-rl."""
+    venv = mazone.vector_env(
+        cfg.scenario,
+        num_worlds=cfg.num_worlds,
+        device=cfg.device,
+        num_learned=cfg.num_learned,
+        **cfg.env,
+    )
+    fraction = cfg.opponent_fraction if cfg.opponents == "pool" else 0.0
+    return MazoneVecEnv(venv, opponent_fraction=fraction, seed=cfg.seed)
+
+
+def build_rsl_cfg(cfg: TrainConfig, env: MazoneVecEnv) -> dict[str, Any]:
+    """The rsl-rl runner config (plain data: it is stored in every checkpoint)."""
+    if cfg.network == "residual_set":
+        model: dict[str, Any] = {
+            "class_name": "mazone.policies.networks:ResidualSetModel",
+            "observation_layout": layout_to_ranges(env.venv.observation_layout),
+            "encoder_dim": cfg.encoder_dim,
+            "hidden_dim": cfg.hidden_dim,
+            "num_residual_blocks": cfg.num_residual_blocks,
+        }
+    else:
+        model = {
+            "class_name": "mazone.policies.networks:MLPPolicyModel",
+            "hidden_dims": list(cfg.mlp_hidden_dims),
+        }
+    model.update(activation=cfg.activation, obs_normalization=cfg.obs_normalization)
+    actor = copy.deepcopy(model)
+    if env.discrete:
+        actor["distribution_cfg"] = {
+            "class_name": "mazone.policies.distributions:MaskedCategorical"
+        }
+    else:
+        actor["distribution_cfg"] = {
+            "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
+            "init_std": cfg.init_std,
+            "std_type": "log",
+        }
+        actor["output_activation"] = "tanh"
+    return {
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "save_interval": cfg.save_interval,
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "check_for_nan": True,
+        "algorithm": {
+            "class_name": "rsl_rl.algorithms:PPO",
+            "learning_rate": cfg.learning_rate,
+            "schedule": cfg.schedule,
+            "desired_kl": cfg.desired_kl,
+            "num_learning_epochs": cfg.num_learning_epochs,
+            "num_mini_batches": cfg.num_mini_batches,
+            "clip_param": cfg.clip_param,
+            "gamma": cfg.gamma,
+            "lam": cfg.lam,
+            "value_loss_coef": cfg.value_loss_coef,
+            "entropy_coef": cfg.entropy_coef,
+            "max_grad_norm": cfg.max_grad_norm,
+            "use_clipped_value_loss": True,
+        },
+        "actor": actor,
+        "critic": copy.deepcopy(model),
+    }
+
+
+class EpisodeStats:
+    """Per-iteration statistics from the adapter's ``extras["log"]`` and the rewards.
+
+    Episode returns are accumulated per row ``[num_envs]`` (in place: rollouts run under
+    inference mode); the returns of episodes that end during an iteration are averaged.
+    """
+
+    def __init__(self, num_envs: int, device: str | torch.device) -> None:
+        self.returns = torch.zeros(num_envs, device=device)
+        self._finished: list[torch.Tensor] = []
+        self._logs: dict[str, list[torch.Tensor]] = {}
+
+    def step(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict) -> None:
+        self.returns += rewards
+        self._finished.append(self.returns[dones])
+        self.returns.masked_fill_(dones, 0.0)
+        for key, value in extras["log"].items():
+            self._logs.setdefault(key, []).append(value.reshape(-1))
+
+    def summary(self) -> dict[str, float]:
+        """Means over the iteration (NaN where nothing was observed); then clears the buffers."""
+        finished = torch.cat(self._finished) if self._finished else torch.zeros(0)
+        out = {"episodes": float(finished.numel()), "mean_return": _mean(finished)}
+        for key, values in self._logs.items():
+            out[key] = _mean(torch.cat(values))
+        self._finished.clear()
+        self._logs.clear()
+        return out
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {"returns": self.returns.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self.returns.copy_(state["returns"])
+
+
+class OpponentPool:
+    """Frozen snapshots for the opponent rows, sampled (seeded) from recent run checkpoints.
+
+    Run checkpoints are referenced by file name inside the run folder; ``fixed`` entries (the
+    ``opponent_checkpoints`` config) are paths and always stay in the pool.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
+        self.scenario = cfg.scenario
+        self.pool_size = cfg.pool_size
+        self.run_dir = run_dir
+        self.fixed = [str(p) for p in cfg.opponent_checkpoints]
+        self.recent: list[str] = []
+        self.current: str | None = None
+        self.generator = torch.Generator().manual_seed(cfg.seed + 7919)
+        self._cache: dict[str, Policy] = {}
+
+    def add(self, file_name: str) -> None:
+        """Make a new run checkpoint available (the oldest beyond ``pool_size`` drop out)."""
+        self.recent = (self.recent + [file_name])[-self.pool_size :]
+
+    def draw(self) -> Policy:
+        """Draw a snapshot uniformly from the pool and return it (loaded once, then cached)."""
+        candidates = self.fixed + self.recent
+        if not candidates:
+            raise RuntimeError("the opponent pool is empty")
+        index = int(torch.randint(len(candidates), (1,), generator=self.generator))
+        self.current = candidates[index]
+        return self.policy(self.current)
+
+    def policy(self, entry: str) -> Policy:
+        if entry not in self._cache:
+            path = Path(entry) if entry in self.fixed else self.run_dir / entry
+            self._cache = {k: v for k, v in self._cache.items() if k in self.fixed + self.recent}
+            self._cache[entry] = load_policy(str(path), self.scenario)
+        return self._cache[entry]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "fixed": list(self.fixed),
+            "recent": list(self.recent),
+            "current": self.current,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.fixed = list(state["fixed"])
+        self.recent = list(state["recent"])
+        self.current = state["current"]
+        self.generator.set_state(state["generator"])
+
+
+class SelfPlayRunner(OnPolicyRunner):
+    """rsl-rl ``OnPolicyRunner`` with self-play, per-iteration logging and exact checkpoints."""
+
+    def __init__(
+        self,
+        env: MazoneVecEnv,
+        cfg: TrainConfig,
+        out_dir: str | Path | None = None,
+        log: Callable[[str], None] = print,
+    ) -> None:
+        """Build rsl-rl's PPO (actor, critic, storage) for ``env``.
+
+        Args:
+            env: The wrapped engine (:func:`make_env`).
+            cfg: The training configuration.
+            out_dir: Run folder for checkpoints, history and tensorboard; ``None`` writes nothing
+                (and ``opponents = "pool"`` then needs ``opponent_checkpoints``).
+            log: Receives one line per iteration.
+
+        """
+        self.train_config = cfg
+        self.rsl_cfg = build_rsl_cfg(cfg, env)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.log_fn = log
+        torch.manual_seed(cfg.seed)
+        # rsl-rl prints the models and observation sets; keep the console to one line per iteration.
+        with contextlib.redirect_stdout(io.StringIO()):
+            super().__init__(env, copy.deepcopy(self.rsl_cfg), log_dir=None, device=cfg.device)
+        self.env: MazoneVecEnv
+        self.iteration = 0
+        self.history: list[dict[str, float]] = []
+        self.stats = EpisodeStats(env.num_envs, cfg.device)
+        self.pool = None
+        if cfg.opponents == "pool":
+            if self.out_dir is None and not cfg.opponent_checkpoints:
+                raise ValueError("opponents = 'pool' needs an out_dir or opponent_checkpoints")
+            self.pool = OpponentPool(cfg, self.out_dir or Path("."))
+        self.writer = None
+        if self.out_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.writer = SummaryWriter(log_dir=str(self.out_dir / "tb"), flush_secs=10)
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        """Run ``num_learning_iterations`` PPO iterations (inference-mode rollout + update)."""
+        if init_at_random_ep_len:
+            raise ValueError(
+                "init_at_random_ep_len is not supported: the engine owns episode lengths"
+            )
+        cfg = self.train_config
+        if self.pool is not None and not self.pool.fixed + self.pool.recent:
+            self._save_snapshot()  # the initial policy is the first opponent
+        obs = self.env.get_observations().to(self.device)
+        self.alg.train_mode()
+        end = self.iteration + num_learning_iterations
+        while self.iteration < end:
+            if self.pool is not None and self.iteration % cfg.opponent_resample_interval == 0:
+                self.env.set_opponent(_as_opponent(self.pool.draw()))
+            start = time.perf_counter()
+            with torch.inference_mode():
+                for _ in range(cfg.num_steps_per_env):
+                    actions = self.alg.act(obs)
+                    obs, rewards, dones, extras = self.env.step(actions.to(self.env.device))
+                    check_nan(obs, rewards, dones)
+                    obs, rewards, dones = (
+                        obs.to(self.device),
+                        rewards.to(self.device),
+                        dones.to(self.device),
+                    )
+                    self.alg.process_env_step(obs, rewards, dones, extras)
+                    self.stats.step(rewards, dones, extras)
+                collect = time.perf_counter() - start
+                self.alg.compute_returns(obs)
+            losses = self.alg.update()
+            learn = time.perf_counter() - start - collect
+            self.iteration += 1
+            self.current_learning_iteration = self.iteration
+            self._record(losses, collect, learn, end)
+            if self.out_dir is not None:
+                if self.iteration % cfg.save_interval == 0 or self.iteration == end:
+                    self._save_snapshot()
+                self.save(self.out_dir / LAST)
+        if self.writer is not None:
+            self.writer.flush()
+
+    def save(self, path: str | Path, infos: dict | None = None) -> None:
+        """Write the full training state to ``path`` atomically."""
+        save_checkpoint(path, self.checkpoint_payload(training=True, infos=infos))
+
+    def export_policy(self, path: str | Path) -> Path:
+        """Write an inference-only checkpoint (actor, config, spaces; no optimizer or env state)."""
+        return save_checkpoint(path, self.checkpoint_payload(training=False))
+
+    def load(
+        self,
+        path: str | Path,
+        load_cfg: dict | None = None,
+        strict: bool = True,
+        map_location: str | None = None,
+    ) -> dict:
+        """Restore a training checkpoint written by :meth:`save` (``weights_only`` load)."""
+        data = read_checkpoint(path, scenario=self.train_config.scenario)
+        if data.get("kind") != "training":
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} holds no training state (kind {data.get('kind')!r})"
+            )
+        if data["rsl_cfg"] != self.rsl_cfg:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} was made with another network/PPO configuration"
+            )
+        self.alg.load(data, load_cfg, strict)
+        self.iteration = int(data["iteration"])
+        self.current_learning_iteration = self.iteration
+        self.history = list(data["history"])
+        torch.set_rng_state(data["rng_state"])
+        self.env.load_state_dict(data["env_state"])
+        self.stats.load_state_dict(data["stats_state"])
+        if self.pool is not None:
+            self.pool.load_state_dict(data["opponent_state"])
+            if self.pool.current is not None:
+                self.env.set_opponent(_as_opponent(self.pool.policy(self.pool.current)))
+        return data.get("infos") or {}
+
+    def checkpoint_payload(
+        self, training: bool = True, infos: dict | None = None
+    ) -> dict[str, Any]:
+        """The checkpoint dict (plain data and tensors; see :mod:`mazone.policies.checkpoint`)."""
+        env, venv = self.env, self.env.venv
+        spaces = {
+            "obs_dim": int(venv.obs_dim),
+            "critic_obs_dim": int(venv.obs_dim) + int(venv.critic_obs_dim),
+            "action_type": env.action_type,
+            "num_actions": env.num_actions,
+            "discrete": env.discrete,
+            "feature_names": [str(n) for n in venv.feature_names],
+            "observation_layout": layout_to_ranges(venv.observation_layout),
+        }
+        config = venv.config.to_dict() if hasattr(venv.config, "to_dict") else vars(venv.config)
+        payload: dict[str, Any] = {
+            "kind": "training" if training else "policy",
+            "mazone_version": mazone.__version__,
+            "scenario": self.train_config.scenario,
+            "train_config": self.train_config.to_dict(),
+            "env_config": _plain(config),
+            "spaces": spaces,
+            "rsl_cfg": copy.deepcopy(self.rsl_cfg),
+            "iteration": self.iteration,
+            "actor_state_dict": self.alg.get_policy().state_dict(),
+            "history": [dict(h) for h in self.history],
+        }
+        if training:
+            payload.update(
+                critic_state_dict=self.alg._raw_critic.state_dict(),
+                optimizer_state_dict=self.alg.optimizer.state_dict(),
+                learning_rate=float(self.alg.learning_rate),
+                rng_state=torch.get_rng_state(),
+                env_state=self.env.state_dict(),
+                stats_state=self.stats.state_dict(),
+                opponent_state=self.pool.state_dict() if self.pool is not None else None,
+                infos=infos,
+            )
+        return payload
+
+    def _save_snapshot(self) -> None:
+        name = f"model_{self.iteration:06d}.pt"
+        if self.pool is not None:
+            self.pool.add(name)  # before saving: the checkpoint's pool state includes itself
+        self.save(self.out_dir / name)
+
+    def _record(self, losses: dict[str, float], collect: float, learn: float, end: int) -> None:
+        summary = self.stats.summary()
+        samples = self.env.num_envs * self.train_config.num_steps_per_env
+        std = self.alg.get_policy().output_std.mean().item()
+        record = {
+            "iteration": float(self.iteration),
+            "agent_steps_per_s": samples / (collect + learn),
+            "collect_agent_steps_per_s": samples / collect,
+            "collect_s": collect,
+            "learn_s": learn,
+            "learning_rate": float(self.alg.learning_rate),
+            "action_std": std,
+            **{f"loss_{k}": float(v) for k, v in losses.items()},
+            **summary,
+        }
+        self.history.append(record)
+        rate = lambda event: summary.get(OUTCOME_KEYS[event], math.nan)  # noqa: E731
+        self.log_fn(
+            f"it {self.iteration:>5}/{end} | {record['agent_steps_per_s']:>9,.0f} agent-steps/s | "
+            f"return {summary['mean_return']:8.3f} | success {rate('arrived'):6.1%} | "
+            f"collision {rate('collision'):6.1%} | off-road {rate('off_road'):6.1%} | "
+            f"timeout {rate('timeout'):6.1%} | episodes {int(summary['episodes']):>6} | "
+            f"lr {self.alg.learning_rate:.1e} | std {std:.3f}"
+        )
+        if self.writer is not None:
+            for key, value in record.items():
+                if key != "iteration" and math.isfinite(value):
+                    tag = key if "/" in key else f"Train/{key}"
+                    self.writer.add_scalar(tag, value, self.iteration)
+        if self.out_dir is not None:
+            _write_text_atomic(self.out_dir / "history.json", json.dumps(self.history, indent=1))
+
+
+def train(
+    cfg: TrainConfig,
+    out_dir: str | Path | None,
+    resume: bool = False,
+    log: Callable[[str], None] = print,
+) -> SelfPlayRunner:
+    """Train ``cfg.iterations`` iterations in total; with ``resume`` continue ``out_dir/last.pt``.
+
+    On resume the stored training config is used (only ``iterations`` may differ, to extend a
+    run); everything else, including the engine state and the RNGs, continues exactly.
+    """
+    if resume:
+        if out_dir is None:
+            raise ValueError("resume needs out_dir")
+        data = read_checkpoint(Path(out_dir) / LAST)
+        stored = TrainConfig.from_dict(data["train_config"], source=str(Path(out_dir) / LAST))
+        cfg = stored.replace(iterations=cfg.iterations)
+    elif out_dir is not None and (Path(out_dir) / LAST).exists():
+        raise ValueError(
+            f"{str(out_dir)!r} already holds a run ({LAST}); pass resume or another out dir"
+        )
+    env = make_env(cfg)
+    runner = SelfPlayRunner(env, cfg, out_dir, log=log)
+    if resume:
+        runner.load(Path(out_dir) / LAST)
+    elif out_dir is not None:
+        _write_text_atomic(Path(out_dir) / "config.toml", config_to_toml(cfg))
+    remaining = cfg.iterations - runner.iteration
+    if remaining > 0:
+        runner.learn(remaining)
+    if out_dir is not None:
+        runner.export_policy(Path(out_dir) / FINAL_POLICY)
+    return runner
+
+
+def config_to_toml(cfg: TrainConfig) -> str:
+    """The config as TOML (readable by ``mazone train --config``)."""
+    data = cfg.to_dict()
+    env = data.pop("env")
+    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items()]
+    lines += ["", "[env]"] + [f"{key} = {_toml_value(value)}" for key, value in env.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return (
+            "{"
+            + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items())
+            + "}"
+        )
+    raise ValueError(f"cannot write {value!r} as TOML")
+
+
+def _as_opponent(policy: Policy) -> Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor]:
+    """A frozen snapshot as the adapter's opponent: it samples its own action distribution."""
+
+    def act(obs: torch.Tensor, action_mask: torch.Tensor | None) -> torch.Tensor:
+        return policy.act(obs, deterministic=False, action_mask=action_mask)
+
+    return act
+
+
+def _mean(values: torch.Tensor) -> float:
+    return float(values.float().mean()) if values.numel() else math.nan
+
+
+def _plain(value: Any) -> Any:
+    """Nested config value -> str/int/float/bool/None/list/dict (``weights_only`` safe)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if hasattr(value, "item"):
+        return value.item()
+    return str(value)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,139 @@
+import math
+
+import pytest
+import torch
+from mazone_fake_venv import FakeVectorEnv
+
+from mazone.policies.checkpoint import CheckpointError, read_checkpoint
+from mazone.policies.config import TrainConfig
+from mazone.policies.loader import load_policy
+from mazone.policies.rsl_adapter import MazoneVecEnv
+from mazone.policies.train import LAST, SelfPlayRunner
+
+torch.set_num_threads(1)
+
+SMALL = dict(
+    num_worlds=8,
+    num_learned=2,
+    num_steps_per_env=16,
+    num_mini_batches=2,
+    num_learning_epochs=2,
+    encoder_dim=8,
+    hidden_dim=16,
+    save_interval=2,
+)
+
+
+def _runner(tmp_path, discrete=False, **overrides):
+    cfg = TrainConfig(**{**SMALL, **overrides})
+    fraction = cfg.opponent_fraction if cfg.opponents == "pool" else 0.0
+    fake = FakeVectorEnv(cfg.num_worlds, cfg.num_learned, max_steps=12, discrete=discrete)
+    env = MazoneVecEnv(fake, opponent_fraction=fraction, seed=cfg.seed)
+    lines = []
+    return SelfPlayRunner(env, cfg, tmp_path, log=lines.append), lines
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_smoke_training_has_finite_losses_and_logs(tmp_path, discrete):
+    runner, lines = _runner(tmp_path, discrete=discrete)
+    runner.learn(3)
+    assert len(lines) == 3 and "agent-steps/s" in lines[0] and "success" in lines[0]
+    for record in runner.history:
+        for key in ("loss_value", "loss_surrogate", "loss_entropy", "agent_steps_per_s"):
+            assert math.isfinite(record[key]), key
+    assert runner.history[-1]["episodes"] > 0
+    assert (tmp_path / LAST).exists() and (tmp_path / "model_000002.pt").exists()
+    assert any((tmp_path / "tb").iterdir())
+    data = read_checkpoint(tmp_path / LAST, scenario="intersection")
+    assert data["iteration"] == 3 and data["mazone_version"]
+    assert data["train_config"]["num_worlds"] == 8
+
+
+def test_resume_continues_exactly(tmp_path):
+    full, _ = _runner(tmp_path / "a")
+    full.learn(4)
+    resumed, _ = _runner(tmp_path / "b")
+    resumed.load(tmp_path / "a" / "model_000002.pt")
+    assert resumed.iteration == 2
+    resumed.learn(2)
+    for key, value in full.alg.get_policy().state_dict().items():
+        assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
+    assert [h["mean_return"] for h in full.history] == [h["mean_return"] for h in resumed.history]
+    assert full.history[-1]["loss_value"] == resumed.history[-1]["loss_value"]
+
+
+def test_same_seed_same_curve(tmp_path):
+    a, _ = _runner(tmp_path / "a")
+    a.learn(2)
+    b, _ = _runner(tmp_path / "b")
+    b.learn(2)
+    keys = ("mean_return", "loss_value", "loss_surrogate", "learning_rate")
+    assert [[h[k] for k in keys] for h in a.history] == [[h[k] for k in keys] for h in b.history]
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_checkpoint_round_trip_gives_identical_actions(tmp_path, discrete):
+    runner, _ = _runner(tmp_path, discrete=discrete)
+    runner.learn(1)
+    runner.export_policy(tmp_path / "policy.pt")
+    obs = runner.env.get_observations()
+    with torch.inference_mode():
+        expected = runner.alg.get_policy()(obs)
+    for path in (tmp_path / "policy.pt", tmp_path / LAST):
+        policy = load_policy(str(path), "intersection")
+        mask = obs["action_mask"] if discrete else None
+        actions = policy.act(obs["policy"], action_mask=mask)
+        if discrete:
+            assert torch.equal(actions, expected.argmax(-1))
+        else:
+            assert torch.equal(actions, expected)
+        raw = policy.actor(obs["policy"])
+        assert raw.shape == (16, 5 if discrete else 2)
+    small = read_checkpoint(tmp_path / "policy.pt")
+    assert "optimizer_state_dict" not in small and small["kind"] == "policy"
+
+
+def test_opponent_pool_rows_are_not_trained_on(tmp_path):
+    runner, _ = _runner(
+        tmp_path, opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1
+    )
+    assert runner.env.num_envs == 12 and runner.alg.storage.num_envs == 12
+    runner.learn(3)
+    assert runner.pool.current in {"model_000000.pt", "model_000002.pt"}
+    assert runner.pool.recent == ["model_000000.pt", "model_000002.pt", "model_000003.pt"]
+    assert runner.env.opponent is not None
+    resumed, _ = _runner(
+        tmp_path / "r", opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1
+    )
+    resumed.pool.run_dir = tmp_path
+    resumed.load(tmp_path / "model_000002.pt")
+    assert resumed.pool.recent == ["model_000000.pt", "model_000002.pt"]
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_policy(str(tmp_path / "missing.pt"), "intersection")
+    runner, _ = _runner(tmp_path)
+    runner.export_policy(tmp_path / "policy.pt")
+    raw = (tmp_path / "policy.pt").read_bytes()
+    (tmp_path / "truncated.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="truncated"):
+        load_policy(str(tmp_path / "truncated.pt"), "intersection")
+    (tmp_path / "empty.pt").write_bytes(b"")
+    with pytest.raises(CheckpointError, match="could not be read"):
+        load_policy(str(tmp_path / "empty.pt"), "intersection")
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a mazone policy checkpoint"):
+        load_policy(str(tmp_path / "foreign.pt"), "intersection")
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    torch.save({"format": "mazone.policy", "x": Evil()}, tmp_path / "evil.pt")
+    with pytest.raises(CheckpointError, match="not unpickled"):
+        load_policy(str(tmp_path / "evil.pt"), "intersection")
+    with pytest.raises(CheckpointError, match="scenario 'intersection'"):
+        load_policy(str(tmp_path / "policy.pt"), "highway")
+    with pytest.raises(CheckpointError, match="no training state"):
+        runner.load(tmp_path / "policy.pt")
