@@ -20,7 +20,8 @@ Agents
     ``learned_<i>`` drives highway-env's ``controlled_vehicles[i]``. highway-env never adds a
     controlled car after reset, so ``possible_agents`` is fixed and names are never revived.
     An agent leaves ``agents`` on the step it terminates (crashed, arrived, or off road where the
-    id treats that as terminal) or when the episode reaches ``duration`` (truncation, all agents).
+    id treats that as terminal) or when the episode reaches ``duration``: then every live agent
+    is truncated, including one that also terminates on that step (its ``event`` says why).
     Its car stays in highway-env's simulation (highway-env itself has no way to remove a
     controlled car): a crashed car brakes to a stop as highway-env's dynamics make it, a car that
     arrived keeps driving with the neutral action (zero acceleration and steering, or ``IDLE``).
@@ -493,7 +494,9 @@ class HighwayEnvParallel(ParallelEnv):
                 observations[agent] = agent_obs
                 rewards[agent] = self._rules.reward(self.highway, joint, vehicle, agent_obs)
                 terminations[agent] = done
-                truncations[agent] = truncated and not done
+                # Every live agent is truncated at the time limit, also one that terminates on
+                # that step, so "all agents truncated" marks the episode end for RLlib's wrapper.
+                truncations[agent] = truncated
                 infos[agent] = self._info(
                     vehicle,
                     i,

@@ -113,12 +113,12 @@ def test_intersection_episode_matches_highway_env_own_per_agent_numbers():
             np.testing.assert_array_equal(obs[agent], plain_obs[i])
             assert rew[agent] == pytest.approx(float(info["agents_rewards"][i]))
             assert term[agent] == info["agents_terminated"][i]
-            assert trunc[agent] == (plain_trunc and not term[agent])
+            assert trunc[agent] == plain_trunc
             assert infos[agent]["crashed"] == plain.controlled_vehicles[i].crashed
             expected_event = (
                 "collision" if plain.controlled_vehicles[i].crashed
                 else "arrived" if term[agent]
-                else "timeout" if trunc[agent]
+                else "timeout" if plain_trunc
                 else None
             )
             assert infos[agent]["event"] == expected_event

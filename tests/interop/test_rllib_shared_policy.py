@@ -1,0 +1,64 @@
+"""One PPO iteration of examples/rllib_shared_policy.py on a local Ray instance (2 env runners)."""
+
+import importlib.util
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray.rllib", reason="ray[rllib] is not installed (pip install mazone[rllib])")
+import ray  # noqa: E402
+
+EXAMPLE = pathlib.Path(__file__).parents[2] / "examples" / "rllib_shared_policy.py"
+
+
+def load_example():
+    spec = importlib.util.spec_from_file_location("rllib_shared_policy", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    # Ray's workers cannot import examples/: ship the env creator and mapping fn by value.
+    ray.cloudpickle.register_pickle_by_value(module)
+    return module
+
+
+def module_weights(algo, name):
+    return {k: np.array(v, copy=True) for k, v in algo.get_module(name).get_state().items()}
+
+
+def test_one_training_iteration_with_two_env_runners_and_one_shared_policy():
+    example = load_example()
+    args = example.Args(
+        backend="highway",
+        num_learned=2,
+        env_config={"duration": 4},
+        num_env_runners=2,
+        rollout_fragment_length=16,
+        train_batch_size=64,
+        minibatch_size=32,
+        num_epochs=1,
+        hidden=(32,),
+    )
+    ray.init(num_cpus=3, include_dashboard=False, log_to_driver=False)
+    try:
+        algo = example.build_config(args).build_algo()
+        try:
+            assert algo.env_runner_group.num_healthy_remote_workers() == 2
+            before = module_weights(algo, example.SHARED_POLICY)
+            result = algo.train()
+            after = module_weights(algo, example.SHARED_POLICY)
+        finally:
+            algo.stop()
+    finally:
+        ray.shutdown()
+
+    assert result["training_iteration"] == 1
+    sampled = result["env_runners"]["num_agent_steps_sampled_lifetime"]
+    assert set(sampled) == {"learned_0", "learned_1"}
+    assert all(steps > 0 for steps in sampled.values())
+    # Both agents feed the one module: it is the only one the learner trained.
+    trained = {k for k in result["learners"] if k != "__all_modules__"}
+    assert trained == {example.SHARED_POLICY}
+    assert before.keys() == after.keys()
+    assert any(not np.array_equal(before[k], after[k]) for k in before)
