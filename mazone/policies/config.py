@@ -227,7 +227,12 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
             )
         else:
             group.add_argument(
-                flag, dest=fld.name, type=type(default), default=None, help=help_text
+                flag,
+                dest=fld.name,
+                type=type(default),
+                choices=fld.metadata.get("choices"),
+                default=None,
+                help=help_text,
             )
     group.add_argument(
         "--mlp-hidden-dims",
@@ -253,6 +258,14 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         help="scenario config key for mazone.vector_env, e.g. --env traffic_density=0.5 "
         "(repeatable)",
     )
+
+
+def explicit_flags(args: argparse.Namespace) -> list[str]:
+    """Names of the training-config fields given on the command line."""
+    given = [f.name for f in fields(TrainConfig) if getattr(args, f.name, None) is not None]
+    if getattr(args, "env_overrides", None):
+        given.append("env")
+    return [name for name in given if name != "scenario"]
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:

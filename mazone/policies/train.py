@@ -403,26 +403,38 @@ class SelfPlayRunner(OnPolicyRunner):
 
 
 def train(
-    cfg: TrainConfig,
+    cfg: TrainConfig | None,
     out_dir: str | Path | None,
     resume: bool = False,
+    iterations: int | None = None,
     log: Callable[[str], None] = print,
 ) -> SelfPlayRunner:
-    """Train ``cfg.iterations`` iterations in total; with ``resume`` continue ``out_dir/last.pt``.
+    """Train until ``iterations`` (default ``cfg.iterations``) PPO iterations are done in total.
 
-    On resume the stored training config is used (only ``iterations`` may differ, to extend a
-    run); everything else, including the engine state and the RNGs, continues exactly.
+    Args:
+        cfg: The training config; must be ``None`` with ``resume`` (the stored one is used).
+        out_dir: Run folder (``None``: nothing is written; no resume).
+        resume: Continue the run in ``out_dir`` from ``last.pt``: the engine state, the RNGs,
+            the optimizer and the opponent pool continue exactly.
+        iterations: New total iteration count (e.g. to extend a resumed run).
+        log: Receives one line per iteration.
+
     """
     if resume:
         if out_dir is None:
             raise ValueError("resume needs out_dir")
+        if cfg is not None:
+            raise ValueError("resume uses the run's stored config: pass cfg=None")
         data = read_checkpoint(Path(out_dir) / LAST)
-        stored = TrainConfig.from_dict(data["train_config"], source=str(Path(out_dir) / LAST))
-        cfg = stored.replace(iterations=cfg.iterations)
+        cfg = TrainConfig.from_dict(data["train_config"], source=str(Path(out_dir) / LAST))
+    elif cfg is None:
+        raise ValueError("cfg is required unless resume is set")
     elif out_dir is not None and (Path(out_dir) / LAST).exists():
         raise ValueError(
             f"{str(out_dir)!r} already holds a run ({LAST}); pass resume or another out dir"
         )
+    if iterations is not None:
+        cfg = cfg.replace(iterations=iterations)
     env = make_env(cfg)
     runner = SelfPlayRunner(env, cfg, out_dir, log=log)
     if resume:

@@ -1,0 +1,76 @@
+"""``mazone train``: shared-policy PPO (rsl-rl) on a scenario, self-play or against a pool.
+
+Examples::
+
+    mazone train --scenario intersection --out runs/intersection
+    mazone train --scenario highway --out runs/highway --env action_type='"meta"' --iterations 200
+    mazone train --scenario intersection --out runs/pool --opponents pool --opponent-fraction 0.25
+    mazone train --scenario intersection --out runs/intersection --resume --iterations 300
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import torch
+
+from mazone.policies.config import (
+    SCENARIOS,
+    add_config_arguments,
+    config_from_args,
+    explicit_flags,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the ``train`` flags on ``parser``."""
+    parser.add_argument("--scenario", choices=SCENARIOS, default="intersection", help="scenario")
+    parser.add_argument("--out", required=True, help="run folder (checkpoints, logs, policy.pt)")
+    parser.add_argument("--config", default=None, help="training config TOML file")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint (--iterations = new total)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch CPU threads (default: torch's choice)",
+    )
+    add_config_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run training; returns the process exit code."""
+    from mazone.policies.train import FINAL_POLICY, train
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SystemExit(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    try:
+        log = lambda line: print(line, flush=True)  # noqa: E731
+        if args.resume:
+            extra = [n for n in explicit_flags(args) if n != "iterations"]
+            if extra or args.config:
+                raise ValueError(
+                    "--resume continues with the run's stored config; only --iterations may be "
+                    f"given (got {extra + (['--config'] if args.config else [])})"
+                )
+            runner = train(None, args.out, resume=True, iterations=args.iterations, log=log)
+        else:
+            runner = train(config_from_args(args), args.out, log=log)
+    except ValueError as exc:
+        print(f"mazone train: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"mazone train: interrupted; continue with: mazone train --scenario {args.scenario} "
+            f"--out {args.out} --resume",
+            file=sys.stderr,
+        )
+        return 130
+    print(f"final policy: {args.out}/{FINAL_POLICY} (iteration {runner.iteration})")
+    return 0

@@ -1,0 +1,56 @@
+import argparse
+
+import pytest
+
+from mazone.policies import train_cli
+from mazone.policies.config import TrainConfig, config_from_args, default_config, explicit_flags
+from mazone.policies.train import config_to_toml
+
+
+def _parse(*argv):
+    parser = argparse.ArgumentParser()
+    train_cli.add_arguments(parser)
+    return parser.parse_args(["--out", "x", *argv])
+
+
+def test_precedence_defaults_toml_flags(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text("learning_rate = 0.01\nnum_worlds = 64\n[env]\ntraffic_density = 0.5\n")
+    cfg = config_from_args(_parse("--config", str(path), "--num-worlds", "32", "--env", "dt=0.05"))
+    assert cfg.learning_rate == 0.01 and cfg.num_worlds == 32
+    assert cfg.env == {"traffic_density": 0.5, "dt": 0.05}
+    assert cfg.gamma == default_config("intersection").gamma
+    args = _parse("--num-worlds", "8", "--obs-normalization")
+    assert sorted(explicit_flags(args)) == ["num_worlds", "obs_normalization"]
+    assert config_from_args(args).obs_normalization is True
+
+
+def test_toml_round_trip(tmp_path):
+    cfg = TrainConfig(num_worlds=16, env={"action_type": "meta", "traffic_density": 0.4})
+    path = tmp_path / "c.toml"
+    path.write_text(config_to_toml(cfg))
+    assert config_from_args(_parse("--config", str(path))) == cfg
+    assert cfg.action_type == "meta"
+
+
+def test_bad_values_name_the_key(tmp_path):
+    with pytest.raises(ValueError, match="'num_worlds' = 0 is out of range"):
+        TrainConfig(num_worlds=0)
+    with pytest.raises(ValueError, match="'schedule'.*choose one of"):
+        TrainConfig(schedule="cosine")
+    with pytest.raises(ValueError, match=r"unknown training config key\(s\) \['learning_rat'\]"):
+        TrainConfig.from_dict({"learning_rat": 1e-3}, source="f.toml")
+    with pytest.raises(ValueError, match="opponent_fraction"):
+        TrainConfig(opponents="pool", num_worlds=1, num_learned=1, opponent_fraction=0.1)
+    with pytest.raises(ValueError, match="num_learned"):
+        TrainConfig(env={"num_learned": 2})
+    path = tmp_path / "bad.toml"
+    path.write_text("num_worlds = [")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        config_from_args(_parse("--config", str(path)))
+    with pytest.raises(ValueError, match="does not exist"):
+        config_from_args(_parse("--config", str(tmp_path / "none.toml")))
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        config_from_args(_parse("--env", "traffic_density"))
+    with pytest.raises(ValueError, match="scenario"):
+        default_config("roundabout")
