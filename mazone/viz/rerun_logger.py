@@ -165,6 +165,13 @@ def _as_vector(value: object, name: str) -> np.ndarray:
     return v
 
 
+def _check_labels(labels: Sequence[str], values: np.ndarray, agent: str, key: str) -> None:
+    if len(labels) != values.shape[0]:
+        raise ValueError(
+            f"agents[{agent!r}][{key!r}] has {len(labels)} names for {values.shape[0]} values"
+        )
+
+
 class RerunLogger:
     """Write one mazone episode (or several, on one ``step`` timeline) to Rerun.
 
@@ -355,9 +362,10 @@ class RerunLogger:
             agents: agent name -> values of this step; every key is optional:
                 ``"vehicle_id"`` (int, labels the car), ``"speed"`` [m/s], ``"action"`` (vector),
                 ``"action_names"``, ``"action_probs"`` (vector), ``"action_labels"``,
-                ``"reward_terms"`` (name -> raw term), ``"reward"`` (weighted total).
-                The keys of this mapping are the live agents: attribution overlays of agents
-                no longer listed are cleared.
+                ``"reward_terms"`` (name -> raw term), ``"reward"`` (weighted total),
+                ``"done"`` (``True``: the agent finished on the transition into this step and
+                only its last reward is logged). Attribution overlays of agents that are not
+                listed, or are done, are cleared.
             events: what happened this step.
 
         """
@@ -371,7 +379,7 @@ class RerunLogger:
                 self._names_of[int(values["vehicle_id"])] = name
         self._log_vehicles(frame)
         self._log_agents(agents)
-        self._update_live_agents(set(agents))
+        self._update_live_agents({n for n, v in agents.items() if not v.get("done", False)})
         self._log_events(int(step), events or ())
 
     def reset_trails(self) -> None:
@@ -462,11 +470,13 @@ class RerunLogger:
                 action = _as_vector(values["action"], f"agents[{name!r}]['action']")
                 labels = values.get("action_names", self.action_names)
                 labels = labels or [f"a{i}" for i in range(action.shape[0])]
+                _check_labels(labels, action, name, "action_names")
                 for label, v in zip(labels, action, strict=True):
                     rec.log(f"{base}/action/{label}", rr.Scalars(v))
             if "action_probs" in values:
                 probs = _as_vector(values["action_probs"], f"agents[{name!r}]['action_probs']")
                 labels = values.get("action_labels") or [str(i) for i in range(probs.shape[0])]
+                _check_labels(labels, probs, name, "action_labels")
                 for label, v in zip(labels, probs, strict=True):
                     rec.log(f"{base}/action_prob/{label}", rr.Scalars(v))
             terms = values.get("reward_terms") or {}

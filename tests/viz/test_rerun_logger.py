@@ -1,9 +1,8 @@
-from collections import defaultdict
-
 import numpy as np
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
+from viz_helpers import read_rows
 
 from mazone.viz.frame import VehicleEvent, VehicleFrame, road_drawing_from_network
 from mazone.viz.rerun_logger import (
@@ -15,22 +14,6 @@ from mazone.viz.rerun_logger import (
 
 FEATURES = [f"f{k}" for k in range(6)]
 AREA = np.array([[-15.0, -15.0], [15.0, -15.0], [15.0, 15.0], [-15.0, 15.0]])
-
-
-def read_rows(path):
-    """entity path -> list of (step or None, record-batch row dict)."""
-    rows = defaultdict(list)
-    for chunk in RrdReader(path).store().stream():
-        rb = chunk.to_record_batch()
-        data = rb.to_pydict()
-        steps = data.get("step", [None] * rb.num_rows)
-        for i in range(rb.num_rows):
-            rows[chunk.entity_path].append(
-                (steps[i], {k: v[i] for k, v in data.items() if ":" in k})
-            )
-    for v in rows.values():
-        v.sort(key=lambda r: -1 if r[0] is None else r[0])
-    return rows
 
 
 def moving_frame(t, n=5, n_learned=2, ids=None):
@@ -203,6 +186,8 @@ def test_rejects_bad_arguments(tmp_path):
         lg.log_attribution(0, "a", (0, 0), np.zeros((1, 2)), [0.5], ["f", "g"], [1.0], "")
     with pytest.raises(ValueError, match="action"):
         lg.log_step(0, moving_frame(0), {"a": {"action": [np.nan]}})
+    with pytest.raises(ValueError, match="action_names"):
+        lg.log_step(0, moving_frame(0), {"a": {"action": [1.0], "action_names": ["x", "y"]}})
     lg.close()
 
 
