@@ -39,7 +39,7 @@ class FakeParallelEnv:
     )
     observation_layout = {"ego": slice(0, 3), "neighbor_0": slice(3, 6), "neighbor_1": slice(6, 9)}
 
-    def __init__(self, network, max_steps=8, discrete=False):
+    def __init__(self, network, max_steps=8, discrete=False, num_learned=2, action_type=None):
         self.network = network
         self.max_steps = max_steps
         self.discrete = discrete
@@ -48,6 +48,9 @@ class FakeParallelEnv:
         )
         self.unwrapped = self
         self._drawing = None
+
+    def close(self):
+        pass
 
     def road_drawing(self):
         if self._drawing is None:
@@ -157,6 +160,8 @@ class FakeParallelEnv:
 class FakePolicy:
     """Linear policy with the loader's Policy interface (actor, act, action_type, discrete)."""
 
+    is_scripted = False
+
     def __init__(self, obs_dim=9, discrete=False, seed=0):
         torch.manual_seed(seed)
         self.discrete = discrete
@@ -166,6 +171,8 @@ class FakePolicy:
         )
 
     def act(self, obs, deterministic=True, env=None):
+        if self.is_scripted:
+            return {a: env.unwrapped.scripted_actions()[a] for a in obs}
         out = {}
         for a, o in obs.items():
             x = o["observation"] if isinstance(o, dict) else o

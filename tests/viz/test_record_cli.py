@@ -1,0 +1,77 @@
+import json
+import types
+
+import pytest
+from viz_helpers import FakeParallelEnv, FakePolicy, read_rows
+
+from mazone import cli
+from mazone.policies import loader
+
+
+@pytest.fixture
+def fake_engine(monkeypatch, intersection_network):
+    """Route ``mazone record`` to the fake env and policy (the CLI wiring is what is tested)."""
+    made = {}
+
+    def parallel_env(**kwargs):
+        made["env_kwargs"] = kwargs
+        return FakeParallelEnv(intersection_network, max_steps=50)
+
+    def load_policy(spec, scenario):
+        made["policy"] = (spec, scenario)
+        policy = FakePolicy()
+        if spec == "scripted":
+            policy.is_scripted, policy.actor = True, None
+        return policy
+
+    module = types.ModuleType("mazone.envs.intersection_v0")
+    module.parallel_env = parallel_env
+    monkeypatch.setitem(__import__("sys").modules, "mazone.envs.intersection_v0", module)
+    monkeypatch.setattr(loader, "load_policy", load_policy)
+    return made
+
+
+def test_record_writes_rrd_and_json(tmp_path, fake_engine, capsys):
+    out = tmp_path / "sub" / "run.rrd"
+    rc = cli.main(
+        [
+            "record",
+            "--checkpoint",
+            "ckpt.pt",
+            "--steps",
+            "20",
+            "--out",
+            str(out),
+            "--attributions",
+            "--json",
+            "--num-learned",
+            "2",
+        ]
+    )
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["steps"] == 20 and summary["events"] == {"collision": 1}
+    assert summary["attributions"] > 0
+    assert fake_engine["policy"] == ("ckpt.pt", "intersection")
+    assert fake_engine["env_kwargs"] == {"num_learned": 2, "action_type": "continuous"}
+    rows = read_rows(out)
+    assert len(rows["/world/vehicles/learned"]) == 21
+    assert len(rows["/attribution/features"]) == 20
+
+
+def test_record_scripted_without_attributions(tmp_path, fake_engine, capsys):
+    out = tmp_path / "s.rrd"
+    assert cli.main(["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert fake_engine["env_kwargs"] == {}
+    assert "/attribution/features" not in read_rows(out)
+    rc = cli.main(
+        ["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out), "--attributions"]
+    )
+    assert rc == 2
+    assert "network policy" in capsys.readouterr().err
+
+
+def test_record_rejects_bad_steps(tmp_path, fake_engine, capsys):
+    assert cli.main(["record", "--steps", "0", "--out", str(tmp_path / "x.rrd")]) == 2
+    assert "--steps" in capsys.readouterr().err
