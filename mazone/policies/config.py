@@ -184,8 +184,16 @@ def default_config(scenario: str) -> TrainConfig:
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
     if scenario == "highway":
-        return TrainConfig(scenario="highway", gamma=0.99, entropy_coef=0.01)
+        env = {"action_type": "meta"} if "meta" in _engine_action_types() else {}
+        return TrainConfig(scenario="highway", entropy_coef=0.01, env=env)
     return TrainConfig(scenario="intersection")
+
+
+def _engine_action_types() -> tuple[str, ...]:
+    """Action types the installed engine accepts (the highway default prefers ``"meta"``)."""
+    from mazone.scenarios.config import ACTION_TYPES
+
+    return tuple(ACTION_TYPES)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -293,11 +301,11 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         key, sep, raw = item.partition("=")
         if not sep or not key:
             raise ValueError(f"--env expects KEY=VALUE, got {item!r}")
-        base["env"] = {**base["env"], key: _parse_value(raw)}
+        base["env"] = {**base["env"], key: parse_value(raw)}
     return TrainConfig.from_dict(base, source=source)
 
 
-def _parse_value(raw: str) -> Any:
+def parse_value(raw: str) -> Any:
     """A TOML scalar (``0.5``, ``true``, ``"meta"``) or, failing that, the raw string."""
     try:
         return tomllib.loads(f"v = {raw}")["v"]

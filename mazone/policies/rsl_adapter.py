@@ -97,9 +97,7 @@ class MazoneVecEnv(VecEnv):
         self.num_envs = rows - num_opp
         self.opponent: OpponentPolicy | None = None
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        self._obs = venv.reset(seed=int(seed))
-        self._critic = venv.critic_observation()
-        self._mask = self._engine_mask()
+        self.reset(seed)
 
     def get_observations(self) -> TensorDict:
         """Current observation groups of the trained rows (fresh tensors)."""
@@ -154,16 +152,26 @@ class MazoneVecEnv(VecEnv):
             raise ValueError("this environment has no opponent rows (opponent_fraction = 0)")
         self.opponent = policy
 
-    def state_dict(self) -> dict:
-        """Adapter and engine state for an exact resume (needs ``venv.state_dict()``)."""
-        if not hasattr(self.venv, "state_dict"):
-            raise RuntimeError(
-                "the engine's VectorEnv has no state_dict(): exact resume is unavailable"
-            )
+    @property
+    def supports_state(self) -> bool:
+        """Whether the engine can save and restore its state (``venv.state_dict()``)."""
+        return hasattr(self.venv, "state_dict") and hasattr(self.venv, "load_state_dict")
+
+    def state_dict(self) -> dict | None:
+        """Adapter and engine state for an exact resume; ``None`` if the engine cannot save it."""
+        if not self.supports_state:
+            return None
         return {
             "venv": self.venv.state_dict(),
             "episode_length_buf": self.episode_length_buf.clone(),
         }
+
+    def reset(self, seed: int) -> None:
+        """Reset every world with ``seed`` (new cars in every row)."""
+        self._obs = self.venv.reset(seed=int(seed))
+        self._critic = self.venv.critic_observation()
+        self._mask = self._engine_mask()
+        self.episode_length_buf.zero_()
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` (engine state, current observations, episode lengths)."""

@@ -315,7 +315,16 @@ class SelfPlayRunner(OnPolicyRunner):
         self.current_learning_iteration = self.iteration
         self.history = list(data["history"])
         torch.set_rng_state(data["rng_state"])
-        self.env.load_state_dict(data["env_state"])
+        if data["env_state"] is not None:
+            self.env.load_state_dict(data["env_state"])
+        else:
+            # The engine could not save its state: continue from freshly reset worlds (seeded by
+            # the iteration), which is reproducible but not the run that would have continued.
+            self.env.reset(seed=self.train_config.seed + 1_000_003 * self.iteration)
+            self.log_fn(
+                f"resume: the engine has no state_dict(); worlds were reset at iteration "
+                f"{self.iteration} (the continuation is reproducible, not bit-identical)"
+            )
         self.stats.load_state_dict(data["stats_state"])
         if self.pool is not None:
             self.pool.load_state_dict(data["opponent_state"])

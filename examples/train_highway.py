@@ -1,0 +1,37 @@
+"""Self-play PPO on the highway with discrete meta actions (lane left / idle / lane right /
+faster / slower) and a pool of frozen opponents.
+
+Run:  python examples/train_highway.py [--iterations 150] [--out runs/example_highway]
+
+A quarter of the learned cars is driven by snapshots of earlier checkpoints of this run (they act
+on the road but are not trained on), the rest share the current policy.
+"""
+
+import argparse
+
+import torch
+
+from mazone.policies.config import default_config
+from mazone.policies.eval import evaluate
+from mazone.policies.loader import load_policy
+from mazone.policies.train import train
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--iterations", type=int, default=150)
+parser.add_argument("--out", default="runs/example_highway")
+args = parser.parse_args()
+torch.set_num_threads(1)
+
+cfg = default_config("highway").replace(
+    iterations=args.iterations,
+    opponents="pool",
+    opponent_fraction=0.25,
+    save_interval=10,  # a new pool snapshot every 10 iterations
+)
+runner = train(cfg, args.out)  # writes checkpoints, history.json, tensorboard logs, policy.pt
+
+policy = load_policy(f"{args.out}/policy.pt", "highway")
+scripted = load_policy("scripted", "highway")
+for name, p in (("trained", policy), ("scripted", scripted)):
+    result = evaluate(p, "highway", episodes=200, seed=0, env_config=cfg.env)
+    print(name, {k: round(v, 3) for k, v in result.items() if isinstance(v, float)})

@@ -1,0 +1,217 @@
+"""Evaluate a policy through the PettingZoo env with fixed seeds (``mazone eval``).
+
+An *episode* here is one learned car's trip: from the moment it enters until its event
+(``arrived``, ``collision``, ``off_road`` or ``timeout``). Env episode ``j`` is reset with seed
+``seed + j``; env episodes are run in order until ``episodes`` trips of the evaluated policy have
+finished (the first ``episodes`` in finishing order are kept, so the result is a deterministic
+function of the arguments).
+
+Opponents: with an opponent pool, in every env episode ``round(opponent_fraction * num_learned)``
+of the cars present at reset (and each later arrival with that probability) are driven by a
+snapshot drawn from the pool (seeded); they are not counted in the figures.
+
+Figures (:func:`evaluate`): ``success_rate``, ``collision_rate``, ``off_road_rate``,
+``timeout_rate`` (fractions of trips), ``mean_time_to_goal_s`` (mean duration of the arrived trips,
+NaN if none), ``mean_speed_mps`` (mean speed over all evaluated car-steps), ``mean_return``, and
+``per_episode``: one record per trip (``env_episode``, ``seed``, ``agent``, ``event``, ``steps``,
+``time_s``, ``mean_speed_mps``, ``return``, ``reward_terms`` summed over the trip, and the engine's
+``kpis`` when it reports them).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from mazone.policies.loader import Policy, load_policy
+
+EVENTS = ("arrived", "collision", "off_road", "timeout")
+
+
+def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any]) -> Any:
+    """The PettingZoo ``ParallelEnv`` of ``scenario`` (``mazone.envs.<scenario>_v0``)."""
+    try:
+        module = importlib.import_module(f"mazone.envs.{scenario}_v0")
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"scenario {scenario!r} has no PettingZoo env ({exc})") from None
+    return module.parallel_env(num_learned=num_learned, **env_config)
+
+
+def policy_env_config(policy: Policy, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Env config a policy was trained with (its ``train_config["env"]``) plus ``overrides``."""
+    trained = dict(policy.checkpoint.get("train_config", {}).get("env", {}))
+    return {**trained, **(overrides or {})}
+
+
+def evaluate(
+    policy: Policy,
+    scenario: str,
+    episodes: int = 500,
+    seed: int = 0,
+    num_learned: int = 4,
+    env_config: dict[str, Any] | None = None,
+    opponents: Sequence[Policy] = (),
+    opponent_fraction: float = 0.25,
+    deterministic: bool = True,
+    max_env_episodes: int | None = None,
+) -> dict[str, Any]:
+    """Run ``policy`` until ``episodes`` trips finished; return the figures (module docstring).
+
+    Args:
+        policy: From :func:`mazone.policies.loader.load_policy`.
+        scenario: Scenario name (``mazone.envs.<scenario>_v0``).
+        episodes: Car trips to evaluate (>= 1).
+        seed: Seed of env episode 0 (env episode ``j`` uses ``seed + j``) and of the opponent draws.
+        num_learned: Learned cars per world.
+        env_config: Scenario config; defaults to the policy's training env config.
+        opponents: Frozen policies sharing the road (empty: every learned car runs ``policy``).
+        opponent_fraction: Fraction of the learned cars driven by opponents, in ``(0, 1)``.
+        deterministic: Mean / most likely actions (``False``: sample).
+        max_env_episodes: Safety cap on env episodes (default ``10 * episodes``).
+
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if num_learned < 1:
+        raise ValueError(f"num_learned must be >= 1, got {num_learned}")
+    if opponents and not 0.0 < opponent_fraction < 1.0:
+        raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
+    config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
+    env = make_parallel_env(scenario, num_learned, config)
+    dt = float(getattr(env.unwrapped, "dt", None) or config.get("dt", 0.1))
+    rng = np.random.default_rng(seed)
+    records: list[dict[str, Any]] = []
+    speed_sum, speed_steps = 0.0, 0
+    cap = max_env_episodes if max_env_episodes is not None else 10 * episodes
+    env_episode = 0
+    while len(records) < episodes:
+        if env_episode >= cap:
+            raise RuntimeError(f"only {len(records)} trips finished in {cap} env episodes")
+        episode_seed = seed + env_episode
+        obs, infos = env.reset(seed=episode_seed)
+        role: dict[str, Policy] = {}
+        if opponents:
+            k = round(opponent_fraction * len(env.agents))
+            chosen = (
+                set(rng.choice(len(env.agents), size=k, replace=False).tolist()) if k else set()
+            )
+            for i, agent in enumerate(env.agents):
+                role[agent] = opponents[rng.integers(len(opponents))] if i in chosen else policy
+        trips: dict[str, dict[str, Any]] = {}
+        while env.agents:
+            for agent in env.agents:
+                if agent not in role:
+                    use_opp = bool(opponents) and rng.random() < opponent_fraction
+                    role[agent] = opponents[rng.integers(len(opponents))] if use_opp else policy
+                trips.setdefault(agent, _new_trip(env_episode, episode_seed, agent))
+            actions = _actions(env, obs, role, deterministic)
+            obs, rewards, terminations, truncations, infos = env.step(actions)
+            for agent, trip in list(trips.items()):
+                if agent not in rewards or trip.get("event"):
+                    continue
+                info = infos.get(agent, {})
+                trip["steps"] += 1
+                trip["return"] += float(rewards[agent])
+                speed = float(info.get("speed", math.nan))
+                trip["speed_sum"] += speed
+                for name, value in (info.get("reward_terms") or {}).items():
+                    trip["reward_terms"][name] = trip["reward_terms"].get(name, 0.0) + float(value)
+                if role[agent] is policy:
+                    speed_sum += speed
+                    speed_steps += 1
+                if terminations.get(agent) or truncations.get(agent):
+                    trip["event"] = info.get("event") or (
+                        "timeout" if truncations.get(agent) else "none"
+                    )
+                    if "kpis" in info:
+                        trip["kpis"] = {k: _plain(v) for k, v in info["kpis"].items()}
+                    if role[agent] is policy:
+                        records.append(_finish(trip, dt))
+        env_episode += 1
+    env.close()
+    records = records[:episodes]
+    return summarize(records, env_episode, speed_sum / max(speed_steps, 1))
+
+
+def summarize(
+    records: list[dict[str, Any]], env_episodes: int, mean_speed: float
+) -> dict[str, Any]:
+    """Aggregate trip records into the ``mazone eval --json`` object."""
+    n = len(records)
+    events = [r["event"] for r in records]
+    arrived = [r["time_s"] for r in records if r["event"] == "arrived"]
+    out: dict[str, Any] = {
+        "episodes": n,
+        "env_episodes": env_episodes,
+        "success_rate": events.count("arrived") / n,
+        "collision_rate": events.count("collision") / n,
+        "off_road_rate": events.count("off_road") / n,
+        "timeout_rate": events.count("timeout") / n,
+        "mean_time_to_goal_s": float(np.mean(arrived)) if arrived else math.nan,
+        "mean_speed_mps": float(mean_speed),
+        "mean_return": float(np.mean([r["return"] for r in records])),
+        "mean_episode_s": float(np.mean([r["time_s"] for r in records])),
+    }
+    kpi_names = sorted({k for r in records for k in r.get("kpis", {})})
+    if kpi_names:
+        kpis: dict[str, float] = {}
+        for name in kpi_names:
+            values = [r["kpis"][name] for r in records if name in r.get("kpis", {})]
+            numeric = [float(v) for v in values if isinstance(v, (bool, int, float))]
+            if numeric:
+                kpis[name] = float(np.mean(numeric))
+        out["kpis"] = kpis
+    out["per_episode"] = records
+    return out
+
+
+def _new_trip(env_episode: int, seed: int, agent: str) -> dict[str, Any]:
+    return {
+        "env_episode": env_episode,
+        "seed": seed,
+        "agent": agent,
+        "event": None,
+        "steps": 0,
+        "return": 0.0,
+        "speed_sum": 0.0,
+        "reward_terms": {},
+    }
+
+
+def _finish(trip: dict[str, Any], dt: float) -> dict[str, Any]:
+    steps = max(trip["steps"], 1)
+    record = {k: v for k, v in trip.items() if k != "speed_sum"}
+    record["time_s"] = trip["steps"] * dt
+    record["mean_speed_mps"] = trip["speed_sum"] / steps
+    return record
+
+
+def _actions(env: Any, obs: dict[str, Any], role: dict[str, Policy], deterministic: bool) -> dict:
+    """One batched ``act`` per distinct policy over the agents it drives."""
+    actions: dict[str, Any] = {}
+    groups: dict[int, list[str]] = {}
+    for agent in env.agents:
+        groups.setdefault(id(role[agent]), []).append(agent)
+    for agents in groups.values():
+        policy = role[agents[0]]
+        with torch.inference_mode():
+            actions.update(
+                policy.act({a: obs[a] for a in agents}, deterministic=deterministic, env=env)
+            )
+    return actions
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, (np.generic,)):
+        return value.item()
+    return value
+
+
+def load_opponents(specs: Sequence[str], scenario: str) -> list[Policy]:
+    """Load opponent policies (checkpoint paths, ``"pretrained"`` or ``"scripted"``)."""
+    return [load_policy(spec, scenario) for spec in specs]
