@@ -181,8 +181,9 @@ class RerunLogger:
             file; attach a sink yourself (``logger.recording.spawn()``, ``.connect_grpc()``) or
             pass ``recording``.
         application_id: Rerun application id of the recording (blueprints are per application).
-        recording: an existing stream to log into (its sinks and settings are the caller's);
-            default: a fresh stream of this logger's own (never the global one).
+        recording: an existing stream to log into, instead of ``path`` (its sinks and settings
+            stay the caller's; :meth:`close` only flushes it); default: a fresh stream of this
+            logger's own (never the global one).
         trail_length: positions kept per vehicle trail [steps], ``>= 2``.
         max_trail_jump_m: a move longer than this in one step [m] starts a new trail.
         event_persist_steps: how long an event marker stays on screen [steps], ``>= 1``.
@@ -210,20 +211,22 @@ class RerunLogger:
             raise ValueError(
                 f"event_persist_steps must be an int >= 1 [steps], got {event_persist_steps!r}"
             )
+        if not max_trail_jump_m > 0:
+            raise ValueError(f"max_trail_jump_m must be > 0 [m], got {max_trail_jump_m!r}")
+        if path is not None and recording is not None:
+            raise ValueError("pass path (a file of the logger's own) or recording, not both")
         self.path = Path(path) if path is not None else None
+        if self.path is not None and self.path.suffix != ".rrd":
+            raise ValueError(f"path must end in .rrd, got {str(self.path)!r}")
         self._tmp_path: Path | None = None
         if recording is None:
             recording = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
             recording.set_log_time_enabled(False)
         self.recording = recording
         if self.path is not None:
-            if self.path.suffix != ".rrd":
-                raise ValueError(f"path must end in .rrd, got {str(self.path)!r}")
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._tmp_path = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.tmp")
             self.recording.save(self._tmp_path)
-        if not max_trail_jump_m > 0:
-            raise ValueError(f"max_trail_jump_m must be > 0 [m], got {max_trail_jump_m!r}")
         self.trail_length = trail_length
         self.max_trail_jump_m = float(max_trail_jump_m)
         self.event_persist_steps = event_persist_steps
@@ -254,7 +257,10 @@ class RerunLogger:
         self.close()
 
     def close(self) -> None:
-        """Flush, finalise the file and move it to ``path`` (idempotent)."""
+        """Flush, finalise the file and move it to ``path`` (idempotent).
+
+        Also called on leaving a ``with`` block by an exception: the steps logged so far are kept.
+        """
         if self._closed:
             return
         self._ensure_blueprint(None)

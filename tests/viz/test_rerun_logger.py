@@ -158,6 +158,17 @@ def test_selection_follows_live_agents_and_overlays_clear(tmp_path):
     assert len(rows["/attribution/features"]) == 4
 
 
+def test_caller_stream(tmp_path):
+    rec = rr.RecordingStream("mine")
+    rec.save(tmp_path / "mine.rrd")
+    with RerunLogger(recording=rec) as lg:
+        lg.log_step(0, moving_frame(0))
+    rec.log("after", rr.TextLog("still mine"))  # the logger did not disconnect the caller's sink
+    rec.disconnect()
+    rows = read_rows(tmp_path / "mine.rrd")
+    assert "/world/vehicles/learned" in rows and "/after" in rows
+
+
 def test_own_stream_not_global(tmp_path):
     assert rr.get_global_data_recording() is None
     lg = RerunLogger(tmp_path / "x.rrd")
@@ -173,6 +184,8 @@ def test_own_stream_not_global(tmp_path):
 def test_rejects_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match=r"\.rrd"):
         RerunLogger(tmp_path / "x.txt")
+    with pytest.raises(ValueError, match="not both"):
+        RerunLogger(tmp_path / "x.rrd", recording=rr.RecordingStream("t"))
     with pytest.raises(ValueError, match="trail_length"):
         RerunLogger(None, trail_length=1)
     lg = RerunLogger(None)
