@@ -397,6 +397,7 @@ class HighwayEnvParallel(ParallelEnv):
 
         self.env_id = env_id
         self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": config["policy_frequency"]}
         self._shield = _ClassAttributeShield()
         with self._shield.active():
             # AbstractEnv.__init__ already resets once, placing the controlled cars.

@@ -110,8 +110,12 @@ def single_agent(scenario: str, render_mode: str | None = None, **config: Any) -
             scenario[len(HIGHWAY_ENV_PREFIX):], num_learned=1, render_mode=render_mode, **config
         )
     elif scenario in MAZONE_SCENARIOS:
+        if config.pop("respawn", False):
+            raise ValueError("single_agent ends the episode with its car: respawn must be False")
         module = importlib.import_module(f"mazone.envs.{scenario}_v0")
-        parallel = module.parallel_env(num_learned=1, render_mode=render_mode, **config)
+        parallel = module.parallel_env(
+            num_learned=1, render_mode=render_mode, respawn=False, **config
+        )
     else:
         raise ValueError(
             f"scenario must be one of {MAZONE_SCENARIOS} or '{HIGHWAY_ENV_PREFIX}<id>', "
