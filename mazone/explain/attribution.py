@@ -121,7 +121,7 @@ def object_attributions(
 
 def aggregate_slots(
     values: np.ndarray, feature_names: Sequence[str], observation_layout: Mapping[str, slice]
-) -> tuple[np.ndarray, list[str]]:
+) -> tuple[np.ndarray, list[str], list[list[int]]]:
     """Sum the j-th feature of every neighbor slot into one column (other features unchanged).
 
     The aggregated column is named after slot 0's feature with ``neighbor_0`` replaced by
@@ -135,7 +135,8 @@ def aggregate_slots(
         observation_layout: name -> slice (neighbor slots as in :func:`neighbor_slots`).
 
     Returns:
-        ``(aggregated [N, F'], names [F'])``.
+        ``(aggregated [N, F'], names [F'], members)``: ``members[j]`` lists the indices of the
+        original features summed into column j.
 
     """
     if values.shape[1] != len(feature_names):
@@ -143,21 +144,22 @@ def aggregate_slots(
                          f"{len(feature_names)}")
     slots = neighbor_slots(observation_layout)
     if not slots:
-        return values, list(feature_names)
+        return values, list(feature_names), [[i] for i in range(len(feature_names))]
     if slots[0].stop <= slots[0].start:
         raise ValueError("observation_layout neighbor slots must not be empty")
     in_slot = np.zeros(len(feature_names), dtype=bool)
     for sl in slots:
         in_slot[sl] = True
-    columns: list[np.ndarray] = []
+    members: list[list[int]] = []
     names: list[str] = []
     for i, name in enumerate(feature_names):
         if not in_slot[i]:
-            columns.append(values[:, i])
+            members.append([i])
             names.append(name)
         elif slots[0].start <= i < slots[0].stop:
             j = i - slots[0].start
-            columns.append(sum(values[:, sl.start + j] for sl in slots))
+            members.append([sl.start + j for sl in slots])
             merged = name.replace("neighbor_0", "neighbors")
             names.append(merged if merged != name else f"neighbors_{j}")
-    return np.stack(columns, axis=1), names
+    columns = [values[:, m].sum(axis=1) for m in members]
+    return np.stack(columns, axis=1), names, members

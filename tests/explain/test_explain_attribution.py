@@ -46,10 +46,11 @@ def test_object_attributions_sum_slots_and_map_ids():
 
 def test_aggregate_slots_names_and_sums():
     values = np.arange(14.0).reshape(2, 7)
-    agg, names = aggregate_slots(values, NAMES, LAYOUT)
+    agg, names, members = aggregate_slots(values, NAMES, LAYOUT)
+    assert members == [[0], [1], [2, 4], [3, 5], [6]]
     assert names == ["ego_speed", "ego_lat", "neighbors_dx", "neighbors_dy", "route_dist"]
     np.testing.assert_allclose(agg[1], [7, 8, 9 + 11, 10 + 12, 13])
-    _, generic = aggregate_slots(values, [f"f{i}" for i in range(7)], LAYOUT)
+    _, generic, _ = aggregate_slots(values, [f"f{i}" for i in range(7)], LAYOUT)
     assert generic[2:4] == ["neighbors_0", "neighbors_1"]
 
 

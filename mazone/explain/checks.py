@@ -1,0 +1,290 @@
+"""Model checks from attributions: dead inputs, mis-normalized inputs, human-intuition expectations.
+
+The highway paper (Pankiewicz & Kowalczyk 2022, section 5) found two real bugs by looking at
+attributions: a broken concatenation that blocked the gradient of part of the input (*dead
+inputs*), and a lateral position normalized to (-2, 0) instead of (-1, 1) (*mis-normalized
+input*). The rules, all on normalized observations (declared range [-1, 1]):
+
+- **dead input** (:func:`dead_inputs`): the feature differs from the baseline by more than
+  ``value_tol`` on at least ``min_varying`` samples, yet its normalized attribution (share, see
+  :func:`mazone.explain.stats.normalize_attributions`) stays below ``share_tol`` on *every* one of
+  them. A blocked gradient gives exactly 0; an unimportant but connected feature still gets a
+  share of order 1e-4 or more.
+- **mis-normalized input** (:func:`misnormalized_inputs`), two signatures:
+  ``outside``: more than ``outside_frac`` of the samples lie outside [-1, 1] by more than
+  ``range_tol`` (an unclipped wrong normalization, the paper's (-2, 0));
+  ``pinned``: more than ``pinned_frac`` of the samples sit exactly on one bound while the others
+  take more than 10 distinct values (a wrong normalization hidden by clipping: a continuous
+  quantity piles up at the clip). Binary flags are exempt from ``pinned``. Neighbour-slot
+  features are judged on occupied slots only (``neighbor_ids >= 0``).
+- **expectations** (:class:`Expectation`, :data:`DEFAULT_EXPECTATIONS`): declarative statements
+  over feature-name patterns (``fnmatch``) and action groups, each evaluated to pass / fail /
+  skipped with its statistic (:func:`evaluate_expectations`).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import numpy as np
+from scipy import stats
+
+from mazone.explain.attribution import neighbor_slots
+from mazone.explain.stats import ALPHA
+
+__all__ = [
+    "DEFAULT_EXPECTATIONS",
+    "Expectation",
+    "dead_inputs",
+    "evaluate_expectations",
+    "misnormalized_inputs",
+]
+
+
+def dead_inputs(
+    shares: np.ndarray,
+    obs: np.ndarray,
+    baseline: np.ndarray,
+    feature_names: Sequence[str],
+    value_tol: float = 1e-3,
+    min_varying: int = 10,
+    share_tol: float = 1e-5,
+) -> list[dict[str, object]]:
+    """Features whose attribution is ~0 on every sample although their value moves off the baseline.
+
+    Args:
+        shares: [N, F] normalized attributions.
+        obs: [N, F] normalized observations.
+        baseline: [F] the IG baseline (normalized units).
+        feature_names: F names.
+        value_tol: |obs - baseline| above which a sample counts as varying [normalized units].
+        min_varying: varying samples needed before a feature can be judged.
+        share_tol: largest share a dead feature may reach.
+
+    Returns:
+        One ``{feature, index, varying_samples, max_share, value_std}`` per dead feature.
+
+    """
+    moved = np.abs(obs - baseline[None, :]) > value_tol
+    counts = moved.sum(axis=0)
+    max_share = np.where(moved, shares, 0.0).max(axis=0) if len(obs) else np.zeros(len(baseline))
+    std = obs.std(axis=0) if len(obs) else np.zeros(len(baseline))
+    dead = np.flatnonzero((counts >= min_varying) & (max_share < share_tol))
+    return [
+        {"feature": feature_names[i], "index": int(i), "varying_samples": int(counts[i]),
+         "max_share": float(max_share[i]), "value_std": float(std[i])}
+        for i in dead
+    ]
+
+
+def _occupied(obs: np.ndarray, layout: Mapping[str, slice] | None,
+              neighbor_ids: np.ndarray | None) -> np.ndarray:
+    """[N, F] mask of the entries that carry a measurement (empty neighbour slots do not)."""
+    valid = np.ones(obs.shape, dtype=bool)
+    if layout is None or neighbor_ids is None:
+        return valid
+    for k, sl in enumerate(neighbor_slots(layout)):
+        valid[:, sl] = (neighbor_ids[:, k] >= 0)[:, None]
+    return valid
+
+
+def misnormalized_inputs(
+    obs: np.ndarray,
+    feature_names: Sequence[str],
+    observation_layout: Mapping[str, slice] | None = None,
+    neighbor_ids: np.ndarray | None = None,
+    range_tol: float = 1e-3,
+    outside_frac: float = 1e-3,
+    pinned_frac: float = 0.2,
+) -> tuple[list[dict[str, object]], list[dict[str, object]]]:
+    """Features whose normalized values sit outside or piled at a bound of the range [-1, 1].
+
+    Args:
+        obs: [N, F] normalized observations.
+        feature_names: F names.
+        observation_layout: name -> slice (to judge neighbour slots on occupied rows only).
+        neighbor_ids: [N, K] vehicle ids (-1 = empty slot).
+        range_tol: how far outside [-1, 1] a value must be to count as outside.
+        outside_frac: fraction of outside samples that flags a feature.
+        pinned_frac: fraction of samples on one bound that flags a continuous feature.
+
+    Returns:
+        ``(findings, ranges)``: one ``{feature, index, kind, fraction, min, max, q01, q99}`` per
+        flagged feature and signature, and the observed range summary of every feature.
+
+    """
+    valid = _occupied(obs, observation_layout, neighbor_ids)
+    findings: list[dict[str, object]] = []
+    ranges: list[dict[str, object]] = []
+    for i, name in enumerate(feature_names):
+        v = obs[valid[:, i], i]
+        if v.size == 0:
+            ranges.append({"feature": name, "samples": 0})
+            continue
+        q01, q99 = np.quantile(v, [0.01, 0.99])
+        summary = {"feature": name, "samples": int(v.size), "min": float(v.min()),
+                   "max": float(v.max()), "q01": float(q01), "q99": float(q99),
+                   "mean": float(v.mean())}
+        outside = float(np.mean(np.abs(v) > 1.0 + range_tol))
+        at_low = np.isclose(v, -1.0, rtol=0, atol=1e-6)
+        at_high = np.isclose(v, 1.0, rtol=0, atol=1e-6)
+        inner = v[~(at_low | at_high)]
+        pinned = max(float(at_low.mean()), float(at_high.mean()))
+        summary.update({"outside_fraction": outside, "pinned_fraction": pinned})
+        ranges.append(summary)
+        if outside > outside_frac:
+            findings.append({**summary, "index": i, "kind": "outside", "fraction": outside})
+        if pinned > pinned_frac and np.unique(inner).size > 10:
+            findings.append({**summary, "index": i, "kind": "pinned", "fraction": pinned})
+    return findings, ranges
+
+
+@dataclass(frozen=True)
+class Expectation:
+    """One human-intuition expectation about where the policy's attention goes.
+
+    Attributes:
+        name: short identifier.
+        description: the statement in words.
+        kind: ``"group_greater"``: the summed share of ``features`` is larger in ``groups`` than in
+            ``versus`` (one-sided Welch t-test, ``p < alpha``); ``"correlation"``: the summed
+            share of ``features`` correlates with the raw value of ``value`` with sign ``sign``
+            (Spearman, ``p < alpha`` and ``|rho| >= min_abs``), on the samples of ``groups``
+            (all samples if empty).
+        features: ``fnmatch`` patterns over the feature names (per-slot names such as
+            ``neighbor_0_*`` and slot aggregates such as ``neighbors_x`` both match).
+        groups: action groups the statement is about; absent groups are ignored, and the
+            expectation is skipped if none is present (``group_greater``).
+        versus: the compared groups (empty: every other group).
+        value: feature name whose raw value the share should follow (``correlation``).
+        sign: expected sign of the correlation (+1 or -1).
+        min_abs: smallest |rho| that passes.
+
+    """
+
+    name: str
+    description: str
+    kind: Literal["group_greater", "correlation"]
+    features: tuple[str, ...]
+    groups: tuple[str, ...] = ()
+    versus: tuple[str, ...] = ()
+    value: str = ""
+    sign: int = 1
+    min_abs: float = 0.0
+
+
+DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
+    Expectation(
+        name="nearest_car_while_braking",
+        description="the nearest car (neighbour slot 0) matters more while braking",
+        kind="group_greater",
+        features=("neighbor_0_*",),
+        groups=("brake", "SLOWER"),
+    ),
+    Expectation(
+        name="speed_limit_with_speed",
+        description="the speed-limit feature matters more as speed grows",
+        kind="correlation",
+        features=("ego_speed_limit",),
+        value="ego_speed",
+        sign=1,
+    ),
+    Expectation(
+        name="neighbor_positions_with_speed",
+        description="the other cars' positions matter more as speed grows (the gap must grow "
+                    "with speed)",
+        kind="correlation",
+        features=("neighbors_x", "neighbors_y"),
+        value="ego_speed",
+        sign=1,
+    ),
+    Expectation(
+        name="lateral_position_in_lane_changes",
+        description="the lateral position matters more in lane changes",
+        kind="group_greater",
+        features=("ego_lateral",),
+        groups=("LANE_LEFT", "LANE_RIGHT"),
+    ),
+)
+"""The default table, written for mazone's observation names (``core/observation.py``) and the
+continuous action groups of :func:`mazone.explain.collect.continuous_groups` (``brake`` /
+``cruise`` / ``accelerate``) or highway-env's meta-action names for discrete policies."""
+
+
+def _match(patterns: Sequence[str], names: Sequence[str]) -> list[int]:
+    return [i for i, n in enumerate(names) if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
+
+
+def evaluate_expectations(
+    expectations: Sequence[Expectation],
+    shares: Mapping[str, np.ndarray],
+    values: Mapping[str, np.ndarray],
+    groups: np.ndarray,
+    group_names: Sequence[str],
+    alpha: float = ALPHA,
+) -> list[dict[str, object]]:
+    """Evaluate each expectation to ``passed`` True / False, or ``status == "skipped"``.
+
+    Args:
+        expectations: the table.
+        shares: feature name -> [N] normalized attribution (per-slot and aggregated names).
+        values: feature name -> [N] raw feature value.
+        groups: [N] group index of each sample.
+        group_names: names of the groups.
+        alpha: significance level.
+
+    Returns:
+        One dict per expectation: its fields, ``status`` (``"pass"``, ``"fail"``, ``"skipped"``),
+        ``passed`` (bool or None), ``statistic`` / ``p`` and the matched ``matched_features``.
+
+    """
+    names = list(shares)
+    out: list[dict[str, object]] = []
+    for e in expectations:
+        row: dict[str, object] = {**asdict(e), "status": "skipped", "passed": None,
+                                  "statistic": None, "p": None, "reason": ""}
+        idx = _match(e.features, names)
+        row["matched_features"] = [names[i] for i in idx]
+        if not idx:
+            row["reason"] = f"no feature matches {list(e.features)}"
+            out.append(row)
+            continue
+        share = np.sum([shares[names[i]] for i in idx], axis=0)
+        present = [g for g, n in enumerate(group_names) if n in e.groups and np.any(groups == g)]
+        if e.kind == "group_greater":
+            others = [g for g, n in enumerate(group_names)
+                      if g not in present and (not e.versus or n in e.versus)]
+            a = share[np.isin(groups, present)]
+            b = share[np.isin(groups, others)]
+            if len(a) < 2 or len(b) < 2:
+                row["reason"] = f"needs >= 2 samples in {list(e.groups)} and in the other groups"
+                out.append(row)
+                continue
+            res = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
+            row.update({"statistic": float(res.statistic), "p": float(res.pvalue),
+                        "mean_in_groups": float(a.mean()), "mean_elsewhere": float(b.mean())})
+            ok = bool(np.isfinite(res.pvalue) and res.pvalue < alpha)
+        elif e.kind == "correlation":
+            if e.value not in values:
+                row["reason"] = f"no feature named {e.value!r}"
+                out.append(row)
+                continue
+            rows = np.isin(groups, present) if e.groups else np.ones(len(share), dtype=bool)
+            x, y = share[rows], values[e.value][rows]
+            if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+                row["reason"] = "the share or the value is constant on these samples"
+                out.append(row)
+                continue
+            res = stats.spearmanr(x, y)
+            rho, p = float(res.statistic), float(res.pvalue)
+            row.update({"statistic": rho, "p": p})
+            ok = bool(p < alpha and np.sign(rho) == np.sign(e.sign) and abs(rho) >= e.min_abs)
+        else:
+            raise ValueError(f"expectation {e.name!r}: kind must be 'group_greater' or "
+                             f"'correlation', got {e.kind!r}")
+        row.update({"status": "pass" if ok else "fail", "passed": ok})
+        out.append(row)
+    return out

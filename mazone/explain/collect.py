@@ -1,0 +1,332 @@
+"""Collect decision samples from a policy and attribute them (the highway paper's section 4.4).
+
+:func:`rollout` drives a :class:`mazone.vector.VectorEnv` (contract in ``docs/engine_api.md``)
+with the policy and keeps every ``every``-th step of each car (a per-row counter restarts when a
+new car enters the row, with a random phase per row so rows do not sample in lockstep): the
+paper's thinning for temporal independence. :func:`attribute` then computes, for every kept
+sample, the policy output (action probabilities, or the action mean), the explained target and its
+Integrated Gradients against the baseline, and the per-neighbour attributions.
+
+Explained target: for a discrete policy the probability of the action taken; for a continuous
+policy the mean of action dimension ``action_dim`` (0 = acceleration). Action groups: the taken
+action for discrete policies; for continuous ones the band of the explained mean
+(:func:`continuous_groups`: ``brake`` below ``-threshold``, ``accelerate`` above ``+threshold``,
+``cruise`` between).
+
+Policy interface (duck-typed; :func:`mazone.policies.loader.load_policy` provides it):
+``.actor`` (module: obs [N, F] -> action mean [N, A] or logits [N, n]), ``.action_type``
+(``"continuous"`` or a discrete type), ``.act(obs, deterministic=True[, action_mask=...])``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mazone.explain.attribution import neighbor_slots, object_attributions, resolve_baseline
+from mazone.explain.ig import integrated_gradients, policy_output_fn
+
+__all__ = [
+    "CONTINUOUS_GROUPS",
+    "Samples",
+    "attribute",
+    "collect_samples",
+    "continuous_groups",
+    "rollout",
+]
+
+CONTINUOUS_GROUPS: tuple[str, ...] = ("brake", "cruise", "accelerate")
+
+
+@dataclass
+class Samples:
+    """Attributed decision samples (numpy arrays, N samples, F features, K neighbour slots).
+
+    Attributes:
+        feature_names: F names.
+        observation_layout: name -> slice of the observation.
+        feature_low, feature_high: [F] raw-unit range of each feature.
+        action_type: ``"continuous"`` or the discrete action type.
+        output_names: O names of the policy outputs (actions, or action dimensions).
+        explained: what the attributions explain, in words.
+        explained_output: the explained output column (continuous: the action dimension), or
+            None when it is the action taken by each sample (discrete).
+        obs: [N, F] normalized observations.
+        raw: [N, F] raw feature values (``low + (obs + 1) / 2 * (high - low)``).
+        actions: [N, A] actions taken (continuous) or [N] action indices.
+        outputs: [N, O] action probabilities (discrete) or action means (continuous).
+        target_value: [N] the explained output of each sample.
+        attributions: [N, F] IG attributions (units of the explained output).
+        delta: [N] convergence delta.
+        groups: [N] action-group index, into ``group_names``.
+        group_names: names of the action groups.
+        neighbor_ids: [N, K] vehicle id in each neighbour slot (-1 = empty).
+        slot_attributions: [N, K] summed attribution of each neighbour slot.
+        row: [N] env row of the sample; step: [N] env step it was taken at.
+        baseline: [F] the IG baseline (normalized units); baseline_name: its name.
+        steps: IG quadrature points.
+        action_mask: [N, n] allowed actions (discrete with a mask) or None.
+
+    """
+
+    feature_names: tuple[str, ...]
+    observation_layout: dict[str, slice]
+    feature_low: np.ndarray
+    feature_high: np.ndarray
+    action_type: str
+    output_names: tuple[str, ...]
+    explained: str
+    explained_output: int | None
+    obs: np.ndarray
+    raw: np.ndarray
+    actions: np.ndarray
+    outputs: np.ndarray
+    target_value: np.ndarray
+    attributions: np.ndarray
+    delta: np.ndarray
+    groups: np.ndarray
+    group_names: tuple[str, ...]
+    neighbor_ids: np.ndarray
+    slot_attributions: np.ndarray
+    row: np.ndarray
+    step: np.ndarray
+    baseline: np.ndarray
+    baseline_name: str
+    steps: int
+    action_mask: np.ndarray | None = None
+    meta: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def discrete(self) -> bool:
+        return self.action_type != "continuous"
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+
+def continuous_groups(values: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+    """Group index into :data:`CONTINUOUS_GROUPS` of normalized accelerations [N] in [-1, 1]."""
+    if not 0.0 <= threshold < 1.0:
+        raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+    values = np.asarray(values)
+    return np.where(values < -threshold, 0, np.where(values > threshold, 2, 1)).astype(np.int64)
+
+
+def _act(policy: object, obs: Tensor, mask: Tensor | None, deterministic: bool) -> Tensor:
+    if mask is None:
+        return policy.act(obs, deterministic=deterministic)
+    return policy.act(obs, deterministic=deterministic, action_mask=mask)
+
+
+def rollout(
+    venv: object,
+    policy: object,
+    num_samples: int,
+    every: int = 10,
+    seed: int | None = None,
+    deterministic: bool = True,
+    progress: bool = True,
+    max_steps: int | None = None,
+) -> dict[str, np.ndarray | None]:
+    """Drive ``venv`` with ``policy`` and keep every ``every``-th step of each car.
+
+    Args:
+        venv: a VectorEnv (``reset``, ``step``, ``neighbor_ids``, ``num_envs``).
+        policy: see the module docstring.
+        num_samples: samples to keep (>= 1).
+        every: thinning period [steps] (>= 1).
+        seed: reset seed (also seeds the per-row phases).
+        deterministic: act with the most likely action / the mean (else sample).
+        progress: tqdm progress bar.
+        max_steps: env steps after which collection gives up (default: 20 times the steps a
+            full sampling rate would need, plus 100 thinning periods).
+
+    Returns:
+        ``obs [N, F]``, ``actions``, ``neighbor_ids [N, K]``, ``action_mask`` ([N, n] for a
+        discrete env: its mask, all True before the first step reports one; None if continuous),
+        ``row [N]``, ``step [N]`` as numpy arrays, N = ``num_samples``.
+
+    """
+    if not isinstance(num_samples, int) or num_samples < 1:
+        raise ValueError(f"num_samples must be an int >= 1, got {num_samples!r}")
+    if not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be an int >= 1, got {every!r}")
+    num_rows = int(venv.num_envs)
+    if num_rows < 1:
+        raise ValueError("venv must have at least one learned row (num_learned >= 1)")
+    if max_steps is None:
+        max_steps = 20 * every * (-(-num_samples // num_rows)) + 100 * every
+    num_actions = getattr(venv, "num_actions", None)
+    gen = torch.Generator().manual_seed(0 if seed is None else int(seed))
+    phase = torch.randint(0, every, (num_rows,), generator=gen)
+    age = torch.zeros(num_rows, dtype=torch.long)
+    obs = venv.reset(seed=seed)
+    mask: Tensor | None = None
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in
+                                          ("obs", "actions", "neighbor_ids", "mask", "row", "step")}
+    kept = 0
+    step = 0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=num_samples, desc="collecting samples", unit="sample")
+    while kept < num_samples:
+        if step >= max_steps:
+            raise RuntimeError(f"collected only {kept} of {num_samples} samples in {step} env "
+                               f"steps: cars finish before their sampling phase (every={every})")
+        actions = _act(policy, obs, mask, deterministic)
+        keep = torch.nonzero((age + phase) % every == 0).squeeze(1).cpu()
+        if keep.numel():
+            ids = venv.neighbor_ids().cpu()
+            parts["obs"].append(obs.cpu()[keep].numpy())
+            parts["actions"].append(actions.detach().cpu()[keep].numpy())
+            parts["neighbor_ids"].append(ids[keep].numpy())
+            if num_actions:
+                allowed = (mask.cpu()[keep] if mask is not None
+                           else torch.ones(keep.numel(), num_actions, dtype=torch.bool))
+                parts["mask"].append(allowed.numpy())
+            parts["row"].append(keep.numpy())
+            parts["step"].append(np.full(keep.numel(), step))
+            kept += keep.numel()
+            if bar is not None:
+                bar.update(min(keep.numel(), num_samples - bar.n))
+        obs, _, terminated, truncated, info = venv.step(actions)
+        done = (terminated | truncated).cpu()
+        age = torch.where(done, torch.zeros_like(age), age + 1)
+        mask = info.get("action_mask") if isinstance(info, dict) else None
+        step += 1
+    if bar is not None:
+        bar.close()
+    out: dict[str, np.ndarray | None] = {
+        k: np.concatenate(v)[:num_samples] for k, v in parts.items() if k != "mask"
+    }
+    out["action_mask"] = np.concatenate(parts["mask"])[:num_samples] if num_actions else None
+    return out
+
+
+def attribute(
+    data: dict[str, np.ndarray | None],
+    policy: object,
+    venv: object,
+    baseline: str | Tensor = "empty_road",
+    steps: int = 50,
+    action_dim: int = 0,
+    group_threshold: float = 0.1,
+    batch_size: int | None = None,
+    precision: str = "float32",
+    progress: bool = True,
+) -> Samples:
+    """Integrated Gradients of the policy's decision for every collected sample.
+
+    Args:
+        data: the output of :func:`rollout`.
+        policy: see the module docstring.
+        venv: the env the samples come from (feature names, ranges, layout, baselines).
+        baseline: ``"empty_road"``, ``"zeros"``, a tensor [F] or a callable (see
+            :func:`mazone.explain.attribution.resolve_baseline`).
+        steps: IG quadrature points.
+        action_dim: explained action dimension of a continuous policy.
+        group_threshold: |normalized acceleration| of the ``cruise`` band (continuous).
+        batch_size: IG samples per network call (default: automatic).
+        precision: IG arithmetic (``"float32"`` or ``"bfloat16"``).
+        progress: tqdm progress bar.
+
+    """
+    actor = getattr(policy, "actor", None)
+    if actor is None:
+        raise ValueError("policy has no actor network (a 'scripted' policy cannot be explained)")
+    action_type = str(policy.action_type)
+    feature_names = tuple(venv.feature_names)
+    layout = dict(venv.observation_layout)
+    low = np.asarray(venv.feature_low, dtype=np.float64)
+    high = np.asarray(venv.feature_high, dtype=np.float64)
+    obs_np = np.asarray(data["obs"], dtype=np.float32)
+    x = torch.from_numpy(obs_np)
+    base = resolve_baseline(baseline, x.shape[1], venv)
+    fn = policy_output_fn(actor, action_type)
+    mask_np = data.get("action_mask")
+    extra = () if mask_np is None else (torch.from_numpy(np.asarray(mask_np, dtype=bool)),)
+    with torch.no_grad():
+        outputs = fn(x, *extra)
+    actions = np.asarray(data["actions"])
+    discrete = action_type != "continuous"
+    if discrete:
+        chosen = torch.as_tensor(actions.reshape(len(actions), -1)[:, 0], dtype=torch.long)
+        target: int | Tensor = chosen
+        names = getattr(venv, "action_names", None)
+        output_names = tuple(names) if names else tuple(f"action_{i}" for i in
+                                                        range(outputs.shape[1]))
+        groups = chosen.numpy()
+        group_names = output_names
+        explained = "probability of the action taken"
+        target_value = outputs.gather(1, chosen[:, None]).squeeze(1)
+    else:
+        if not 0 <= action_dim < outputs.shape[1]:
+            raise ValueError(f"action_dim must be in [0, {outputs.shape[1]}), got {action_dim}")
+        target = action_dim
+        output_names = (("accel", "steer") if outputs.shape[1] == 2
+                        else tuple(f"action_{i}" for i in range(outputs.shape[1])))
+        target_value = outputs[:, action_dim]
+        groups = continuous_groups(target_value.numpy(), group_threshold)
+        group_names = CONTINUOUS_GROUPS
+        explained = f"mean of action dimension {action_dim} ({output_names[action_dim]})"
+    attr, delta = integrated_gradients(fn, x, base, steps=steps, target=target,
+                                       batch_size=batch_size, extra_args=extra,
+                                       progress=progress, precision=precision)
+    ids = np.asarray(data["neighbor_ids"], dtype=np.int64)
+    if neighbor_slots(layout):
+        slot_attr = object_attributions(attr, layout, torch.from_numpy(ids))[0].numpy()
+    else:
+        slot_attr = np.zeros((len(obs_np), 0), dtype=np.float32)
+    raw = low + (obs_np.astype(np.float64) + 1.0) / 2.0 * (high - low)
+    return Samples(
+        feature_names=feature_names,
+        observation_layout=layout,
+        feature_low=low,
+        feature_high=high,
+        action_type=action_type,
+        output_names=tuple(output_names),
+        explained=explained,
+        explained_output=None if discrete else action_dim,
+        obs=obs_np,
+        raw=raw,
+        actions=actions,
+        outputs=outputs.numpy(),
+        target_value=target_value.numpy(),
+        attributions=attr.numpy(),
+        delta=delta.numpy(),
+        groups=np.asarray(groups, dtype=np.int64),
+        group_names=tuple(group_names),
+        neighbor_ids=ids,
+        slot_attributions=slot_attr,
+        row=np.asarray(data["row"], dtype=np.int64),
+        step=np.asarray(data["step"], dtype=np.int64),
+        baseline=base.numpy(),
+        baseline_name=baseline if isinstance(baseline, str) else "user",
+        steps=steps,
+        action_mask=None if mask_np is None else np.asarray(mask_np, dtype=bool),
+    )
+
+
+def collect_samples(
+    venv: object,
+    policy: object,
+    num_samples: int,
+    baseline: str | Tensor = "empty_road",
+    steps: int = 50,
+    every: int = 10,
+    seed: int | None = None,
+    action_dim: int = 0,
+    deterministic: bool = True,
+    precision: str = "float32",
+    progress: bool = True,
+) -> Samples:
+    """:func:`rollout` then :func:`attribute` (see both for the arguments)."""
+    data = rollout(venv, policy, num_samples, every=every, seed=seed,
+                   deterministic=deterministic, progress=progress)
+    return attribute(data, policy, venv, baseline=baseline, steps=steps, action_dim=action_dim,
+                     precision=precision, progress=progress)
