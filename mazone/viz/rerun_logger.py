@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import os
 import uuid
-from collections import deque
+from collections import defaultdict, deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -191,6 +191,9 @@ class RerunLogger:
             attributed, then the next one each time the selected car leaves.
         action_names: names of the action components (e.g. ``("acceleration", "steering")``);
             default ``a0, a1, ...``. A per-agent ``"action_names"`` entry overrides it.
+        series_flush_steps: the ``agents/...`` scalars are buffered and sent as columns every
+            this many steps (and on :meth:`close`): one ``rr.log`` per scalar costs more than the
+            whole simulation step. A live viewer sees them up to this many steps late.
 
     """
 
@@ -204,12 +207,17 @@ class RerunLogger:
         event_persist_steps: int = 20,
         selected_agent: str | None = None,
         action_names: Sequence[str] | None = None,
+        series_flush_steps: int = 50,
     ) -> None:
         if not (isinstance(trail_length, int) and trail_length >= 2):
             raise ValueError(f"trail_length must be an int >= 2 [steps], got {trail_length!r}")
         if not (isinstance(event_persist_steps, int) and event_persist_steps >= 1):
             raise ValueError(
                 f"event_persist_steps must be an int >= 1 [steps], got {event_persist_steps!r}"
+            )
+        if not (isinstance(series_flush_steps, int) and series_flush_steps >= 1):
+            raise ValueError(
+                f"series_flush_steps must be an int >= 1 [steps], got {series_flush_steps!r}"
             )
         if not max_trail_jump_m > 0:
             raise ValueError(f"max_trail_jump_m must be > 0 [m], got {max_trail_jump_m!r}")
@@ -243,6 +251,9 @@ class RerunLogger:
         self._overlaid: set[str] = set()
         self._feature_names: tuple[str, ...] | None = None
         self._names_of: dict[int, str] = {}
+        self.series_flush_steps = series_flush_steps
+        self._series: defaultdict[str, list[tuple[int, float]]] = defaultdict(list)
+        self._series_rows = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def __enter__(self) -> RerunLogger:
@@ -264,6 +275,7 @@ class RerunLogger:
         if self._closed:
             return
         self._ensure_blueprint(None)
+        self.flush_series()
         self._closed = True
         self.recording.flush()
         if self._tmp_path is not None and self.path is not None:
@@ -384,7 +396,7 @@ class RerunLogger:
             if "vehicle_id" in values:
                 self._names_of[int(values["vehicle_id"])] = name
         self._log_vehicles(frame)
-        self._log_agents(agents)
+        self._log_agents(int(step), agents)
         self._update_live_agents({n for n, v in agents.items() if not v.get("done", False)})
         self._log_events(int(step), events or ())
 
@@ -466,30 +478,46 @@ class RerunLogger:
                 ),
             )
 
-    def _log_agents(self, agents: Mapping[str, Mapping[str, object]]) -> None:
-        rec = self.recording
+    def _log_agents(self, step: int, agents: Mapping[str, Mapping[str, object]]) -> None:
+        series = self._series
         for name, values in agents.items():
             base = f"agents/{name}"
             if "speed" in values:
-                rec.log(f"{base}/speed", rr.Scalars(float(values["speed"])))
+                series[f"{base}/speed"].append((step, float(values["speed"])))
             if "action" in values:
                 action = _as_vector(values["action"], f"agents[{name!r}]['action']")
                 labels = values.get("action_names", self.action_names)
                 labels = labels or [f"a{i}" for i in range(action.shape[0])]
                 _check_labels(labels, action, name, "action_names")
                 for label, v in zip(labels, action, strict=True):
-                    rec.log(f"{base}/action/{label}", rr.Scalars(v))
+                    series[f"{base}/action/{label}"].append((step, float(v)))
             if "action_probs" in values:
                 probs = _as_vector(values["action_probs"], f"agents[{name!r}]['action_probs']")
                 labels = values.get("action_labels") or [str(i) for i in range(probs.shape[0])]
                 _check_labels(labels, probs, name, "action_labels")
                 for label, v in zip(labels, probs, strict=True):
-                    rec.log(f"{base}/action_prob/{label}", rr.Scalars(v))
+                    series[f"{base}/action_prob/{label}"].append((step, float(v)))
             terms = values.get("reward_terms") or {}
             for term, v in terms.items():
-                rec.log(f"{base}/reward/{term}", rr.Scalars(float(v)))
+                series[f"{base}/reward/{term}"].append((step, float(v)))
             if "reward" in values:
-                rec.log(f"{base}/reward/total", rr.Scalars(float(values["reward"])))
+                series[f"{base}/reward/total"].append((step, float(values["reward"])))
+        self._series_rows += 1
+        if self._series_rows >= self.series_flush_steps:
+            self.flush_series()
+
+    def flush_series(self) -> None:
+        """Send the buffered ``agents/...`` scalars, one columnar chunk per series."""
+        for path, points in self._series.items():
+            if points:
+                steps, values = zip(*points, strict=True)
+                self.recording.send_columns(
+                    path,
+                    indexes=[rr.TimeColumn("step", sequence=steps)],
+                    columns=rr.Scalars.columns(scalars=values),
+                )
+        self._series.clear()
+        self._series_rows = 0
 
     def _update_live_agents(self, live: set[str]) -> None:
         for gone in sorted(self._overlaid - live):

@@ -252,3 +252,17 @@ def test_log_message_and_reset_trails(tmp_path):
     trails = [r["LineStrips2D:strips"] for _, r in rows["/world/vehicles/trails"]]
     assert [len(t) for t in trails] == [0, 5, 0]
     assert rows["/world/events/log"][0][1]["TextLog:text"] == ["episode 1 starts"]
+
+
+def test_series_are_flushed_in_columns(tmp_path):
+    path = tmp_path / "s.rrd"
+    with RerunLogger(path, series_flush_steps=3) as lg:
+        for t in range(7):
+            lg.log_step(t, moving_frame(t), {"learned_0": {"speed": float(t), "reward": -t}})
+    rows = read_rows(path)
+    assert [(s, r["Scalars:scalars"][0]) for s, r in rows["/agents/learned_0/speed"]] == [
+        (t, float(t)) for t in range(7)
+    ]
+    assert len(rows["/agents/learned_0/reward/total"]) == 7
+    with pytest.raises(ValueError, match="series_flush_steps"):
+        RerunLogger(None, series_flush_steps=0)
