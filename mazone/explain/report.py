@@ -310,8 +310,7 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
         t_rows.append(cells)
     anova_rows = [[_e(f), _fmt(a["F"]), _fmt(a["p"]), _e("yes" if a["significant"] else "no")]
                   for f, a in stats["welch_anova"].items()]
-    gh_rows = [[_e(f), _e(p["a"]), _e(p["b"]), _fmt(p["mean_diff"]), _fmt(p["p"]),
-                f'[{_fmt(p["ci_low"])}, {_fmt(p["ci_high"])}]']
+    gh_rows = [[_e(f), _e(p["a"]), _e(p["b"]), _fmt(p["mean_diff"]), _fmt(p["p"])]
                for f, pairs in stats["games_howell"].items() for p in pairs if p["significant"]]
     mi_rows = [[_e(r["name"]), _e(r["kind"]), _fmt(r["mi"])]
                for r in stats["mutual_information"][:20]]
@@ -331,7 +330,7 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
 <h2>Welch's ANOVA across action groups (features significant in a t-test)</h2>
 {_table(["feature", "F", "p", "significant"], anova_rows)}
 <h2>Games-Howell post-hoc: significant pairs</h2>
-{_table(["feature", "group a", "group b", "mean a - b", "p", "95 % CI"], gh_rows)}
+{_table(["feature", "group a", "group b", "mean a - b", "p"], gh_rows)}
 <h2>Correlations of the share with feature values (Tables 4, 5)</h2>
 <p>Yellow: moderate (0.4 &le; |r| &le; 0.8), red: strong (|r| &gt; 0.8), grey: p &ge; 0.05.</p>
 <h3>Pearson, all samples</h3>

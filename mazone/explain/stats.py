@@ -180,8 +180,10 @@ def games_howell(
     """Games-Howell pairwise comparisons of the group means of each feature in ``features``.
 
     Returns:
-        ``{feature: [{a, b, mean_diff (a - b), p, ci_low, ci_high, significant}, ...]}`` over the
-        pairs of groups with >= 2 samples (95 % family-wise CI of the difference).
+        ``{feature: [{a, b, mean_diff (a - b), p, significant}, ...]}`` over the pairs of groups
+        with >= 2 samples. (scipy's family-wise CI of the pairs is not computed: its
+        studentized-range quantiles cost seconds per feature; the group means carry 95 % CIs in
+        :func:`one_sided_t_tests`.)
 
     """
     _check_columns(shares, feature_names, "shares")
@@ -195,7 +197,6 @@ def games_howell(
         if len(usable) >= 2:
             with np.errstate(invalid="ignore", divide="ignore"):
                 res = stats.tukey_hsd(*[col[rows[g]] for g in usable], equal_var=False)
-                ci = res.confidence_interval(1.0 - alpha)
             for i in range(len(usable)):
                 for j in range(i + 1, len(usable)):
                     p = float(res.pvalue[i, j])
@@ -204,8 +205,6 @@ def games_howell(
                         "b": group_names[usable[j]],
                         "mean_diff": _num(res.statistic[i, j]),
                         "p": _num(p),
-                        "ci_low": _num(ci.low[i, j]),
-                        "ci_high": _num(ci.high[i, j]),
                         "significant": bool(np.isfinite(p) and p < alpha),
                     })
         out[f] = pairs

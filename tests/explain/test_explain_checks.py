@@ -1,0 +1,132 @@
+import numpy as np
+import pytest
+import torch
+from explain_fake_env import NAMES, FakeVectorEnv, MisnormalizingEnv, ToyPolicy
+
+from mazone.explain.analysis import analyze
+from mazone.explain.checks import (
+    DEFAULT_EXPECTATIONS,
+    Expectation,
+    dead_inputs,
+    evaluate_expectations,
+    misnormalized_inputs,
+)
+from mazone.explain.collect import collect_samples
+
+torch.set_num_threads(1)
+
+
+def _stats(env, policy, n=300):
+    samples = collect_samples(env, policy, n, steps=16, seed=0, progress=False)
+    return analyze(samples)
+
+
+def test_clean_model_is_not_flagged():
+    stats = _stats(FakeVectorEnv(), ToyPolicy())
+    assert stats["dead_inputs"] == []
+    assert stats["misnormalized_inputs"] == []
+
+
+def test_blocked_input_is_flagged_dead():
+    accel = NAMES.index("ego_accel")
+    stats = _stats(FakeVectorEnv(), ToyPolicy(blocked=(accel,)))
+    assert [d["feature"] for d in stats["dead_inputs"]] == ["ego_accel"]
+    assert stats["dead_inputs"][0]["max_share"] == 0.0
+
+
+def test_detached_neighbor_slot_is_flagged_dead():
+    policy = ToyPolicy()
+    net = policy.actor.net
+
+    class Detaching(torch.nn.Module):  # a concatenation that detaches the neighbour block
+        def forward(self, obs):
+            return torch.tanh(net(torch.cat([obs[:, :7], obs[:, 7:].detach()], dim=1)))
+
+    policy.actor = Detaching()
+    dead = {d["feature"] for d in _stats(FakeVectorEnv(), policy)["dead_inputs"]}
+    assert dead == {"neighbor_1_presence", "neighbor_1_x", "neighbor_1_vx"}
+
+
+@pytest.mark.parametrize(("clip", "kind"), [(False, "outside"), (True, "pinned")])
+def test_misnormalized_input_is_flagged(clip, kind):
+    lateral = NAMES.index("ego_lateral")
+    stats = _stats(MisnormalizingEnv(lateral, clip), ToyPolicy())
+    found = [(m["feature"], m["kind"]) for m in stats["misnormalized_inputs"]]
+    assert found == [("ego_lateral", kind)]
+
+
+def test_misnormalized_ignores_empty_slots_and_binary_flags():
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (200, 3))
+    obs[:, 0] = np.where(rng.random(200) < 0.5, -1.0, 1.0)  # binary flag: pinned is normal
+    obs[:100, 1:] = -1.0  # padding of empty slots sits at the bound
+    ids = np.where(np.arange(200) < 100, -1, 5)[:, None]
+    layout = {"ego": slice(0, 1), "neighbor_0": slice(1, 3)}
+    found, ranges = misnormalized_inputs(obs, ["flag", "n0_a", "n0_b"], layout, ids)
+    assert found == []
+    assert ranges[1]["samples"] == 100
+    found, _ = misnormalized_inputs(obs, ["flag", "n0_a", "n0_b"])
+    assert {f["feature"] for f in found} == {"n0_a", "n0_b"}
+
+
+def test_dead_inputs_ignores_features_equal_to_the_baseline():
+    obs = np.zeros((50, 2))
+    obs[:, 1] = np.linspace(-1, 1, 50)
+    shares = np.zeros((50, 2))
+    shares[:, 1] = 1.0
+    assert dead_inputs(shares, obs, np.zeros(2), ["at_baseline", "used"]) == []
+    shares[:, 1] = 0.0
+    assert [d["feature"] for d in dead_inputs(shares, obs, np.zeros(2), ["a", "b"])] == ["b"]
+
+
+def _synthetic(n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    groups = rng.integers(0, 3, n)  # brake, cruise, accelerate
+    speed = rng.uniform(0, 30, n)
+    front = np.where(groups == 0, 0.4, 0.1) + rng.normal(0, 0.05, n)
+    limit = speed / 100 + rng.normal(0, 0.02, n)
+    shares = {"neighbor_0_x": front * 0.5, "neighbor_0_vx": front * 0.5,
+              "ego_speed_limit": limit, "neighbors_x": 0.3 - speed / 200,
+              "neighbors_y": np.full(n, 0.01)}
+    return shares, {"ego_speed": speed}, groups
+
+
+def test_expectations_pass_fail_and_skip():
+    shares, values, groups = _synthetic()
+    res = {r["name"]: r for r in evaluate_expectations(
+        DEFAULT_EXPECTATIONS, shares, values, groups, ("brake", "cruise", "accelerate"))}
+    near = res["nearest_car_while_braking"]
+    assert near["status"] == "pass" and near["p"] < 1e-10
+    assert near["matched_features"] == ["neighbor_0_x", "neighbor_0_vx"]
+    assert res["speed_limit_with_speed"]["status"] == "pass"
+    assert res["speed_limit_with_speed"]["statistic"] > 0.5
+    # attention to positions falls with speed: contrary to the expectation (as in the paper)
+    pos = res["neighbor_positions_with_speed"]
+    assert pos["status"] == "fail" and pos["statistic"] < -0.9
+    lat = res["lateral_position_in_lane_changes"]
+    assert lat["status"] == "skipped" and "ego_lateral" in lat["reason"]
+
+
+def test_expectation_fails_when_effect_reversed_and_skips_missing_group():
+    shares, values, groups = _synthetic(seed=1)
+    shares["neighbor_0_x"] = np.where(groups == 0, 0.01, 0.3)
+    e = Expectation("front", "front car while braking", "group_greater", ("neighbor_0_x",),
+                    groups=("brake",))
+    (res,) = evaluate_expectations([e], shares, values, groups, ("brake", "cruise", "accelerate"))
+    assert res["status"] == "fail" and res["passed"] is False and res["p"] > 0.99
+    (res,) = evaluate_expectations([e], shares, values, groups, ("SLOWER", "IDLE", "FASTER"))
+    assert res["status"] == "skipped"
+
+
+def test_expectation_with_min_strength_and_versus():
+    shares, values, groups = _synthetic(seed=2)
+    strong = Expectation("lim", "", "correlation", ("ego_speed_limit",), value="ego_speed",
+                         min_abs=0.99)
+    (res,) = evaluate_expectations([strong], shares, values, groups, ("brake", "cruise", "acc"))
+    assert res["status"] == "fail" and 0.5 < res["statistic"] < 0.99
+    versus = Expectation("v", "", "group_greater", ("neighbor_0_*",), groups=("brake",),
+                         versus=("cruise",))
+    (res,) = evaluate_expectations([versus], shares, values, groups, ("brake", "cruise", "acc"))
+    assert res["status"] == "pass"
+    assert res["mean_elsewhere"] == pytest.approx(
+        (shares["neighbor_0_x"] + shares["neighbor_0_vx"])[groups == 1].mean())
