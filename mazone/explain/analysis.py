@@ -121,8 +121,10 @@ def analyze(
     mi_rows.sort(key=lambda r: -r["mi"])
 
     dead = dead_inputs(full_shares, samples.obs, samples.baseline, samples.feature_names)
-    misnorm, ranges = misnormalized_inputs(samples.obs, samples.feature_names,
-                                           samples.observation_layout, samples.neighbor_ids)
+    misnorm, ranges = misnormalized_inputs(
+        samples.obs, samples.feature_names, samples.observation_layout, samples.neighbor_ids,
+        raw=samples.raw if samples.raw_from_env else None, feature_low=samples.feature_low,
+        feature_high=samples.feature_high)
     share_map = {n: full_shares[:, i] for i, n in enumerate(samples.feature_names)}
     share_map.update({n: shares[:, i] for i, n in enumerate(names)})
     value_map = {n: samples.raw[:, i] for i, n in enumerate(samples.feature_names)}

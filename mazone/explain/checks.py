@@ -15,8 +15,11 @@ input*). The rules, all on normalized observations (declared range [-1, 1]):
   ``range_tol`` (an unclipped wrong normalization, the paper's (-2, 0));
   ``pinned``: more than ``pinned_frac`` of the samples sit exactly on one bound while the others
   take more than 10 distinct values (a wrong normalization hidden by clipping: a continuous
-  quantity piles up at the clip). Binary flags are exempt from ``pinned``. Neighbour-slot
-  features are judged on occupied slots only (``neighbor_ids >= 0``).
+  quantity piles up at the clip); ``mismatch`` (when the env reports raw values independently):
+  more than ``outside_frac`` of the samples differ by more than ``range_tol`` from the declared
+  normalization ``clip(2 (raw - low) / (high - low) - 1, -1, 1)`` of their raw value. Binary flags
+  are exempt from ``pinned``. Neighbour-slot features are judged on occupied slots only
+  (``neighbor_ids >= 0``).
 - **expectations** (:class:`Expectation`, :data:`DEFAULT_EXPECTATIONS`): declarative statements
   over feature-name patterns (``fnmatch``) and action groups, each evaluated to pass / fail /
   skipped with its statistic (:func:`evaluate_expectations`).
@@ -99,6 +102,9 @@ def misnormalized_inputs(
     range_tol: float = 1e-3,
     outside_frac: float = 1e-3,
     pinned_frac: float = 0.2,
+    raw: np.ndarray | None = None,
+    feature_low: np.ndarray | None = None,
+    feature_high: np.ndarray | None = None,
 ) -> tuple[list[dict[str, object]], list[dict[str, object]]]:
     """Features whose normalized values sit outside or piled at a bound of the range [-1, 1].
 
@@ -110,6 +116,9 @@ def misnormalized_inputs(
         range_tol: how far outside [-1, 1] a value must be to count as outside.
         outside_frac: fraction of outside samples that flags a feature.
         pinned_frac: fraction of samples on one bound that flags a continuous feature.
+        raw: [N, F] raw values measured by the env (enables ``mismatch``).
+        feature_low: [F] declared raw lower bounds (with ``raw``).
+        feature_high: [F] declared raw upper bounds (with ``raw``).
 
     Returns:
         ``(findings, ranges)``: one ``{feature, index, kind, fraction, min, max, q01, q99}`` per
@@ -117,6 +126,12 @@ def misnormalized_inputs(
 
     """
     valid = _occupied(obs, observation_layout, neighbor_ids)
+    expected = None
+    if raw is not None:
+        if feature_low is None or feature_high is None:
+            raise ValueError("raw needs feature_low and feature_high")
+        low, high = np.asarray(feature_low, float), np.asarray(feature_high, float)
+        expected = np.clip(2.0 * (raw - low) / (high - low) - 1.0, -1.0, 1.0)
     findings: list[dict[str, object]] = []
     ranges: list[dict[str, object]] = []
     for i, name in enumerate(feature_names):
@@ -139,6 +154,11 @@ def misnormalized_inputs(
             findings.append({**summary, "index": i, "kind": "outside", "fraction": outside})
         if pinned > pinned_frac and np.unique(inner).size > 10:
             findings.append({**summary, "index": i, "kind": "pinned", "fraction": pinned})
+        if expected is not None:
+            off = float(np.mean(np.abs(v - expected[valid[:, i], i]) > range_tol))
+            summary["mismatch_fraction"] = off
+            if off > outside_frac:
+                findings.append({**summary, "index": i, "kind": "mismatch", "fraction": off})
     return findings, ranges
 
 

@@ -55,7 +55,9 @@ class Samples:
         explained_output: the explained output column (continuous: the action dimension), or
             None when it is the action taken by each sample (discrete).
         obs: [N, F] normalized observations.
-        raw: [N, F] raw feature values (``low + (obs + 1) / 2 * (high - low)``).
+        raw: [N, F] raw feature values in physical units: the env's ``raw_observation()`` when
+            it has one (``raw_from_env``), else ``low + (obs + 1) / 2 * (high - low)``.
+        raw_from_env: whether ``raw`` was measured by the env (independently of ``obs``).
         actions: [N, A] actions taken (continuous) or [N] action indices.
         outputs: [N, O] action probabilities (discrete) or action means (continuous).
         target_value: [N] the explained output of each sample.
@@ -82,6 +84,7 @@ class Samples:
     explained_output: int | None
     obs: np.ndarray
     raw: np.ndarray
+    raw_from_env: bool
     actions: np.ndarray
     outputs: np.ndarray
     target_value: np.ndarray
@@ -145,9 +148,10 @@ def rollout(
             full sampling rate would need, plus 100 thinning periods).
 
     Returns:
-        ``obs [N, F]``, ``actions``, ``neighbor_ids [N, K]``, ``action_mask`` ([N, n] for a
-        discrete env: its mask, all True before the first step reports one; None if continuous),
-        ``row [N]``, ``step [N]`` as numpy arrays, N = ``num_samples``.
+        ``obs [N, F]``, ``raw [N, F]`` (the env's ``raw_observation()`` in physical units, or
+        None when the env has none), ``actions``, ``neighbor_ids [N, K]``, ``action_mask``
+        ([N, n] for a discrete env: its mask, all True before the first step reports one; None if
+        continuous), ``row [N]``, ``step [N]`` as numpy arrays, N = ``num_samples``.
 
     """
     if not isinstance(num_samples, int) or num_samples < 1:
@@ -165,8 +169,9 @@ def rollout(
     age = torch.zeros(num_rows, dtype=torch.long)
     obs = venv.reset(seed=seed)
     mask: Tensor | None = None
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in
-                                          ("obs", "actions", "neighbor_ids", "mask", "row", "step")}
+    raw_fn = getattr(venv, "raw_observation", None)
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("obs", "raw", "actions", "neighbor_ids", "mask", "row", "step")}
     kept = 0
     step = 0
     bar = None
@@ -183,6 +188,8 @@ def rollout(
         if keep.numel():
             ids = venv.neighbor_ids().cpu()
             parts["obs"].append(obs.cpu()[keep].numpy())
+            if raw_fn is not None:
+                parts["raw"].append(raw_fn().cpu()[keep].numpy())
             parts["actions"].append(actions.detach().cpu()[keep].numpy())
             parts["neighbor_ids"].append(ids[keep].numpy())
             if num_actions:
@@ -202,8 +209,9 @@ def rollout(
     if bar is not None:
         bar.close()
     out: dict[str, np.ndarray | None] = {
-        k: np.concatenate(v)[:num_samples] for k, v in parts.items() if k != "mask"
+        k: np.concatenate(v)[:num_samples] for k, v in parts.items() if k not in ("mask", "raw")
     }
+    out["raw"] = np.concatenate(parts["raw"])[:num_samples] if raw_fn is not None else None
     out["action_mask"] = np.concatenate(parts["mask"])[:num_samples] if num_actions else None
     return out
 
@@ -282,7 +290,11 @@ def attribute(
         slot_attr = object_attributions(attr, layout, torch.from_numpy(ids))[0].numpy()
     else:
         slot_attr = np.zeros((len(obs_np), 0), dtype=np.float32)
-    raw = low + (obs_np.astype(np.float64) + 1.0) / 2.0 * (high - low)
+    env_raw = data.get("raw")
+    if env_raw is not None:
+        raw = np.asarray(env_raw, dtype=np.float64)
+    else:
+        raw = low + (obs_np.astype(np.float64) + 1.0) / 2.0 * (high - low)
     return Samples(
         feature_names=feature_names,
         observation_layout=layout,
@@ -294,6 +306,7 @@ def attribute(
         explained_output=None if discrete else action_dim,
         obs=obs_np,
         raw=raw,
+        raw_from_env=env_raw is not None,
         actions=actions,
         outputs=outputs.numpy(),
         target_value=target_value.numpy(),

@@ -21,7 +21,9 @@ HIGH = np.array([40.0, 8.0, 4.0, 40.0] + [1.0, 50.0, 20.0] * K, dtype=np.float32
 
 
 class FakeVectorEnv:
-    def __init__(self, num_worlds=8, num_learned=2, discrete=False, seed=0):
+    def __init__(self, num_worlds=8, num_learned=2, discrete=False, seed=0, with_raw=False):
+        if with_raw:
+            self.raw_observation = self._raw_observation
         self.num_worlds, self.num_learned = num_worlds, num_learned
         self.num_envs = num_worlds * num_learned
         self.feature_names = NAMES
@@ -47,6 +49,11 @@ class FakeVectorEnv:
             obs[:, sl] = torch.where(present[:, k:k + 1], obs[:, sl], 0.0)
             obs[:, sl.start] = torch.where(present[:, k], 1.0, -1.0)
         self._obs, self._ids = obs, torch.where(present, ids, -1)
+        low, high = torch.from_numpy(LOW), torch.from_numpy(HIGH)
+        self._raw = low + (obs + 1) / 2 * (high - low)  # measured before any wrapper bug
+
+    def _raw_observation(self):
+        return self._raw.clone()
 
     def reset(self, seed=None):
         if seed is not None:

@@ -21,10 +21,12 @@ def _stats(env, policy, n=300):
     return analyze(samples)
 
 
-def test_clean_model_is_not_flagged():
-    stats = _stats(FakeVectorEnv(), ToyPolicy())
+@pytest.mark.parametrize("with_raw", [False, True])
+def test_clean_model_is_not_flagged(with_raw):
+    stats = _stats(FakeVectorEnv(with_raw=with_raw), ToyPolicy())
     assert stats["dead_inputs"] == []
     assert stats["misnormalized_inputs"] == []
+    assert ("mismatch_fraction" in stats["observed_ranges"][0]) == with_raw
 
 
 def test_blocked_input_is_flagged_dead():
@@ -53,6 +55,13 @@ def test_misnormalized_input_is_flagged(clip, kind):
     stats = _stats(MisnormalizingEnv(lateral, clip), ToyPolicy())
     found = [(m["feature"], m["kind"]) for m in stats["misnormalized_inputs"]]
     assert found == [("ego_lateral", kind)]
+
+
+def test_misnormalized_input_with_env_raw_values_is_a_mismatch():
+    lateral = NAMES.index("ego_lateral")
+    stats = _stats(MisnormalizingEnv(lateral, True, with_raw=True), ToyPolicy())
+    found = {(m["feature"], m["kind"]) for m in stats["misnormalized_inputs"]}
+    assert found == {("ego_lateral", "pinned"), ("ego_lateral", "mismatch")}
 
 
 def test_misnormalized_ignores_empty_slots_and_binary_flags():
