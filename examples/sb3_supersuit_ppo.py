@@ -82,11 +82,11 @@ def make_vec_env(args: Args) -> VecEnv:
     return VecMonitor(vec)
 
 
-def train(args: Args) -> tuple[PPO, dict[str, Any]]:
-    """Train PPO for ``args.timesteps`` agent steps; return the model and a summary."""
+def build_model(args: Args) -> PPO:
+    """An untrained PPO ("MlpPolicy", shared by every row) on :func:`make_vec_env`."""
     vec = make_vec_env(args)
     set_random_seed(args.seed)  # PPO(seed=...) would call the failing vec.seed()
-    model = PPO(
+    return PPO(
         "MlpPolicy",
         vec,
         n_steps=args.n_steps,
@@ -95,6 +95,12 @@ def train(args: Args) -> tuple[PPO, dict[str, Any]]:
         device="cpu",
         verbose=0,
     )
+
+
+def train(args: Args, model: PPO | None = None) -> tuple[PPO, dict[str, Any]]:
+    """Train ``model`` (or a new one) for ``args.timesteps`` agent steps; return it, a summary."""
+    model = model if model is not None else build_model(args)
+    vec = model.get_env()
     start = time.perf_counter()
     model.learn(total_timesteps=args.timesteps)
     wall = time.perf_counter() - start

@@ -30,9 +30,9 @@ def module_weights(algo, name):
 def test_one_training_iteration_with_two_env_runners_and_one_shared_policy():
     example = load_example()
     args = example.Args(
-        backend="highway",
+        backend="mazone",
         num_learned=2,
-        env_config={"duration": 4},
+        env_config={"max_steps": 60},
         num_env_runners=2,
         rollout_fragment_length=16,
         train_batch_size=64,
@@ -62,3 +62,18 @@ def test_one_training_iteration_with_two_env_runners_and_one_shared_policy():
     assert trained == {example.SHARED_POLICY}
     assert before.keys() == after.keys()
     assert any(not np.array_equal(before[k], after[k]) for k in before)
+
+
+def test_highway_backend_gives_rllib_flat_observations():
+    example = load_example()
+    env = example.make_env({"backend": "highway", "num_learned": 2, "duration": 2})
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"learned_0", "learned_1"}
+    for agent, value in obs.items():
+        assert env.observation_space[agent].shape == value.shape == (40,)  # 5 cars x 8 features
+    obs, rewards, terminateds, truncateds, _ = env.step(
+        {agent: env.action_space[agent].sample() for agent in obs}
+    )
+    assert "__all__" in terminateds and "__all__" in truncateds
+    with pytest.raises(ValueError, match="backend"):
+        example.make_env({"backend": "carla"})

@@ -21,6 +21,28 @@ def test_highway_env_backend_passes_gymnasium_check_env():
     checked(single_agent("highway_env:intersection-v1", duration=3, render_mode="rgb_array"))
 
 
+@pytest.mark.parametrize("scenario", ["intersection", "highway"])
+def test_mazone_scenarios_pass_gymnasium_check_env(scenario):
+    env = single_agent(scenario, max_steps=50)
+    checked(env)
+    assert env.observation_space.shape == (len(env.parallel.feature_names),)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    done, steps = False, 0
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(np.array([0.3, 0.0], np.float32))
+        done, steps = terminated or truncated, steps + 1
+    # The episode ends with the one learned car, whatever ended it.
+    assert info["event"] in ("collision", "off_road", "arrived", "timeout")
+    assert truncated == (info["event"] == "timeout") and steps <= 50
+    assert set(info["reward_terms"])
+
+
+def test_single_agent_refuses_respawn():
+    with pytest.raises(ValueError, match="respawn"):
+        single_agent("intersection", respawn=True)
+
+
 def test_episode_matches_the_parallel_env_it_wraps():
     config = dict(vehicles_count=6, duration=4)
     env = single_agent("highway_env:highway-fast-v0", **config)
