@@ -67,6 +67,16 @@ TRAIL_LEARNED_RGBA = (150, 230, 120, 160)
 """Trail colour of learned cars."""
 TRAIL_SCRIPTED_RGBA = (170, 210, 255, 140)
 """Trail colour of scripted cars."""
+FILE_BATCHER = rr.ChunkBatcherConfig(flush_tick=2.0, flush_num_bytes=16 * 1024 * 1024)
+"""Chunk batching of file recordings (the default flushes every 200 ms: many tiny chunks)."""
+SHARE_FULL_SCALE = 0.5
+"""Attribution share drawn at full strength (red, widest, most opaque): a neighbour carrying half
+of a decision's total absolute attribution dominates it."""
+LINK_RADIUS_M = (0.1, 1.0)
+"""Radius [m] of an attribution link at share 0 and at ``SHARE_FULL_SCALE``."""
+ATTENDED_MIX = (0.25, 1.0)
+"""How much of the share colour the tint disc mixes into the road colour, at share 0 and at
+``SHARE_FULL_SCALE`` (the discs are opaque: the viewer darkens translucent points)."""
 _WARN_EVENTS = frozenset({"collision", "off_road"})
 
 # draw order: larger is on top
@@ -75,14 +85,25 @@ _Z_ROUTE, _Z_TRAIL, _Z_ATTENDED, _Z_VEHICLE, _Z_LINK, _Z_EVENT = 2.0, 3.0, 4.0, 
 
 
 def share_colors(shares: np.ndarray, alpha: np.ndarray | float = 255) -> np.ndarray:
-    """Colours ``uint8 [K, 4]`` for attribution shares in ``[0, 1]``: yellow (0) to red (1)."""
-    s = np.clip(np.nan_to_num(shares, nan=0.0), 0.0, 1.0)
+    """Colours ``uint8 [K, 4]`` for attribution shares: yellow (0) to red (``SHARE_FULL_SCALE``
+    and above).
+    """
+    s = np.clip(np.nan_to_num(shares, nan=0.0) / SHARE_FULL_SCALE, 0.0, 1.0)
     rgba = np.empty((s.shape[0], 4), dtype=np.uint8)
     rgba[:, 0] = 255
     rgba[:, 1] = np.round(230 * (1.0 - s)).astype(np.uint8)
     rgba[:, 2] = 0
     rgba[:, 3] = np.broadcast_to(np.asarray(alpha), s.shape).astype(np.uint8)
     return rgba
+
+
+def tint_colors(shares: np.ndarray) -> np.ndarray:
+    """Opaque tint ``uint8 [K, 3]``: the road colour mixed with :func:`share_colors` by share."""
+    strength = np.clip(np.nan_to_num(shares, nan=0.0) / SHARE_FULL_SCALE, 0.0, 1.0)[:, None]
+    mix = ATTENDED_MIX[0] + (ATTENDED_MIX[1] - ATTENDED_MIX[0]) * strength
+    target = share_colors(shares)[:, :3].astype(np.float64)
+    road = np.asarray(ROAD_RGB, dtype=np.float64)[None, :]
+    return np.round(road + mix * (target - road)).astype(np.uint8)
 
 
 def polygon_scanlines(polygon: np.ndarray, spacing: float) -> np.ndarray:
@@ -228,7 +249,11 @@ class RerunLogger:
             raise ValueError(f"path must end in .rrd, got {str(self.path)!r}")
         self._tmp_path: Path | None = None
         if recording is None:
-            recording = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+            # a file is read after the run: big chunks load much faster than 200 ms slices
+            batcher = FILE_BATCHER if self.path is not None else None
+            recording = rr.RecordingStream(
+                application_id, recording_id=uuid.uuid4(), batcher_config=batcher
+            )
             recording.set_log_time_enabled(False)
         self.recording = recording
         if self.path is not None:
@@ -242,6 +267,7 @@ class RerunLogger:
         self._fixed_selection = selected_agent is not None
         self.action_names = tuple(action_names) if action_names is not None else None
         self._blueprint_sent = False
+        self._view_bounds: tuple[float, float, float, float] | None = None
         self._closed = False
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=trail_length)
         self._route_key: tuple[int, ...] | None = None
@@ -274,7 +300,7 @@ class RerunLogger:
         """
         if self._closed:
             return
-        self._ensure_blueprint(None)
+        self._ensure_blueprint()
         self.flush_series()
         self._closed = True
         self.recording.flush()
@@ -286,9 +312,9 @@ class RerunLogger:
         if self._closed:
             raise RuntimeError("RerunLogger is closed")
 
-    def _ensure_blueprint(self, bounds: tuple[float, float, float, float] | None) -> None:
+    def _ensure_blueprint(self, agents: Sequence[str] = ()) -> None:
         if not self._blueprint_sent:
-            self.recording.send_blueprint(default_blueprint(bounds))
+            self.recording.send_blueprint(default_blueprint(self._view_bounds, agents))
             self._blueprint_sent = True
 
     def _set_step(self, step: int) -> None:
@@ -302,17 +328,19 @@ class RerunLogger:
         drawing: RoadDrawing,
         view_bounds: tuple[float, float, float, float] | None = None,
     ) -> None:
-        """Log the static road under ``world/road`` and send the blueprint.
+        """Log the static road under ``world/road``.
 
         Args:
             drawing: the road.
             view_bounds: ``(x_min, y_min, x_max, y_max)`` [m] the top-down view opens on
-                (default ``drawing.bounds``). Only used if no blueprint was sent yet.
+                (default ``drawing.bounds``). The blueprint is sent with the first
+                :meth:`log_step` (it gives the agents there a time-series tab each).
 
         """
         self._check_open()
         drawing.validate()
-        self._ensure_blueprint(view_bounds if view_bounds is not None else drawing.bounds)
+        if not self._blueprint_sent:
+            self._view_bounds = view_bounds if view_bounds is not None else drawing.bounds
         rec = self.recording
         rec.log(
             "world/road/surface",
@@ -388,10 +416,10 @@ class RerunLogger:
 
         """
         self._check_open()
-        self._ensure_blueprint(None)
         frame.validate()
         self._set_step(step)
         agents = agents or {}
+        self._ensure_blueprint(list(agents))
         for name, values in agents.items():
             if "vehicle_id" in values:
                 self._names_of[int(values["vehicle_id"])] = name
@@ -566,6 +594,7 @@ class RerunLogger:
         feature_names: Sequence[str],
         feature_attr: np.ndarray,
         decision_text: str,
+        convergence_delta: float | None = None,
     ) -> None:
         """Log one learned car's attribution overlay, bar chart and decision text.
 
@@ -580,6 +609,7 @@ class RerunLogger:
             feature_names: ``[F]`` names of the observation features.
             feature_attr: ``[F]`` attribution of each feature.
             decision_text: what the policy decided, e.g. ``"accel +1.2 m/s2, steer -0.01 rad"``.
+            convergence_delta: the IG completeness error of this attribution, shown in the text.
 
         """
         self._check_open()
@@ -607,12 +637,13 @@ class RerunLogger:
         rec = self.recording
         ok = np.all(np.isfinite(nb), axis=1) & np.isfinite(shares)
         nb, shares = nb[ok], np.clip(shares[ok], 0.0, 1.0)
+        strength = np.minimum(shares / SHARE_FULL_SCALE, 1.0)
         base = f"world/attribution/{agent_name}"
         rec.log(
             f"{base}/links",
             rr.LineStrips2D(
                 np.stack([np.broadcast_to(ego, nb.shape), nb], axis=1),
-                radii=0.08 + 0.6 * shares,
+                radii=LINK_RADIUS_M[0] + (LINK_RADIUS_M[1] - LINK_RADIUS_M[0]) * strength,
                 colors=share_colors(shares),
                 labels=[f"{100 * s:.0f}%" for s in shares],
                 show_labels=False,
@@ -624,7 +655,7 @@ class RerunLogger:
             rr.Points2D(
                 nb,
                 radii=ATTENTION_RADIUS_M,
-                colors=share_colors(shares, alpha=40 + 160 * shares),
+                colors=tint_colors(shares),
                 draw_order=_Z_ATTENDED,
             ),
         )
@@ -647,5 +678,9 @@ class RerunLogger:
         if agent_name == self.selected_agent:
             rec.log("attribution/features", rr.BarChart(attr))
         top = np.argsort(-np.abs(attr))[:3]
-        top_text = ", ".join(f"{names[i]} {attr[i]:+.3f}" for i in top)
-        rec.log("attribution/decision", rr.TextLog(f"{agent_name}: {decision_text} | {top_text}"))
+        text = f"{agent_name}: {decision_text} | top: " + ", ".join(
+            f"{names[i]} {attr[i]:+.3f}" for i in top
+        )
+        if convergence_delta is not None:
+            text += f" | IG delta {convergence_delta:+.1e}"
+        rec.log("attribution/decision", rr.TextLog(text))

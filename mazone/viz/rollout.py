@@ -30,6 +30,10 @@ BASELINE_CHOICES = ("auto", "empty_road", "zeros")
 """IG baselines of :func:`record_rollout`; ``auto`` = ``empty_road`` where the env builds it."""
 
 
+CONTINUOUS_ACTION_NAMES = ("acceleration", "steering")
+"""Components of mazone's continuous action (highway-env ``ContinuousAction`` order)."""
+
+
 @dataclass
 class RolloutSummary:
     """What :func:`record_rollout` did.
@@ -180,15 +184,13 @@ def record_rollout(
     explainer = (
         _Explainer(policy, raw, baseline, ig_steps, explain_output) if attributions else None
     )
-    action_names = tuple(getattr(raw, "action_names", ()) or ())
-    if explainer is not None and not explainer.discrete:
-        if not 0 <= explain_output < max(len(action_names), 1):
-            raise ValueError(
-                f"explain_output must be in [0, {max(len(action_names), 1) - 1}], "
-                f"got {explain_output}"
-            )
     start = time.perf_counter()
     obs, infos = env.reset(seed=seed)
+    action_names = _action_names(env, bool(policy.discrete))
+    if explainer is not None and not explainer.discrete:
+        n_out = len(action_names)
+        if not 0 <= explain_output < n_out:
+            raise ValueError(f"explain_output must be in [0, {n_out - 1}], got {explain_output}")
     drawing = raw.road_drawing()
     logger.log_road(drawing, view_bounds=_view_bounds(drawing, raw.vehicle_frame()))
     rewards: dict[str, float] = {}
@@ -234,8 +236,7 @@ def record_rollout(
             for i, a in enumerate(agents):
                 probs = explained.get("probs")
                 prob = None if probs is None else float(probs[i, int(actions[a])])
-                labels = action_names or tuple(f"a{k}" for k in range(np.size(actions[a])))
-                text = _decision_text(actions[a], labels, prob)
+                text = _decision_text(actions[a], action_names, prob)
                 logger.log_attribution(
                     t,
                     a,
@@ -244,7 +245,8 @@ def record_rollout(
                     explained["shares"][i],
                     explainer.feature_names,
                     explained["attr"][i],
-                    f"{text} | IG delta {explained['delta'][i]:+.1e}",
+                    text,
+                    convergence_delta=float(explained["delta"][i]),
                 )
                 n_attr += 1
         if t == steps:
@@ -269,6 +271,22 @@ def record_rollout(
         attributions=n_attr,
         seconds=time.perf_counter() - start,
     )
+
+
+def _action_names(env: Any, discrete: bool) -> tuple[str, ...]:
+    """``env.unwrapped.action_names`` if the env names its actions, else generic names.
+
+    Continuous 2-d actions default to :data:`CONTINUOUS_ACTION_NAMES`; others to ``a0, a1, ...``
+    (continuous) or ``0, 1, ...`` (discrete).
+    """
+    names = tuple(getattr(env.unwrapped, "action_names", ()) or ())
+    if names or not env.agents:
+        return names
+    space = env.action_space(env.agents[0])
+    if discrete:
+        return tuple(str(i) for i in range(int(space.n)))
+    dim = int(np.prod(space.shape))
+    return CONTINUOUS_ACTION_NAMES if dim == 2 else tuple(f"a{i}" for i in range(dim))
 
 
 def _agent_values(info: Mapping[str, Any], reward: float | None) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from mazone.viz.rerun_logger import (
     RerunLogger,
     polygon_scanlines,
     share_colors,
+    tint_colors,
     vehicle_trails,
 )
 
@@ -117,7 +118,7 @@ def test_recording_contract(tmp_path, intersection_network, intersection_drawing
     # bar chart for the selected agent only; one decision line per agent and step
     assert len(rows["/attribution/features"]) == 12
     decisions = [r["TextLog:text"][0] for _, r in rows["/attribution/decision"]]
-    assert len(decisions) == 24 and decisions[0].startswith("learned_0: accel +0.0 | ")
+    assert len(decisions) == 24 and decisions[0].startswith("learned_0: accel +0.0 | top: f")
     assert len(rows["/attribution/feature_names"]) == 1
     # the collision marker stays for event_persist_steps, then is cleared
     ((step, log),) = rows["/world/events/log"]
@@ -220,10 +221,14 @@ def test_polygon_scanlines_fill_area():
 
 
 def test_share_colors():
-    c = share_colors(np.array([0.0, 1.0, np.nan]), alpha=np.array([10, 20, 30]))
-    assert c.dtype == np.uint8 and c.shape == (3, 4)
+    c = share_colors(np.array([0.0, 1.0, np.nan, 0.25]), alpha=np.array([10, 20, 30, 40]))
+    assert c.dtype == np.uint8 and c.shape == (4, 4)
     assert tuple(c[0]) == (255, 230, 0, 10) and tuple(c[1]) == (255, 0, 0, 20)
     assert tuple(c[2, :3]) == (255, 230, 0)
+    assert tuple(c[3]) == (255, 115, 0, 40)  # half way to SHARE_FULL_SCALE = 0.5
+    t = tint_colors(np.array([0.0, 0.5, 2.0]))
+    assert tuple(t[1]) == tuple(t[2]) == (255, 0, 0)  # full strength from SHARE_FULL_SCALE on
+    assert t[0, 0] < 255 and t.dtype == np.uint8  # weak shares stay close to the road colour
 
 
 def test_vehicle_trails_split_at_jumps_and_keep_current_cars():

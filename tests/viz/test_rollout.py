@@ -4,7 +4,7 @@ import torch
 from viz_helpers import FakeParallelEnv, FakePolicy, read_rows
 
 from mazone.explain.ig import integrated_gradients, policy_output_fn
-from mazone.viz.rerun_logger import RerunLogger
+from mazone.viz.rerun_logger import LINK_RADIUS_M, SHARE_FULL_SCALE, RerunLogger
 from mazone.viz.rollout import record_rollout
 
 torch.set_num_threads(1)
@@ -57,11 +57,13 @@ def test_bar_chart_is_ig_of_the_selected_agent(tmp_path, intersection_network):
     bars = rows["/attribution/features"][0][1]["BarChart:values"][0]["buffer"]
     np.testing.assert_allclose(bars, attr[0].numpy(), rtol=1e-5, atol=1e-7)
     decision = rows["/attribution/decision"][0][1]["TextLog:text"][0]
-    assert decision.startswith("learned_0: acceleration ")
+    assert decision.startswith("learned_0: acceleration ") and "| IG delta " in decision
     # neighbor link widths follow the slot shares: |slot attribution| / sum |attribution|
     share = attr[0, 3:6].abs().sum() / attr[0].abs().sum()
     radius = rows["/world/attribution/learned_0/links"][0][1]["LineStrips2D:radii"][0]
-    assert radius == pytest.approx(0.08 + 0.6 * float(share), rel=1e-5)
+    lo, hi = LINK_RADIUS_M
+    strength = min(float(share) / SHARE_FULL_SCALE, 1.0)
+    assert radius == pytest.approx(lo + (hi - lo) * strength, rel=1e-5)
 
 
 def test_discrete_policy_logs_probabilities(tmp_path, intersection_network):
