@@ -64,8 +64,23 @@ class Args:
     """Ray cluster address ("auto" on a cluster node); None starts a local Ray instance."""
 
 
+class PettingZooEpisodeEnv(ParallelPettingZooEnv):
+    """``ParallelPettingZooEnv`` that ends RLlib's episode when the PettingZoo env has no agents.
+
+    RLlib's wrapper sets ``"__all__"`` to "every agent in this step's dict is terminated" (and
+    the same for truncated), so a last step where one car crashes while another times out ends
+    neither; this marks such a step truncated for the episode (each agent keeps its own flags).
+    """
+
+    def step(self, action_dict: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        obs, rewards, terminateds, truncateds, infos = super().step(action_dict)
+        if not self.par_env.agents and not terminateds["__all__"]:
+            truncateds["__all__"] = True
+        return obs, rewards, terminateds, truncateds, infos
+
+
 def make_env(env_config: dict[str, Any]) -> ParallelPettingZooEnv:
-    """RLlib env creator: the chosen mazone PettingZoo env inside ``ParallelPettingZooEnv``."""
+    """RLlib env creator: the chosen mazone PettingZoo env inside :class:`PettingZooEpisodeEnv`."""
     config = dict(env_config)
     backend = config.pop("backend")
     if backend == "highway":
@@ -80,7 +95,7 @@ def make_env(env_config: dict[str, Any]) -> ParallelPettingZooEnv:
         env = intersection_v0.parallel_env(**config)
     else:
         raise ValueError(f"backend must be 'mazone' or 'highway', got {backend!r}")
-    return ParallelPettingZooEnv(env)
+    return PettingZooEpisodeEnv(env)
 
 
 def map_to_shared(agent_id: str, episode: Any = None, **kwargs: Any) -> str:

@@ -77,3 +77,46 @@ def test_highway_backend_gives_rllib_flat_observations():
     assert "__all__" in terminateds and "__all__" in truncateds
     with pytest.raises(ValueError, match="backend"):
         example.make_env({"backend": "carla"})
+
+
+class MixedEnding:
+    """Two agents; on the first step one crashes while the other times out."""
+
+    metadata = {"name": "mixed_ending"}
+
+    def __init__(self):
+        import gymnasium
+
+        self.possible_agents = ["learned_0", "learned_1"]
+        self.agents = []
+        self.space = gymnasium.spaces.Box(-1, 1, (1,))
+
+    def observation_space(self, agent):
+        return self.space
+
+    def action_space(self, agent):
+        return self.space
+
+    def reset(self, seed=None, options=None):
+        self.agents = list(self.possible_agents)
+        return {a: np.zeros(1, np.float32) for a in self.agents}, {}
+
+    def step(self, actions):
+        obs = {a: np.zeros(1, np.float32) for a in self.agents}
+        self.agents = []
+        return (
+            obs,
+            {"learned_0": -1.0, "learned_1": 0.0},
+            {"learned_0": True, "learned_1": False},
+            {"learned_0": False, "learned_1": True},
+            {},
+        )
+
+
+def test_episode_ends_when_one_agent_crashes_as_the_other_times_out():
+    example = load_example()
+    env = example.PettingZooEpisodeEnv(MixedEnding())
+    env.reset()
+    _, _, terminateds, truncateds, _ = env.step({"learned_0": [0.0], "learned_1": [0.0]})
+    assert terminateds == {"learned_0": True, "learned_1": False, "__all__": False}
+    assert truncateds == {"learned_0": False, "learned_1": True, "__all__": True}
