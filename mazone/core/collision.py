@@ -1,0 +1,131 @@
+"""Batched oriented-box collision detection (broad phase by bounding circles, exact by SAT)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def box_corners(
+    x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor, length: torch.Tensor, width: torch.Tensor
+) -> torch.Tensor:
+    """Corners ``[..., 4, 2]`` [m] of oriented boxes, counter-clockwise in the heading frame."""
+    c, s = torch.cos(heading), torch.sin(heading)
+    hl, hw = length / 2, width / 2
+    lx = torch.stack([hl, -hl, -hl, hl], -1)
+    ly = torch.stack([hw, hw, -hw, -hw], -1)
+    cx = x.unsqueeze(-1) + lx * c.unsqueeze(-1) - ly * s.unsqueeze(-1)
+    cy = y.unsqueeze(-1) + lx * s.unsqueeze(-1) + ly * c.unsqueeze(-1)
+    return torch.stack([cx, cy], -1)
+
+
+def boxes_overlap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Exact separating-axis test between oriented boxes.
+
+    Args:
+        a, b: ``[..., 5]`` boxes ``(x, y, heading, length, width)`` [m, m, rad, m, m].
+
+    Returns:
+        ``[...]`` bool, True where the boxes' interiors intersect.
+    """
+    ca = box_corners(a[..., 0], a[..., 1], a[..., 2], a[..., 3], a[..., 4])
+    cb = box_corners(b[..., 0], b[..., 1], b[..., 2], b[..., 3], b[..., 4])
+    ha, hb = a[..., 2], b[..., 2]
+    axes = torch.stack(
+        [
+            torch.stack([torch.cos(ha), torch.sin(ha)], -1),
+            torch.stack([-torch.sin(ha), torch.cos(ha)], -1),
+            torch.stack([torch.cos(hb), torch.sin(hb)], -1),
+            torch.stack([-torch.sin(hb), torch.cos(hb)], -1),
+        ],
+        -2,
+    )  # [..., 4 axes, 2]
+    pa = torch.einsum("...kd,...ad->...ak", ca, axes)  # [..., 4 axes, 4 corners]
+    pb = torch.einsum("...kd,...ad->...ak", cb, axes)
+    separated = (pa.amax(-1) <= pb.amin(-1)) | (pb.amax(-1) <= pa.amin(-1))
+    return ~separated.any(-1)
+
+
+def pairwise_collisions(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    heading: torch.Tensor,
+    length: torch.Tensor,
+    width: torch.Tensor,
+    alive: torch.Tensor,
+) -> torch.Tensor:
+    """Which vehicles overlap another vehicle of the same world.
+
+    All inputs ``[W, V]``. Candidate pairs come from a bounding-circle broad phase over the
+    ``[W, V, V]`` upper triangle; only those go through the exact test.
+
+    Returns:
+        ``[W, V]`` bool: the slot collides with at least one other alive slot.
+    """
+    wi, i, j = collision_partners(x, y, heading, length, width, alive)
+    hit = torch.zeros(x.shape, dtype=torch.bool, device=x.device)
+    hit[wi, i] = True
+    hit[wi, j] = True
+    return hit
+
+
+def collision_partners(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    heading: torch.Tensor,
+    length: torch.Tensor,
+    width: torch.Tensor,
+    alive: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Colliding pairs ``(world, i, j)`` with ``i < j`` (see :func:`pairwise_collisions`)."""
+    radius = 0.5 * torch.sqrt(length * length + width * width)
+    dx = x.unsqueeze(2) - x.unsqueeze(1)
+    dy = y.unsqueeze(2) - y.unsqueeze(1)
+    reach = radius.unsqueeze(2) + radius.unsqueeze(1)
+    cand = (dx * dx + dy * dy < reach * reach) & alive.unsqueeze(2) & alive.unsqueeze(1)
+    cand = torch.triu(cand, diagonal=1)
+    wi, i, j = cand.nonzero(as_tuple=True)
+    if wi.numel() == 0:
+        return wi, i, j
+    box = torch.stack([x, y, heading, length, width], -1)
+    overlap = boxes_overlap(box[wi, i], box[wi, j])
+    return wi[overlap], i[overlap], j[overlap]
+
+
+def neighbor_collisions(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    heading: torch.Tensor,
+    length: torch.Tensor,
+    width: torch.Tensor,
+    idx: torch.Tensor,
+    valid: torch.Tensor,
+) -> torch.Tensor:
+    """Like :func:`pairwise_collisions` but only over candidate pairs ``(i, idx[w, i, k])``.
+
+    Args:
+        x, y, heading, length, width: ``[W, V]`` boxes.
+        idx: ``[W, V, K]`` candidate partner of each slot; valid: ``[W, V, K]`` which are real.
+
+    Returns:
+        ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
+    """
+    w_n, v_n, k = idx.shape
+    flat = idx.reshape(w_n, v_n * k)
+
+    def take(t: torch.Tensor) -> torch.Tensor:
+        return t.gather(1, flat).reshape(w_n, v_n, k)
+
+    radius = 0.5 * torch.sqrt(length * length + width * width)
+    dx, dy = take(x) - x.unsqueeze(2), take(y) - y.unsqueeze(2)
+    reach = take(radius) + radius.unsqueeze(2)
+    cand = valid & (dx * dx + dy * dy < reach * reach)
+    wi, i, kk = cand.nonzero(as_tuple=True)
+    hit = torch.zeros(w_n, v_n, dtype=torch.bool, device=x.device)
+    if wi.numel() == 0:
+        return hit
+    j = idx[wi, i, kk]
+    box = torch.stack([x, y, heading, length, width], -1)
+    overlap = boxes_overlap(box[wi, i], box[wi, j])
+    hit[wi[overlap], i[overlap]] = True
+    hit[wi[overlap], j[overlap]] = True
+    return hit

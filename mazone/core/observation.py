@@ -1,0 +1,261 @@
+"""The default vector observation of a learned car, batched over ``[W, L]`` learned slots.
+
+Layout (``observation_layout``): ``ego`` (own state), ``route`` (lookahead points of the route
+centreline in the ego frame and the route's turn), ``road`` (stop line, intersection, right-of-way
+and lane sensors), ``neighbor_0 .. neighbor_{K-1}`` (the K nearest vehicles in the ego frame, nearest
+first). Every feature has a declared raw range ``[low, high]`` in physical units and is normalised to
+``[-1, 1]`` (then clipped): ``obs = 2 (raw - low) / (high - low) - 1``. Empty neighbour slots are all
+zeros after normalisation, except ``presence`` which is -1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mazone.core.road import RouteSet
+from mazone.core.state import VehicleState
+
+NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
+"""Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
+ego frame (x forward, y right), relative heading, whether it is a learned car."""
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """Feature names, raw ranges and the layout of the default observation."""
+
+    names: tuple[str, ...]
+    low: np.ndarray
+    high: np.ndarray
+    layout: dict[str, slice]
+    critic_names: tuple[str, ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+def make_spec(
+    num_neighbors: int,
+    lookahead_points: int,
+    lookahead_spacing: float,
+    neighbor_radius: float,
+    speed_scale: float,
+    off_road_lateral: float,
+) -> ObservationSpec:
+    """Build the feature list with raw ranges for a scenario."""
+    feats: list[tuple[str, float, float]] = []
+    layout: dict[str, slice] = {}
+
+    def group(name: str, items: list[tuple[str, float, float]]) -> None:
+        layout[name] = slice(len(feats), len(feats) + len(items))
+        feats.extend(items)
+
+    group(
+        "ego",
+        [
+            ("ego_speed", -2.0, speed_scale),
+            ("ego_accel", -8.0, 8.0),
+            ("ego_steer", -math.pi / 3, math.pi / 3),
+            ("ego_lateral", -off_road_lateral, off_road_lateral),
+            ("ego_heading_err_sin", -1.0, 1.0),
+            ("ego_heading_err_cos", -1.0, 1.0),
+            ("ego_speed_limit", 0.0, speed_scale),
+            ("ego_dist_to_goal", 0.0, 300.0),
+        ],
+    )
+    reach = lookahead_points * lookahead_spacing * 1.1
+    route = []
+    for k in range(1, lookahead_points + 1):
+        route += [(f"route_{k}_x", -reach, reach), (f"route_{k}_y", -reach, reach)]
+    route += [("route_right", 0.0, 1.0), ("route_straight", 0.0, 1.0), ("route_left", 0.0, 1.0)]
+    group("route", route)
+    group(
+        "road",
+        [
+            ("road_dist_to_stop_line", -30.0, 100.0),
+            ("road_in_intersection", 0.0, 1.0),
+            ("road_must_yield", 0.0, 1.0),
+            ("road_lane_left", 0.0, 1.0),
+            ("road_lane_right", 0.0, 1.0),
+        ],
+    )
+    vr = 2 * speed_scale
+    for k in range(num_neighbors):
+        rng = {
+            "presence": (0.0, 1.0),
+            "x": (-neighbor_radius, neighbor_radius),
+            "y": (-neighbor_radius, neighbor_radius),
+            "vx": (-vr, vr),
+            "vy": (-vr, vr),
+            "cos_h": (-1.0, 1.0),
+            "sin_h": (-1.0, 1.0),
+            "learned": (0.0, 1.0),
+        }
+        group(f"neighbor_{k}", [(f"neighbor_{k}_{f}", *rng[f]) for f in NEIGHBOR_FEATURES])
+    critic = ["critic_x", "critic_y", "critic_cos_h", "critic_sin_h", "critic_age"]
+    for k in range(num_neighbors):
+        critic += [f"critic_neighbor_{k}_dist_to_stop", f"critic_neighbor_{k}_must_yield", f"critic_neighbor_{k}_turn"]
+    names = tuple(f[0] for f in feats)
+    return ObservationSpec(
+        names=names,
+        low=np.array([f[1] for f in feats], dtype=np.float32),
+        high=np.array([f[2] for f in feats], dtype=np.float32),
+        layout=layout,
+        critic_names=names + tuple(critic),
+    )
+
+
+class Observer:
+    """Computes observations of the learned slots from the world state."""
+
+    def __init__(
+        self,
+        spec: ObservationSpec,
+        routes: RouteSet,
+        num_learned: int,
+        num_neighbors: int,
+        lookahead_points: int,
+        lookahead_spacing: float,
+        neighbor_radius: float,
+        extent: tuple[float, float, float, float],
+        lane_neighbors: torch.Tensor | None,
+        device: torch.device,
+    ) -> None:
+        self.spec = spec
+        self.routes = routes
+        self.num_learned = num_learned
+        self.k = num_neighbors
+        self.radius = neighbor_radius
+        self.extent = extent
+        self.lane_neighbors = lane_neighbors
+        self.look = torch.arange(1, lookahead_points + 1, device=device, dtype=torch.float32) * lookahead_spacing
+        self.low = torch.as_tensor(spec.low, device=device)
+        self.scale = torch.as_tensor(2.0 / (spec.high - spec.low), device=device)
+
+    def normalize(self, raw: torch.Tensor) -> torch.Tensor:
+        return ((raw - self.low) * self.scale - 1.0).clamp(-1.0, 1.0)
+
+    def neighbors(self, st: VehicleState) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(index [W, L, K], valid [W, L, K])`` of the K nearest alive vehicles within the radius."""
+        n_l = self.num_learned
+        dx = st.x.unsqueeze(1) - st.x[:, :n_l].unsqueeze(2)
+        dy = st.y.unsqueeze(1) - st.y[:, :n_l].unsqueeze(2)
+        d2 = dx * dx + dy * dy
+        eye = torch.zeros_like(d2, dtype=torch.bool)
+        eye[:, torch.arange(n_l), torch.arange(n_l)] = True
+        ok = st.alive.unsqueeze(1) & ~eye & (d2 < self.radius**2)
+        d2 = torch.where(ok, d2, torch.full_like(d2, float("inf")))
+        k = min(self.k, d2.shape[-1])
+        dist, idx = torch.topk(d2, k, dim=-1, largest=False, sorted=True)
+        valid = torch.isfinite(dist)
+        if k < self.k:
+            pad = self.k - k
+            idx = torch.cat([idx, idx.new_zeros(*idx.shape[:-1], pad)], -1)
+            valid = torch.cat([valid, valid.new_zeros(*valid.shape[:-1], pad)], -1)
+        return idx, valid
+
+    def observe(
+        self, st: VehicleState, must_yield: torch.Tensor, stop_s: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Observations of the learned slots.
+
+        Returns:
+            ``(obs [W, L, F], raw [W, L, F], critic_extra [W, L, Fc - F], neighbor_ids [W, L, K])``.
+        """
+        n_l = self.num_learned
+        sl = slice(0, n_l)
+        x, y, h, v = st.x[:, sl], st.y[:, sl], st.heading[:, sl], st.speed[:, sl]
+        route, s = st.route[:, sl], st.s[:, sl]
+        c, sn = torch.cos(h), torch.sin(h)
+        routes = self.routes
+        limit = routes.gather(routes.speed_limit, route, routes.point_index(s))
+        ego = torch.stack(
+            [
+                v,
+                st.accel[:, sl],
+                st.steer[:, sl],
+                st.lateral[:, sl],
+                torch.sin(st.heading_err[:, sl]),
+                torch.cos(st.heading_err[:, sl]),
+                limit,
+                (st.goal_s[:, sl] - s).clamp(min=0.0),
+            ],
+            -1,
+        )
+        pts, _ = routes.sample(route.unsqueeze(-1).expand(*route.shape, self.look.numel()), s.unsqueeze(-1) + self.look)
+        rx, ry = pts[..., 0] - x.unsqueeze(-1), pts[..., 1] - y.unsqueeze(-1)
+        lx = rx * c.unsqueeze(-1) + ry * sn.unsqueeze(-1)
+        ly = -rx * sn.unsqueeze(-1) + ry * c.unsqueeze(-1)
+        kind = routes.kind[route]
+        route_feats = torch.cat(
+            [
+                torch.stack([lx, ly], -1).flatten(-2),
+                torch.stack([(kind == 1), (kind == 0), (kind == 2)], -1).float(),
+            ],
+            -1,
+        )
+        stop = stop_s[:, sl]
+        has_stop = torch.isfinite(stop)
+        to_stop = torch.where(has_stop, stop - s, torch.full_like(s, 100.0))
+        in_inter = has_stop & (s > stop) & (s < routes.arrive_s[route] - 25.0)
+        if self.lane_neighbors is not None:
+            nb = self.lane_neighbors[route]
+            lane_l, lane_r = (nb[..., 0] >= 0).float(), (nb[..., 1] >= 0).float()
+        else:
+            lane_l = lane_r = torch.zeros_like(s)
+        road = torch.stack([to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], -1)
+        idx, valid = self.neighbors(st)
+        gx, gy = st.x.gather(1, idx.flatten(1)).view_as(idx), st.y.gather(1, idx.flatten(1)).view_as(idx)
+        gh, gv = st.heading.gather(1, idx.flatten(1)).view_as(idx), st.speed.gather(1, idx.flatten(1)).view_as(idx)
+        ddx, ddy = gx - x.unsqueeze(-1), gy - y.unsqueeze(-1)
+        ce, se = c.unsqueeze(-1), sn.unsqueeze(-1)
+        nx, ny = ddx * ce + ddy * se, -ddx * se + ddy * ce
+        dvx_w = gv * torch.cos(gh) - (v * c).unsqueeze(-1)
+        dvy_w = gv * torch.sin(gh) - (v * sn).unsqueeze(-1)
+        nvx, nvy = dvx_w * ce + dvy_w * se, -dvx_w * se + dvy_w * ce
+        rel_h = gh - h.unsqueeze(-1)
+        learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
+        nb_feats = torch.stack([torch.ones_like(nx), nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned], -1)
+        f_n = nb_feats.shape[-1]
+        raw = torch.cat([ego, route_feats, road, nb_feats.flatten(-2)], -1)
+        obs = self.normalize(raw)
+        # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
+        nb_start = self.spec.layout["neighbor_0"].start
+        empty = ~valid
+        nb_obs = obs[..., nb_start:].view(*obs.shape[:-1], self.k, f_n)
+        nb_raw = raw[..., nb_start:].view(*raw.shape[:-1], self.k, f_n)
+        nb_obs.masked_fill_(empty.unsqueeze(-1), 0.0)
+        nb_obs[..., 0].masked_fill_(empty, -1.0)
+        nb_raw.masked_fill_(empty.unsqueeze(-1), 0.0)
+        vid = st.vid.gather(1, idx.flatten(1)).view_as(idx)
+        ids = torch.where(valid, vid, torch.full_like(vid, -1))
+        # Privileged information for a centralised critic.
+        xmin, xmax, ymin, ymax = self.extent
+        gs = st.s.gather(1, idx.flatten(1)).view_as(idx)
+        g_stop = stop_s.gather(1, idx.flatten(1)).view_as(idx)
+        g_to_stop = torch.where(torch.isfinite(g_stop), (g_stop - gs) / 100.0, torch.ones_like(gs)).clamp(-1, 1)
+        g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
+        g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
+        nbc = torch.stack([g_to_stop, g_yield, g_kind], -1) * valid.unsqueeze(-1)
+        critic = torch.cat(
+            [
+                torch.stack(
+                    [
+                        2 * (x - xmin) / (xmax - xmin) - 1,
+                        2 * (y - ymin) / (ymax - ymin) - 1,
+                        c,
+                        sn,
+                        (st.age[:, sl].float() / 500.0).clamp(max=1.0),
+                    ],
+                    -1,
+                ),
+                nbc.flatten(-2),
+            ],
+            -1,
+        ).clamp(-1, 1)
+        return obs, raw, critic, ids

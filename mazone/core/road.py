@@ -1,0 +1,430 @@
+"""Road geometry: highway-env ``RoadNetwork`` compiled to batched route polylines.
+
+A *route* is a sequence of highway-env lanes (``(from, to, index)`` keys). Each route is sampled at a
+uniform arc-length step ``ds`` into a polyline, so that the index of the point nearest to arc length
+``s`` is simply ``round(s / ds)``: projection, lookahead and speed profiles are gathers, never
+searches. Polylines are padded past the route end by straight extrapolation so that positions beyond
+the end still project.
+
+Coordinates follow highway-env: ``x`` right, ``y`` down on screen, headings in radians measured from
+``+x`` towards ``+y``, lateral offsets positive to the *right* of the direction of travel (highway-env's
+``local_coordinates``). All lengths are in metres, speeds in m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from highway_env.road.road import RoadNetwork
+
+LaneKey = tuple[str, str, int]
+
+ROUTE_KINDS = ("straight", "right", "left", "u_turn")
+"""Turn classification of a route, from its total heading change."""
+
+
+def wrap_to_pi(x: torch.Tensor) -> torch.Tensor:
+    """Wrap angles [rad] to ``[-pi, pi)``."""
+    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """A route before compilation.
+
+    Attributes:
+        lanes: highway-env lane keys in driving order.
+        spawn_s: arc length [m] where scripted cars enter the route.
+        arrive_s: arc length [m] past which a learned car has arrived.
+        end_s: arc length [m] where scripted cars leave the world (<= route length).
+        learned_spawn: ``(s_min, s_max)`` [m] range where learned cars are placed.
+        entry: index of the entry (approach road) the route starts from.
+        stop_s: arc length [m] of the stop line before the conflict area (``inf``: none).
+    """
+
+    lanes: tuple[LaneKey, ...]
+    spawn_s: float
+    arrive_s: float
+    end_s: float
+    learned_spawn: tuple[float, float]
+    entry: int
+    stop_s: float = math.inf
+
+
+@dataclass
+class RouteSet:
+    """Routes sampled into padded polylines, as torch tensors of shape ``[R routes, P points]``.
+
+    Attributes:
+        ds: sampling step [m].
+        points: ``[R, P, 2]`` centreline positions [m] (``points_x``, ``points_y``: its columns).
+        heading: ``[R, P]`` centreline heading [rad].
+        seg_x, seg_y: ``[R, P]`` vector from point ``p`` to ``p + 1`` [m] (last one repeats).
+        seg_inv_len2: ``[R, P]`` inverse squared length of ``seg`` [1/m^2].
+        curvature: ``[R, P]`` signed curvature [1/m] (positive turning right).
+        speed_limit: ``[R, P]`` lane speed limit [m/s].
+        speed_profile: ``[R, P]`` comfortable speed [m/s]: the speed limit, lowered in curves to a
+            lateral acceleration of ``a_lat_max`` and ahead of them so that the car can decelerate at
+            ``b_comf``.
+        width: ``[R, P]`` lane width [m].
+        priority: ``[R, P]`` highway-env lane priority.
+        lane_id: ``[R, P]`` global index of the lane each point lies on (-1 past the end).
+        lane_offset: ``[R, NL]`` arc length [m] at which lane ``l`` starts on route ``r``;
+            ``nan`` where the route does not use the lane.
+        length: ``[R]`` route length [m] (without padding).
+        spawn_s, arrive_s, end_s, stop_s: ``[R]`` see :class:`RouteSpec`.
+        learned_spawn: ``[R, 2]`` spawn interval for learned cars [m].
+        entry: ``[R]`` entry index; kind: ``[R]`` index into :data:`ROUTE_KINDS`.
+        lane_keys: the global lane keys, in ``lane_id`` order.
+        lane_start_s: ``[R, P]`` arc length at which the lane of each point starts on the route [m].
+    """
+
+    ds: float
+    points: torch.Tensor
+    points_x: torch.Tensor
+    points_y: torch.Tensor
+    heading: torch.Tensor
+    seg_x: torch.Tensor
+    seg_y: torch.Tensor
+    seg_inv_len2: torch.Tensor
+    curvature: torch.Tensor
+    speed_limit: torch.Tensor
+    speed_profile: torch.Tensor
+    width: torch.Tensor
+    priority: torch.Tensor
+    lane_id: torch.Tensor
+    lane_offset: torch.Tensor
+    lane_start_s: torch.Tensor
+    length: torch.Tensor
+    spawn_s: torch.Tensor
+    arrive_s: torch.Tensor
+    end_s: torch.Tensor
+    stop_s: torch.Tensor
+    learned_spawn: torch.Tensor
+    entry: torch.Tensor
+    kind: torch.Tensor
+    lane_keys: tuple[LaneKey, ...]
+    specs: tuple[RouteSpec, ...]
+
+    @property
+    def num_routes(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def num_points(self) -> int:
+        return int(self.points.shape[1])
+
+    def to(self, device: torch.device | str) -> RouteSet:
+        """Return a copy with every tensor on ``device``."""
+        fields = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in vars(self).items()}
+        return RouteSet(**fields)
+
+    def point_index(self, s: torch.Tensor) -> torch.Tensor:
+        """Index of the polyline point at arc length ``s`` [m] (clamped to the padded range)."""
+        return torch.clamp((s / self.ds).round().long(), 0, self.num_points - 1)
+
+    def gather(self, table: torch.Tensor, route: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """Gather ``table[route, idx]`` for a per-route table ``[R, P]`` (any batch shape)."""
+        return torch.take(table, route * self.num_points + idx)
+
+    def sample(self, route: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Centreline position ``[..., 2]`` [m] and heading ``[...]`` [rad] at arc length ``s``."""
+        idx = torch.clamp((s / self.ds).floor().long(), 0, self.num_points - 2)
+        t = (s / self.ds - idx.to(s.dtype)).clamp(0.0, 1.0)
+        lin = route * self.num_points + idx
+        x = torch.take(self.points_x, lin) + torch.take(self.seg_x, lin) * t
+        y = torch.take(self.points_y, lin) + torch.take(self.seg_y, lin) * t
+        h0 = torch.take(self.heading, lin)
+        heading = h0 + wrap_to_pi(torch.take(self.heading, lin + 1) - h0) * t
+        return torch.stack([x, y], -1), heading
+
+    def project(
+        self,
+        route: torch.Tensor,
+        pos: torch.Tensor,
+        s_hint: torch.Tensor,
+        back: int,
+        ahead: int,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Project positions onto their routes near a previous arc length.
+
+        Searches the segments from ``s_hint - back * ds`` to ``s_hint + ahead * ds``.
+
+        Args:
+            route: ``[...]`` route index per position.
+            pos: ``[..., 2]`` positions [m].
+            s_hint: ``[...]`` previous arc length [m].
+            back: number of segments searched behind the hint.
+            ahead: number of segments searched ahead of the hint.
+
+        Returns:
+            ``(s, lateral, heading)``: arc length [m], signed lateral offset [m] (positive to the
+            right of the direction of travel) and the centreline heading [rad] at the projection.
+        """
+        base = torch.floor(s_hint / self.ds).long()
+        offs = torch.arange(-back, ahead + 1, device=pos.device)
+        idx = torch.clamp(base.unsqueeze(-1) + offs, 0, self.num_points - 1)
+        lin = route.unsqueeze(-1) * self.num_points + idx
+        sx, sy = torch.take(self.seg_x, lin), torch.take(self.seg_y, lin)
+        dx = pos[..., 0:1] - torch.take(self.points_x, lin)
+        dy = pos[..., 1:2] - torch.take(self.points_y, lin)
+        inv = torch.take(self.seg_inv_len2, lin)
+        t = ((dx * sx + dy * sy) * inv).clamp(0.0, 1.0)
+        ex, ey = dx - sx * t, dy - sy * t
+        best = (ex * ex + ey * ey).argmin(-1, keepdim=True)
+
+        def at(v: torch.Tensor) -> torch.Tensor:
+            return v.gather(-1, best).squeeze(-1)
+
+        t_b, i_b, sx_b, sy_b, dx_b, dy_b = at(t), at(idx), at(sx), at(sy), at(dx), at(dy)
+        s = (i_b.to(pos.dtype) + t_b) * self.ds
+        seg_len = torch.sqrt(sx_b * sx_b + sy_b * sy_b).clamp(min=1e-9)
+        lateral = (sx_b * dy_b - sy_b * dx_b) / seg_len
+        heading = torch.atan2(sy_b, sx_b)
+        return s, lateral, heading
+
+
+def _lane_keys(net: RoadNetwork) -> list[LaneKey]:
+    keys = []
+    for _from, tos in net.graph.items():
+        for _to, lanes in tos.items():
+            keys.extend((_from, _to, i) for i in range(len(lanes)))
+    return keys
+
+
+def _speed_profile(limit: np.ndarray, curv: np.ndarray, ds: float, a_lat: float, b: float) -> np.ndarray:
+    """Comfortable speed along a polyline: curve limit, then a backward deceleration pass."""
+    v = np.minimum(limit, np.sqrt(a_lat / np.maximum(np.abs(curv), 1e-6)))
+    for k in range(len(v) - 2, -1, -1):  # init-time only: one pass per route
+        v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * b * ds))
+    return v
+
+
+def compile_routes(
+    net: RoadNetwork,
+    specs: list[RouteSpec],
+    ds: float = 0.5,
+    pad: float = 30.0,
+    a_lat_max: float = 3.0,
+    b_comf: float = 2.0,
+    device: torch.device | str = "cpu",
+) -> RouteSet:
+    """Sample ``specs`` on ``net`` into a :class:`RouteSet`.
+
+    Args:
+        net: the highway-env road network the routes drive on.
+        specs: the routes.
+        ds: sampling step [m].
+        pad: straight extrapolation past each route's end [m].
+        a_lat_max: lateral acceleration used for curve speeds [m/s^2].
+        b_comf: comfortable deceleration used ahead of curves [m/s^2].
+        device: torch device of the result.
+    """
+    if ds <= 0:
+        raise ValueError(f"ds must be > 0 (got {ds})")
+    keys = _lane_keys(net)
+    key_index = {k: i for i, k in enumerate(keys)}
+    lengths = []
+    for spec in specs:
+        for k in spec.lanes:
+            if k not in key_index:
+                raise ValueError(f"route lane {k} is not in the road network")
+        lengths.append(sum(net.get_lane(k).length for k in spec.lanes))
+    num_points = int(math.ceil((max(lengths) + pad) / ds)) + 1
+    r_n, p_n, nl = len(specs), num_points, len(keys)
+    pts = np.zeros((r_n, p_n, 2))
+    head = np.zeros((r_n, p_n))
+    limit = np.zeros((r_n, p_n))
+    width = np.zeros((r_n, p_n))
+    prio = np.zeros((r_n, p_n))
+    lane_id = np.full((r_n, p_n), -1, dtype=np.int64)
+    lane_start = np.zeros((r_n, p_n))
+    lane_offset = np.full((r_n, nl), np.nan)
+    for r, spec in enumerate(specs):
+        starts = np.cumsum([0.0] + [net.get_lane(k).length for k in spec.lanes])
+        for j, k in enumerate(spec.lanes):
+            lane_offset[r, key_index[k]] = starts[j]
+        s_all = np.arange(p_n) * ds
+        for p, s in enumerate(s_all):
+            j = int(np.searchsorted(starts, s, side="right") - 1)
+            if j >= len(spec.lanes):
+                last = net.get_lane(spec.lanes[-1])
+                h = last.heading_at(last.length)
+                end = last.position(last.length, 0.0)
+                extra = s - starts[-1]
+                pts[r, p] = end + extra * np.array([math.cos(h), math.sin(h)])
+                head[r, p] = h
+                lane = last
+                lane_start[r, p] = starts[-1]
+            else:
+                lane = net.get_lane(spec.lanes[j])
+                local = s - starts[j]
+                pts[r, p] = lane.position(local, 0.0)
+                head[r, p] = lane.heading_at(local)
+                lane_id[r, p] = key_index[spec.lanes[j]]
+                lane_start[r, p] = starts[j]
+            limit[r, p] = lane.speed_limit if lane.speed_limit is not None else 30.0
+            width[r, p] = lane.width_at(0.0)
+            prio[r, p] = lane.priority
+    seg = np.concatenate([pts[:, 1:] - pts[:, :-1], pts[:, -1:] - pts[:, -2:-1]], axis=1)
+    seg_len2 = np.maximum((seg**2).sum(-1), 1e-12)
+    dh = np.angle(np.exp(1j * (np.roll(head, -1, axis=1) - head)))
+    dh[:, -1] = 0.0
+    curv = dh / ds
+    # Smooth curvature over ~2 m so that lane joins do not create spikes.
+    kernel = np.ones(max(1, int(2.0 / ds))) / max(1, int(2.0 / ds))
+    curv = np.stack([np.convolve(c, kernel, mode="same") for c in curv])
+    prof = np.stack([_speed_profile(limit[r].copy(), curv[r], ds, a_lat_max, b_comf) for r in range(r_n)])
+    total_turn = np.array(
+        [float(np.angle(np.exp(1j * (head[r, int(lengths[r] / ds) - 1] - head[r, 0])))) for r in range(r_n)]
+    )
+    kind = np.where(
+        np.abs(total_turn) < math.pi / 4,
+        0,
+        np.where(np.abs(total_turn) > 3 * math.pi / 4, 3, np.where(total_turn > 0, 1, 2)),
+    )
+
+    def t(a: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a), dtype=dtype, device=device)
+
+    return RouteSet(
+        ds=float(ds),
+        points=t(pts),
+        points_x=t(pts[..., 0]),
+        points_y=t(pts[..., 1]),
+        heading=t(head),
+        seg_x=t(seg[..., 0]),
+        seg_y=t(seg[..., 1]),
+        seg_inv_len2=t(1.0 / seg_len2),
+        curvature=t(curv),
+        speed_limit=t(limit),
+        speed_profile=t(prof),
+        width=t(width),
+        priority=t(prio),
+        lane_id=t(lane_id, torch.long),
+        lane_offset=t(lane_offset),
+        lane_start_s=t(lane_start),
+        length=t(lengths),
+        spawn_s=t([s.spawn_s for s in specs]),
+        arrive_s=t([s.arrive_s for s in specs]),
+        end_s=t([s.end_s for s in specs]),
+        stop_s=t([s.stop_s for s in specs]),
+        learned_spawn=t([s.learned_spawn for s in specs]),
+        entry=t([s.entry for s in specs], torch.long),
+        kind=t(kind, torch.long),
+        lane_keys=tuple(keys),
+        specs=tuple(specs),
+    )
+
+
+@dataclass
+class ConflictTable:
+    """Static conflict zones between every pair of routes, ``[R, R]`` tensors.
+
+    For routes ``a`` (row) and ``b`` (column) whose centrelines come closer than ``clearance`` on
+    lanes they do not share, ``s_in[a, b]`` / ``s_out[a, b]`` bound the stretch of route ``a`` [m]
+    inside the zone (``s_in[b, a]`` / ``s_out[b, a]`` for route ``b``). ``b_has_priority[a, b]`` is
+    True when a car on ``b`` has right of way over a car on ``a``; ``tie[a, b]`` marks pairs that
+    the rule cannot order (resolved at run time by waiting time).
+    """
+
+    exists: torch.Tensor
+    s_in: torch.Tensor
+    s_out: torch.Tensor
+    b_has_priority: torch.Tensor
+    tie: torch.Tensor
+
+
+def build_conflicts(
+    routes: RouteSet,
+    right_of_way: str,
+    clearance: float = 3.2,
+) -> ConflictTable:
+    """Find conflict zones between routes and order them by a right-of-way rule.
+
+    Args:
+        routes: compiled routes.
+        right_of_way: ``"priority_road"`` (highway-env lane priorities; ties by the right-hand rule)
+            or ``"right_hand"`` (the car approaching from the right has priority, as in the
+            CarIntersect paper; a left turn yields to oncoming traffic).
+        clearance: distance between centrelines [m] below which two routes conflict.
+    """
+    if right_of_way not in ("priority_road", "right_hand"):
+        raise ValueError(f"right_of_way must be 'priority_road' or 'right_hand' (got {right_of_way!r})")
+    pts = routes.points.cpu().numpy()
+    lane = routes.lane_id.cpu().numpy()
+    head = routes.heading.cpu().numpy()
+    prio = routes.priority.cpu().numpy()
+    kind = routes.kind.cpu().numpy()
+    ds = routes.ds
+    r_n = routes.num_routes
+    exists = np.zeros((r_n, r_n), dtype=bool)
+    s_in = np.full((r_n, r_n), np.inf)
+    s_out = np.full((r_n, r_n), -np.inf)
+    b_prio = np.zeros((r_n, r_n), dtype=bool)
+    tie = np.zeros((r_n, r_n), dtype=bool)
+    stop = routes.stop_s.cpu().numpy()
+    for a in range(r_n):
+        na = int(routes.length[a].item() / ds)
+        for b in range(r_n):
+            if a == b:
+                continue
+            if lane[a, 0] == lane[b, 0]:
+                continue  # same entry: ordered by car following until the routes diverge
+            nb = int(routes.length[b].item() / ds)
+            pa, pb = pts[a, :na], pts[b, :nb]
+            la, lb = lane[a, :na], lane[b, :nb]
+            d = np.linalg.norm(pa[:, None] - pb[None], axis=-1)
+            shared = la[:, None] == lb[None]
+            close = (d < clearance) & ~shared
+            if not close.any():
+                continue
+            rows = np.nonzero(close.any(1))[0]
+            exists[a, b] = True
+            s_in[a, b] = rows.min() * ds
+            s_out[a, b] = rows.max() * ds
+            # Right of way, from the approach headings at the stop lines.
+            ia = min(int(min(stop[a], routes.length[a].item()) / ds), na - 1)
+            ib = min(int(min(stop[b], routes.length[b].item()) / ds), nb - 1)
+            ha, hb = head[a, ia], head[b, ib]
+            rel = float(np.angle(np.exp(1j * (hb - ha))))
+            from_right = abs(float(np.angle(np.exp(1j * (rel + math.pi / 2))))) < math.pi / 4
+            from_left = abs(float(np.angle(np.exp(1j * (rel - math.pi / 2))))) < math.pi / 4
+            opposite = abs(rel) > 3 * math.pi / 4
+            if from_right:
+                rh = 1
+            elif from_left:
+                rh = -1
+            elif opposite:
+                # A left turn (or U-turn) yields to oncoming traffic that does not turn left.
+                a_turns = kind[a] in (2, 3)
+                b_turns = kind[b] in (2, 3)
+                rh = 1 if (a_turns and not b_turns) else (-1 if (b_turns and not a_turns) else 0)
+            else:
+                rh = 0
+            if right_of_way == "priority_road":
+                cols = np.nonzero(close.any(0))[0]
+                za = prio[a, int(rows.min())]
+                zb = prio[b, int(cols.min())]
+                if zb > za:
+                    b_prio[a, b] = True
+                elif zb == za:
+                    b_prio[a, b] = rh > 0
+                    tie[a, b] = rh == 0
+            else:
+                b_prio[a, b] = rh > 0
+                tie[a, b] = rh == 0
+
+    def t(x: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        return torch.as_tensor(x, dtype=dtype, device=routes.points.device)
+
+    return ConflictTable(
+        exists=t(exists, torch.bool),
+        s_in=t(np.where(exists, s_in, 0.0), torch.float32),
+        s_out=t(np.where(exists, s_out, 0.0), torch.float32),
+        b_has_priority=t(b_prio, torch.bool),
+        tie=t(tie, torch.bool),
+    )

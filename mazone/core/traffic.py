@@ -1,0 +1,406 @@
+"""Batched scripted-traffic controllers: IDM, lane/route following, MOBIL, right of way, emergency braking.
+
+Every function works on ``[W, V]`` state tensors and ``[W, V, V]`` pair tensors (row ``i`` is the
+controlled car, column ``j`` the other one); there is no loop over vehicles or worlds.
+
+Parameters follow highway-env (``IDMVehicle``, ``ControlledVehicle``) unless noted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from mazone.core.road import ConflictTable, RouteSet, wrap_to_pi
+from mazone.core.state import VehicleState
+
+INF = 1e6
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """Longitudinal and lateral controller constants (highway-env's values unless noted)."""
+
+    acc_max: float = 6.0
+    """Maximum acceleration command [m/s^2] (``IDMVehicle.ACC_MAX``)."""
+    brake_max: float = 8.0
+    """Maximum braking [m/s^2] (mazone: emergency braking beyond highway-env's symmetric clip)."""
+    comfort_acc_max: float = 3.0
+    """IDM maximum acceleration ``a`` [m/s^2] (``COMFORT_ACC_MAX``)."""
+    comfort_acc_min: float = -5.0
+    """IDM comfortable deceleration ``-b`` [m/s^2] (``COMFORT_ACC_MIN``)."""
+    distance_wanted: float = 10.0
+    """Jam distance between centres ``d0`` [m] (``DISTANCE_WANTED = 5 + LENGTH``)."""
+    delta: float = 4.0
+    """Velocity exponent [-] (``DELTA``)."""
+    tau_pursuit: float = 0.1
+    """Look-ahead time of the heading reference [s] (``TAU_PURSUIT``)."""
+    kp_lateral: float = 1 / 0.6
+    """Lateral position gain [1/s] (``KP_LATERAL``)."""
+    kp_heading: float = 1 / 0.2
+    """Heading gain [1/s] (``KP_HEADING``)."""
+    max_steering: float = math.pi / 3
+    """Steering clip [rad] (``MAX_STEERING_ANGLE``)."""
+    politeness: float = 0.0
+    """MOBIL politeness [-] (``POLITENESS``)."""
+    lane_change_min_gain: float = 0.2
+    """MOBIL acceleration gain threshold [m/s^2] (``LANE_CHANGE_MIN_ACC_GAIN``)."""
+    lane_change_max_braking: float = 2.0
+    """MOBIL maximum braking imposed on the new follower [m/s^2]."""
+    lane_change_delay: float = 1.0
+    """Time between lane-change decisions [s] (``LANE_CHANGE_DELAY``)."""
+    stop_margin: float = 1.0
+    """Front-bumper distance kept before a stop line when yielding [m] (mazone)."""
+    gap_margin: float = 1.5
+    """Time margin between two cars' occupancy of a conflict zone [s] (mazone)."""
+    yield_horizon: float = 8.0
+    """Cars reaching the conflict later than this are ignored [s] (mazone)."""
+    emergency_horizon: float = 1.5
+    """Horizon of the constant-velocity collision check [s] (mazone)."""
+    emergency_margin: float = 1.0
+    """Lateral margin of the collision check [m] (mazone)."""
+
+
+def not_zero(x: torch.Tensor, eps: float = 1e-2) -> torch.Tensor:
+    """highway-env's ``utils.not_zero``: keep the sign, bound the magnitude away from zero."""
+    return torch.where(x.abs() > eps, x, torch.where(x >= 0, torch.full_like(x, eps), torch.full_like(x, -eps)))
+
+
+def idm_free(v: torch.Tensor, v_des: torch.Tensor, p: IDMParams) -> torch.Tensor:
+    """Free-road IDM term ``a (1 - (v / v0)^delta)`` [m/s^2]."""
+    return p.comfort_acc_max * (1 - torch.pow(v.clamp(min=0) / not_zero(v_des).abs(), p.delta))
+
+
+def idm_interaction(
+    v: torch.Tensor,
+    dv: torch.Tensor,
+    d: torch.Tensor,
+    time_wanted: torch.Tensor,
+    d0: torch.Tensor | float,
+    p: IDMParams,
+) -> torch.Tensor:
+    """IDM interaction term ``a (d* / d)^2`` [m/s^2] for centre distance ``d`` and closing speed ``dv``."""
+    ab = -p.comfort_acc_max * p.comfort_acc_min
+    d_star = d0 + v * time_wanted + v * dv / (2 * math.sqrt(ab))
+    return p.comfort_acc_max * torch.pow(d_star.clamp(min=0) / not_zero(d), 2)
+
+
+def steering_control(st: VehicleState, routes: RouteSet, lateral: torch.Tensor, p: IDMParams) -> torch.Tensor:
+    """highway-env's ``ControlledVehicle.steering_control`` towards the centreline of ``st.route``.
+
+    Args:
+        lateral: ``[W, V]`` offset from the target route's centreline [m] (positive right).
+
+    Returns:
+        ``[W, V]`` steering angle [rad].
+    """
+    idx = routes.point_index(st.s + st.speed * p.tau_pursuit)
+    future_heading = routes.gather(routes.heading, st.route, idx)
+    lat_speed_cmd = -p.kp_lateral * lateral
+    heading_cmd = torch.asin(torch.clamp(lat_speed_cmd / not_zero(st.speed), -1, 1))
+    heading_ref = future_heading + torch.clamp(heading_cmd, -math.pi / 4, math.pi / 4)
+    heading_rate_cmd = p.kp_heading * wrap_to_pi(heading_ref - st.heading)
+    slip = torch.asin(torch.clamp(st.length / 2 / not_zero(st.speed) * heading_rate_cmd, -1, 1))
+    # float32 asin(+-1) lands just past +-pi/2, where tan flips sign: stay inside.
+    slip = slip.clamp(-math.pi / 2 + 1e-3, math.pi / 2 - 1e-3)
+    steer = torch.atan(2 * torch.tan(slip))
+    return torch.clamp(steer, -p.max_steering, p.max_steering)
+
+
+@dataclass
+class Neighbors:
+    """The ``K`` nearest other cars of every slot: the only pairs the controllers look at.
+
+    Attributes:
+        idx: ``[W, V, K]`` slot index of each neighbour.
+        valid: ``[W, V, K]`` the neighbour exists (alive, not the car itself) and the car is alive.
+    """
+
+    idx: torch.Tensor
+    valid: torch.Tensor
+
+    def take(self, x: torch.Tensor) -> torch.Tensor:
+        """Gather a per-slot ``[W, V]`` tensor at the neighbours: ``[W, V, K]``."""
+        w_n, v_n, k = self.idx.shape
+        return x.gather(1, self.idx.reshape(w_n, v_n * k)).reshape(w_n, v_n, k)
+
+
+def find_neighbors(st: VehicleState, k: int) -> Neighbors:
+    """The ``k`` nearest alive cars of every slot (by centre distance)."""
+    v_n = st.x.shape[1]
+    k = max(1, min(k, v_n - 1))
+    dx = st.x.unsqueeze(1) - st.x.unsqueeze(2)
+    dy = st.y.unsqueeze(1) - st.y.unsqueeze(2)
+    d2 = dx * dx + dy * dy
+    eye = torch.eye(v_n, dtype=torch.bool, device=st.x.device)
+    d2 = d2.masked_fill(~st.alive.unsqueeze(1) | eye, float("inf"))
+    dist, idx = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
+    return Neighbors(idx=idx, valid=torch.isfinite(dist) & st.alive.unsqueeze(2))
+
+
+def lane_coordinates(st: VehicleState, routes: RouteSet) -> tuple[torch.Tensor, ...]:
+    """Per car: lane index and arc length on that lane, for its route and its previous route."""
+    idx = routes.point_index(st.s)
+    lane = routes.gather(routes.lane_id, st.route, idx)
+    local = st.s - routes.gather(routes.lane_start_s, st.route, idx)
+    lane_p = routes.gather(routes.lane_id, st.prev_route, idx)
+    local_p = st.s - routes.gather(routes.lane_start_s, st.prev_route, idx)
+    return lane, local, lane_p, local_p
+
+
+def path_positions(
+    st: VehicleState,
+    routes: RouteSet,
+    route_q: torch.Tensor,
+    nb: Neighbors | None = None,
+    coords: tuple[torch.Tensor, ...] | None = None,
+) -> torch.Tensor:
+    """Arc length of other cars along the routes ``route_q [W, Q]``.
+
+    With ``nb`` (then ``Q == V``) the result is ``[W, V, K]`` for each car's neighbours, else
+    ``[W, Q, V]`` for every car. ``nan`` where the other car's lane (or, during a lane change, the
+    lane it comes from) is not on the route. Exact for cars on shared lanes (uses lane offsets).
+    """
+    lane, local, lane_p, local_p = coords if coords is not None else lane_coordinates(st, routes)
+    changing = st.prev_route != st.route
+    parts = (lane, local, lane_p, local_p, changing)
+    if nb is not None:
+        lane, local, lane_p, local_p, changing = (nb.take(t) for t in parts)
+    else:
+        lane, local, lane_p, local_p, changing = (t.unsqueeze(1) for t in parts)
+    off = routes.lane_offset.reshape(-1)
+    base = route_q.unsqueeze(2) * routes.lane_offset.shape[1]
+    s_q = off[base + lane.clamp(min=0)] + local
+    s_q = torch.where(lane >= 0, s_q, float("nan"))
+    s_p = off[base + lane_p.clamp(min=0)] + local_p
+    use_p = changing & (lane_p >= 0) & torch.isnan(s_q)
+    return torch.where(use_p, s_p, s_q)
+
+
+def leaders(
+    valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Nearest car ahead and behind along a path.
+
+    Args:
+        valid: ``[W, V, K]`` which candidates exist.
+        s_q: ``[W, V, K]`` positions of the candidates on each car's path (``nan`` off the path).
+        s_i: ``[W, V]`` position of each car on that path.
+
+    Returns:
+        ``(d_front, k_front, d_rear, k_rear)``: centre distances [m] (``INF`` when none) and the
+        candidate index into the last dimension.
+    """
+    d = s_q - s_i.unsqueeze(2)
+    ok = valid & ~torch.isnan(d)
+    d_front, k_front = torch.where(ok & (d > 0), d, INF).min(-1)
+    d_rear, k_rear = torch.where(ok & (d <= 0), -d, INF).min(-1)
+    return d_front, k_front, d_rear, k_rear
+
+
+def pick(nb: Neighbors, k: torch.Tensor) -> torch.Tensor:
+    """Slot index ``[W, V]`` of candidate ``k [W, V]``."""
+    return nb.idx.gather(2, k.unsqueeze(2)).squeeze(2)
+
+
+@dataclass
+class Control:
+    """Scripted controls for every slot and what the right-of-way logic decided."""
+
+    accel: torch.Tensor
+    steer: torch.Tensor
+    must_yield: torch.Tensor
+    """``[W, V]`` bool: the car holds at its stop line for a car with right of way."""
+
+
+def right_of_way(
+    st: VehicleState,
+    routes: RouteSet,
+    conf: ConflictTable,
+    p: IDMParams,
+    nb: Neighbors,
+    d_front: torch.Tensor,
+    prev_yield: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which cars must hold at their stop line, and where every car must hold.
+
+    Car ``i`` (before its stop line and still able to stop there) yields to a neighbour ``j`` when
+    their routes conflict, their predicted occupancy intervals of the conflict zone overlap (with
+    :attr:`IDMParams.gap_margin`), and ``j`` has right of way: by the table, because ``j`` is
+    committed (past its stop line, or pulling away from it after deciding to go), or, between two
+    cars both waiting at their lines, because ``j`` has waited longer (first come, first served:
+    this also breaks the four-way deadlock of the right-hand rule). Only the first car of each
+    queue counts: a car whose leader is nearer than the conflict zone cannot reach it first
+    (otherwise the cars queued behind a waiting car would block everyone). Committed cars still
+    hold before a conflict zone another car occupies. Occupancy times use effective speeds: ``i``
+    going now at ``max(v, (v + v_lim) / 2)``, ``j`` arriving at its fastest ``max(v, 0.6 v_lim)``
+    and leaving at its slowest ``max(v, 0.25 v_lim, 2 m/s)``.
+
+    Args:
+        nb: the neighbour lists; d_front: ``[W, V]`` distance to the path leader [m];
+        prev_yield: the previous step's decision.
+
+    Returns:
+        ``(must_yield [W, V] bool, hold_s [W, V])``: ``hold_s`` is the arc length [m] the car's front
+        must stay behind: its stop line when it yields, else the entry of an occupied conflict zone
+        (``INF``: none).
+    """
+    r_n = routes.num_routes
+    rj = nb.take(st.route)
+    ri = st.route.unsqueeze(2)
+    lin = ri * r_n + rj
+    lin_t = rj * r_n + ri
+    exists = conf.exists.reshape(-1)[lin] & nb.valid
+    s_in_i = conf.s_in.reshape(-1)[lin]
+    s_out_i = conf.s_out.reshape(-1)[lin]
+    s_in_j = conf.s_in.reshape(-1)[lin_t]
+    s_out_j = conf.s_out.reshape(-1)[lin_t]
+    half = st.length / 2
+    stop = routes.stop_s[st.route]
+    cap = routes.gather(routes.speed_limit, st.route, routes.point_index(st.s))
+    front = st.s + half
+    v = st.speed.clamp(min=0.0)
+    v_go = torch.maximum(v, 0.5 * (v + cap)).clamp(min=1.0)
+    v_fast = torch.maximum(v, 0.6 * cap).clamp(min=1.0)
+    v_slow = torch.maximum(v, torch.clamp(0.25 * cap, min=2.0))
+    entering = (stop - front < p.stop_margin + 1.0) & ~prev_yield & (st.speed > 0.2)
+    committed = (front > stop - 0.5) | entering
+    can_stop = (stop - p.stop_margin - front) > st.speed**2 / (2 * 6.0) - 0.5
+    deciding = ~committed & can_stop & st.alive
+    waiting = deciding & (st.speed < 0.5) & (stop - front < 6.0)
+    # Per-neighbour copies of the quantities of car j.
+    s_j, half_j = nb.take(st.s), nb.take(half)
+    s_i = st.s.unsqueeze(2)
+    gap_t = p.gap_margin
+    t_i_in = (s_in_i - (s_i + half.unsqueeze(2))).clamp(min=0) / v_go.unsqueeze(2)
+    t_i_out = (s_out_i + half.unsqueeze(2) - s_i).clamp(min=0) / v_go.unsqueeze(2)
+    t_j_in = (s_in_j - (s_j + half_j)).clamp(min=0) / nb.take(v_fast)
+    t_j_out = (s_out_j + half_j - s_j).clamp(min=0) / nb.take(v_slow)
+    overlap = (t_i_in < t_j_out + gap_t) & (t_j_in < t_i_out + gap_t)
+    first_j = (nb.take(d_front) - 2 * half_j) > (s_in_j - s_j)
+    pending = (s_j - half_j < s_out_j + 1.0) & (t_j_in < p.yield_horizon) & first_j
+    w_i, w_j = st.wait.unsqueeze(2), nb.take(st.wait)
+    earlier_j = (w_j > w_i + 1e-3) | (((w_j - w_i).abs() <= 1e-3) & (nb.take(st.vid) < st.vid.unsqueeze(2)))
+    both_wait = waiting.unsqueeze(2) & nb.take(waiting)
+    tab = conf.b_has_priority.reshape(-1)[lin]
+    tie = conf.tie.reshape(-1)[lin]
+    j_prior = torch.where(tie | both_wait, earlier_j, tab) | nb.take(committed)
+    must_yield = (exists & pending & overlap & j_prior).any(-1) & deciding
+    occupied = (s_j + half_j > s_in_j - 0.5) & (s_j - half_j < s_out_j + 0.5)
+    before = s_i + half.unsqueeze(2) < s_in_i - 0.5
+    blocked = exists & occupied & before & (committed | ~can_stop).unsqueeze(2)
+    zone = torch.where(blocked, s_in_i, INF).amin(-1)
+    return must_yield, torch.where(must_yield, stop, zone)
+
+
+def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tensor:
+    """``[W, V]`` bool: a neighbour ahead will come closer than the bodies' half-widths plus a margin
+    within :attr:`IDMParams.emergency_horizon` at constant velocities."""
+    c, s = torch.cos(st.heading), torch.sin(st.heading)
+    vx, vy = st.speed * c, st.speed * s
+    px = nb.take(st.x) - st.x.unsqueeze(2)
+    py = nb.take(st.y) - st.y.unsqueeze(2)
+    rvx = nb.take(vx) - vx.unsqueeze(2)
+    rvy = nb.take(vy) - vy.unsqueeze(2)
+    dot = px * rvx + py * rvy
+    t = (-dot / (rvx * rvx + rvy * rvy).clamp(min=1e-6)).clamp(0.0, p.emergency_horizon)
+    dx, dy = px + rvx * t, py + rvy * t
+    reach = (nb.take(st.width) + st.width.unsqueeze(2)) / 2 + p.emergency_margin
+    ahead = px * c.unsqueeze(2) + py * s.unsqueeze(2) > 0.5 * st.length.unsqueeze(2)
+    threat = (dx * dx + dy * dy < reach * reach) & ahead & (dot < 0) & nb.valid
+    return threat.any(-1) & (st.speed > 0.5)
+
+
+def longitudinal(
+    st: VehicleState,
+    routes: RouteSet,
+    p: IDMParams,
+    d_front: torch.Tensor,
+    j_front: torch.Tensor,
+    hold_s: torch.Tensor,
+) -> torch.Tensor:
+    """IDM acceleration behind the path leader ``j_front`` (at centre distance ``d_front``) and
+    before the hold point ``hold_s`` [m] (a stop line or an occupied conflict zone; ``INF``: none)."""
+    v_des = st.v0 * routes.gather(routes.speed_profile, st.route, routes.point_index(st.s + 2.0))
+    a = idm_free(st.speed, v_des, p)
+    v_front = st.speed.gather(1, j_front) * torch.cos(st.heading.gather(1, j_front) - st.heading)
+    inter = idm_interaction(st.speed, st.speed - v_front, d_front, st.time_wanted, p.distance_wanted, p)
+    a_follow = torch.where(d_front < INF, a - inter, a)
+    d_stop = (hold_s - st.s).clamp(min=0.05)
+    inter_stop = idm_interaction(st.speed, st.speed, d_stop, st.time_wanted, st.length / 2 + p.stop_margin, p)
+    a_stop = torch.where(hold_s < INF / 2, a - inter_stop, INF)
+    return torch.minimum(a_follow, a_stop)
+
+
+def mobil(
+    st: VehicleState,
+    routes: RouteSet,
+    lane_neighbors: torch.Tensor,
+    p: IDMParams,
+    nb: Neighbors,
+    active: torch.Tensor,
+) -> torch.Tensor:
+    """MOBIL lane-change decision (highway-env's ``IDMVehicle.mobil``), batched over cars.
+
+    Args:
+        lane_neighbors: ``[R, 2]`` route of the lane to the left / right of each route (-1: none).
+        nb: neighbour lists (leaders and followers are searched among them).
+        active: ``[W, V]`` bool, cars allowed to decide this step.
+
+    Returns:
+        ``[W, V]`` the route each car drives on after the decision.
+    """
+    coords = lane_coordinates(st, routes)
+    d_of, k_of, d_or, k_or = leaders(nb.valid, path_positions(st, routes, st.route, nb, coords), st.s)
+    j_of, j_or = pick(nb, k_of), pick(nb, k_or)
+    self_a = _idm_of(st, routes, p, None, j_of, d_of)
+    old_f_a = _idm_of(st, routes, p, j_or, None, d_or)
+    old_f_pred = _idm_of(st, routes, p, j_or, j_of, d_or + d_of)
+    best_gain = torch.full_like(st.s, -INF)
+    choice = st.route.clone()
+    for side in range(2):  # the two candidate lanes, not a loop over vehicles
+        cand = lane_neighbors[st.route, side]
+        ok = active & (cand >= 0)
+        if not bool(ok.any()):
+            continue
+        cand_c = cand.clamp(min=0)
+        d_nf, k_nf, d_nr, k_nr = leaders(nb.valid, path_positions(st, routes, cand_c, nb, coords), st.s)
+        j_nf, j_nr = pick(nb, k_nf), pick(nb, k_nr)
+        has_rear = d_nr < INF
+        new_f_a = _idm_of(st, routes, p, j_nr, j_nf, d_nr + d_nf)
+        new_f_pred = _idm_of(st, routes, p, j_nr, None, d_nr)
+        safe = ~has_rear | (new_f_pred >= -p.lane_change_max_braking)
+        self_pred = _idm_of(st, routes, p, None, j_nf, d_nf)
+        polite = torch.where(has_rear, new_f_pred - new_f_a, 0.0) + torch.where(d_or < INF, old_f_pred - old_f_a, 0.0)
+        gain = self_pred - self_a + p.politeness * polite
+        clear = (d_nf > st.length + 2.0) & (d_nr > st.length + 2.0)
+        take = ok & safe & clear & (gain >= p.lane_change_min_gain) & (gain > best_gain)
+        best_gain = torch.where(take, gain, best_gain)
+        choice = torch.where(take, cand_c, choice)
+    return choice
+
+
+def _idm_of(
+    st: VehicleState,
+    routes: RouteSet,
+    p: IDMParams,
+    who: torch.Tensor | None,
+    front: torch.Tensor | None,
+    d: torch.Tensor,
+) -> torch.Tensor:
+    """IDM acceleration of car ``who`` (``None``: each row's own car) behind car ``front``
+    (``None``: the row's own car) at centre distance ``d`` (``>= INF / 2``: free road)."""
+
+    def take(x: torch.Tensor, j: torch.Tensor | None) -> torch.Tensor:
+        return x if j is None else x.gather(1, j)
+
+    v, h = take(st.speed, who), take(st.heading, who)
+    v_des = take(st.v0, who) * routes.gather(
+        routes.speed_limit, take(st.route, who), routes.point_index(take(st.s, who))
+    )
+    a = idm_free(v, v_des, p)
+    v_f = take(st.speed, front) * torch.cos(take(st.heading, front) - h)
+    inter = idm_interaction(v, v - v_f, d, take(st.time_wanted, who), p.distance_wanted, p)
+    return torch.where(d < INF / 2, a - inter, a)

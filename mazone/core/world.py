@@ -1,0 +1,483 @@
+"""The batched world: ``W`` independent worlds of ``V`` vehicle slots stepped together.
+
+One :meth:`World.step` runs, for every world and vehicle at once: the scripted controllers (for
+every slot; the learned slots' commands then replace theirs through one masked merge), the
+kinematic bicycle model, projection onto the routes, lane changes, collisions, events, reward terms,
+despawn and spawn. The world owns its random generator; front-ends own episode bookkeeping.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from mazone.core import reward as reward_mod
+from mazone.core import traffic
+from mazone.core.collision import neighbor_collisions
+from mazone.core.dynamics import bicycle_step, clip_acceleration
+from mazone.core.observation import Observer, make_spec
+from mazone.core.road import wrap_to_pi
+from mazone.core.state import VehicleState
+from mazone.scenarios.base import ScenarioDef
+from mazone.scenarios.config import ScenarioConfig
+
+EVENT_NONE, EVENT_COLLISION, EVENT_OFF_ROAD, EVENT_ARRIVED, EVENT_TIMEOUT = range(5)
+EVENT_NAMES = ("none", "collision", "off_road", "arrived", "timeout")
+"""Event codes of a learned car's step (index = code)."""
+
+ACCEL_RANGE = (-5.0, 5.0)
+"""Physical acceleration of a continuous action of -1 / +1 [m/s^2] (highway-env ``ContinuousAction``)."""
+STEER_RANGE = (-math.pi / 4, math.pi / 4)
+"""Physical steering of a continuous action of -1 / +1 [rad] (highway-env ``ContinuousAction``)."""
+CONTROL_NEIGHBORS = 10
+"""Nearest cars each controller (and the collision check) considers."""
+TIME_WANTED = 1.5
+"""IDM desired time headway [s] (highway-env ``IDMVehicle.TIME_WANTED``), randomised per car."""
+
+
+@dataclass
+class StepResult:
+    """What one world step reports for the learned slots, ``[W, L]`` tensors."""
+
+    event: torch.Tensor
+    terms: dict[str, torch.Tensor]
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    episode_length: torch.Tensor
+    vid: torch.Tensor
+    speed: torch.Tensor
+
+
+def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:
+    """Compile the road and routes of ``cfg``'s scenario."""
+    from mazone.scenarios import highway, intersection
+
+    builders = {"intersection": intersection.build, "highway": highway.build}
+    return builders[cfg.scenario](cfg)  # type: ignore[arg-type]
+
+
+class World:
+    """``num_worlds`` worlds of ``cfg.num_learned`` learned and ``cfg.num_scripted`` scripted slots.
+
+    Args:
+        cfg: validated scenario config.
+        num_worlds: number of independent worlds ``W``.
+        device: torch device.
+        seed: seed of the world's random generator.
+    """
+
+    def __init__(self, cfg: ScenarioConfig, num_worlds: int, device: str | torch.device = "cpu", seed: int = 0) -> None:
+        if num_worlds < 1:
+            raise ValueError(f"num_worlds must be >= 1 (got {num_worlds})")
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.num_worlds = num_worlds
+        self.num_learned = cfg.num_learned
+        self.num_slots = cfg.num_learned + cfg.num_scripted
+        if self.num_slots < 1:
+            raise ValueError("num_learned + num_scripted must be >= 1")
+        self.scenario = build_scenario(cfg).to(self.device)
+        self.routes = self.scenario.routes
+        self.params = traffic.IDMParams()
+        self.dt = float(cfg.dt)
+        self.weights = reward_mod.resolve_weights(cfg.reward)
+        self.spec = make_spec(
+            cfg.num_neighbors,
+            cfg.lookahead_points,
+            cfg.lookahead_spacing,
+            cfg.neighbor_radius,
+            self.scenario.speed_scale,
+            self.scenario.off_road_lateral,
+        )
+        self.observer = Observer(
+            self.spec,
+            self.routes,
+            cfg.num_learned,
+            cfg.num_neighbors,
+            cfg.lookahead_points,
+            cfg.lookahead_spacing,
+            cfg.neighbor_radius,
+            self.scenario.extent,
+            self.scenario.lane_neighbors,
+            self.device,
+        )
+        self.proj_ahead = int(math.ceil(45.0 * self.dt / self.routes.ds)) + 2
+        self.gen = torch.Generator(device=self.device)
+        self.gen.manual_seed(int(seed))
+        self.state = VehicleState.empty(num_worlds, self.num_slots, cfg.num_learned, self.device)
+        self.next_vid = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
+        self.must_yield = torch.zeros(num_worlds, self.num_slots, dtype=torch.bool, device=self.device)
+        self.hit = torch.zeros_like(self.must_yield)
+        """``[W, V]`` slots that overlapped another car in the last step (before removal)."""
+        self.stats = {
+            "spawn_conflicts": 0,
+            "scripted_collisions": 0,
+            "scripted_spawned": 0,
+            "scripted_exited": 0,
+            "scripted_exited_60s": 0,
+        }
+        e = self.scenario.entry_routes
+        self._entry_count = (e >= 0).sum(1)
+        self._learned_count = (self.scenario.learned_routes >= 0).sum(1)
+        self.ctl = self.scripted_control()
+
+    # ------------------------------------------------------------------ random helpers
+    def _rand(self, *shape: int) -> torch.Tensor:
+        return torch.rand(*shape, generator=self.gen, device=self.device)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None, warmup_s: float = 8.0, spawn_learned: bool = True) -> None:
+        """Empty the worlds, let scripted traffic flow in for ``warmup_s`` seconds, place learned cars."""
+        if seed is not None:
+            self.gen.manual_seed(int(seed))
+        self.state = VehicleState.empty(self.num_worlds, self.num_slots, self.num_learned, self.device)
+        self.next_vid.zero_()
+        self.must_yield.zero_()
+        self._refresh_control()
+        for _ in range(int(round(warmup_s / self.dt))):
+            self._advance(None)
+            self._refresh_control()
+            self._spawn_scripted(rate=3.0)
+        if spawn_learned and self.num_learned:
+            self.spawn_learned(torch.ones(self.num_worlds, self.num_learned, dtype=torch.bool, device=self.device))
+        self._refresh_control()
+
+    # ------------------------------------------------------------------ control
+    def scripted_control(self) -> traffic.Control:
+        """Scripted commands for every slot in the current state (learned slots included).
+
+        Also refreshes :attr:`must_yield` (the right-of-way decision, observed by learned cars).
+        """
+        st, routes, p = self.state, self.routes, self.params
+        nb = traffic.find_neighbors(st, CONTROL_NEIGHBORS)
+        self.nb = nb
+        s_q = traffic.path_positions(st, routes, st.route, nb)
+        d_front, k_front, _, _ = traffic.leaders(nb.valid, s_q, st.s)
+        j_front = traffic.pick(nb, k_front)
+        conf = self.scenario.conflicts
+        if conf is None:
+            self.must_yield = torch.zeros_like(st.alive)
+            hold = torch.full_like(st.s, traffic.INF)
+        else:
+            self.must_yield, hold = traffic.right_of_way(st, routes, conf, p, nb, d_front, self.must_yield)
+        accel = traffic.longitudinal(st, routes, p, d_front, j_front, hold)
+        emergency = traffic.emergency_brake(st, p, nb)
+        accel = torch.where(emergency, -p.brake_max, accel)
+        accel = accel.clamp(-p.brake_max, p.acc_max)
+        # Scripted cars brake to a standstill, never into reverse.
+        accel = torch.maximum(accel, -st.speed.clamp(min=0) / self.dt)
+        steer = traffic.steering_control(st, routes, st.lateral, p)
+        return traffic.Control(accel=accel, steer=steer, must_yield=self.must_yield)
+
+    def _refresh_control(self) -> None:
+        """Compute the scripted commands for the next step on the current state (cached)."""
+        self.ctl = self.scripted_control()
+
+    def _zero_control(self, mask: torch.Tensor) -> None:
+        """Cars placed after the control was computed coast for their first step (they enter on
+        the centreline at a safe speed) and yield to nobody yet."""
+        ctl = self.ctl
+        ctl.accel = torch.where(mask, 0.0, ctl.accel)
+        ctl.steer = torch.where(mask, 0.0, ctl.steer)
+        self.must_yield = self.must_yield & ~mask
+        ctl.must_yield = self.must_yield
+
+    def scripted_learned_actions(self) -> torch.Tensor:
+        """The scripted controller's commands for the learned slots as continuous actions ``[W, L, 2]``."""
+        ctl = self.ctl
+        sl = slice(0, self.num_learned)
+        a = (ctl.accel[:, sl] / ACCEL_RANGE[1]).clamp(-1, 1)
+        s = (ctl.steer[:, sl] / STEER_RANGE[1]).clamp(-1, 1)
+        return torch.stack([a, s], -1)
+
+    # ------------------------------------------------------------------ step
+    def _advance(self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
+        """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]``."""
+        st, routes, dt = self.state, self.routes, self.dt
+        accel, steer = self.ctl.accel, self.ctl.steer
+        if learned_cmd is not None and self.num_learned:
+            la, ls = learned_cmd
+            pad = self.num_slots - self.num_learned
+            accel = torch.where(st.learned, torch.nn.functional.pad(la, (0, pad)), accel)
+            steer = torch.where(st.learned, torch.nn.functional.pad(ls, (0, pad)), steer)
+        accel = clip_acceleration(st.speed, accel)
+        x, y, h, v = bicycle_step(st.x, st.y, st.heading, st.speed, accel, steer, st.length, dt)
+        alive = st.alive
+        st.prev_accel.copy_(st.accel)
+        st.odometer.add_(torch.where(alive, torch.hypot(x - st.x, y - st.y), 0.0))
+        st.x.copy_(torch.where(alive, x, st.x))
+        st.y.copy_(torch.where(alive, y, st.y))
+        st.heading.copy_(torch.where(alive, wrap_to_pi(h), st.heading))
+        st.speed.copy_(torch.where(alive, v, st.speed))
+        st.accel.copy_(torch.where(alive, accel, 0.0))
+        st.steer.copy_(torch.where(alive, steer, 0.0))
+        st.age.add_(alive.long())
+        front = st.s + st.length / 2
+        waiting = alive & (st.speed < 0.5) & (front < routes.stop_s[st.route] - 0.5)
+        st.wait.copy_(torch.where(waiting, st.wait + dt, torch.where(front > routes.stop_s[st.route], 0.0, st.wait)))
+        self._project()
+        if self.scenario.lane_neighbors is not None:
+            self._lane_changes()
+        valid = self.nb.valid & st.alive.unsqueeze(2) & self.nb.take(st.alive)
+        self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, self.nb.idx, valid)
+        return self.hit
+
+    def _project(self) -> None:
+        st, routes = self.state, self.routes
+        pos = torch.stack([st.x, st.y], -1)
+        # The window only needs to cover the distance driven in one step.
+        v_max = float(st.speed.abs().max()) if st.speed.numel() else 0.0
+        ahead = min(self.proj_ahead, int(math.ceil(v_max * self.dt / routes.ds)) + 2)
+        s, lat, rh = routes.project(st.route, pos, st.s, back=2, ahead=ahead)
+        st.s.copy_(torch.where(st.alive, s, st.s))
+        st.lateral.copy_(torch.where(st.alive, lat, st.lateral))
+        st.heading_err.copy_(torch.where(st.alive, wrap_to_pi(st.heading - rh), st.heading_err))
+
+    def _lane_changes(self) -> None:
+        """MOBIL for scripted cars; learned cars are assigned the lane they are closest to."""
+        st, routes, p = self.state, self.routes, self.params
+        nb = self.scenario.lane_neighbors
+        assert nb is not None
+        st.lc_timer.add_(self.dt)
+        done = (st.prev_route != st.route) & (st.lateral.abs() < 1.0)
+        st.prev_route.copy_(torch.where(done, st.route, st.prev_route))
+        active = (~st.learned) & st.alive & (st.lc_timer >= p.lane_change_delay) & (st.prev_route == st.route)
+        if bool(active.any()):
+            choice = traffic.mobil(st, routes, nb, p, self.nb, active)
+            changed = choice != st.route
+            st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
+            st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
+            st.route.copy_(choice)
+        half_w = 0.5 * routes.gather(routes.width, st.route, routes.point_index(st.s))
+        lane_nb = nb[st.route]
+        go_right = st.learned & (st.lateral > half_w) & (lane_nb[..., 1] >= 0)
+        go_left = st.learned & (st.lateral < -half_w) & (lane_nb[..., 0] >= 0)
+        new_route = torch.where(go_right, lane_nb[..., 1], torch.where(go_left, lane_nb[..., 0], st.route))
+        st.route.copy_(new_route)
+        self._project()
+        lane_nb = nb[st.route]
+        side = torch.where(st.lateral > 0, 1, 0)
+        other = lane_nb.gather(-1, side.unsqueeze(-1)).squeeze(-1)
+        straddle = st.learned & (st.lateral.abs() > 1.0) & (other >= 0)
+        st.prev_route.copy_(torch.where(straddle, other, torch.where(st.learned, st.route, st.prev_route)))
+
+    def step(self, accel: torch.Tensor, steer: torch.Tensor) -> StepResult:
+        """Advance every world by ``dt`` with the learned slots' physical commands.
+
+        Args:
+            accel: ``[W, L]`` acceleration [m/s^2] of the learned slots.
+            steer: ``[W, L]`` front-wheel angle [rad] of the learned slots.
+
+        Learned slots that finish (collision, off road, arrival, timeout) are left dead; the caller
+        decides whether to respawn them (:meth:`spawn_learned`).
+        """
+        st, routes = self.state, self.routes
+        n_l = self.num_learned
+        s_before = st.s[:, :n_l].clone()
+        hit = self._advance((accel, steer))
+        sl = slice(0, n_l)
+        alive_l = st.alive[:, sl]
+        collided = hit[:, sl] & alive_l
+        off_road = (st.lateral[:, sl].abs() > self.scenario.off_road_lateral) & alive_l & ~collided
+        arrived = (st.s[:, sl] >= st.goal_s[:, sl]) & alive_l & ~collided & ~off_road
+        terminated = collided | off_road | arrived
+        truncated = (st.age[:, sl] >= self.cfg.max_steps) & alive_l & ~terminated
+        event = torch.zeros_like(st.vid[:, sl])
+        event = torch.where(truncated, EVENT_TIMEOUT, event)
+        event = torch.where(arrived, EVENT_ARRIVED, event)
+        event = torch.where(off_road, EVENT_OFF_ROAD, event)
+        event = torch.where(collided, EVENT_COLLISION, event)
+        trip = (st.goal_s[:, sl] - st.start_s[:, sl]).clamp(min=1.0)
+        jerk = (st.accel[:, sl] - st.prev_accel[:, sl]) / self.dt
+        terms = {
+            "progress": torch.where(alive_l, (st.s[:, sl] - s_before) / trip, 0.0),
+            "arrived": arrived.float(),
+            "collision": collided.float(),
+            "off_road": off_road.float(),
+            "comfort": torch.where(alive_l, (st.accel[:, sl] / 5.0) ** 2 + (jerk / 50.0) ** 2, 0.0),
+        }
+        result = StepResult(
+            event=event,
+            terms=terms,
+            reward=reward_mod.combine(terms, self.weights),
+            terminated=terminated,
+            truncated=truncated,
+            episode_length=st.age[:, sl].clone(),
+            vid=st.vid[:, sl].clone(),
+            speed=st.speed[:, sl].clone(),
+        )
+        # Scripted cars: crashed ones are removed, those past their route end leave.
+        scripted = st.alive & ~st.learned
+        crash_s = hit & scripted
+        exit_s = scripted & (st.s >= routes.end_s[st.route])
+        self.stats["scripted_collisions"] += int((hit & scripted & ~(hit & st.learned).any(1, keepdim=True)).sum())
+        self.stats["scripted_exited"] += int(exit_s.sum())
+        self.stats["scripted_exited_60s"] += int((exit_s & (st.age.float() * self.dt <= 60.0)).sum())
+        st.alive.copy_(st.alive & ~crash_s & ~exit_s)
+        done = terminated | truncated
+        st.alive[:, sl] &= ~done
+        self._refresh_control()
+        self._spawn_scripted()
+        return result
+
+    # ------------------------------------------------------------------ spawning
+    def _path_s(self, route_q: torch.Tensor) -> torch.Tensor:
+        """Positions ``[W, Q, V]`` of every car along the routes ``route_q [W, Q]``."""
+        return traffic.path_positions(self.state, self.routes, route_q)
+
+    def _spawn_scripted(self, rate: float = 1.0) -> None:
+        st, routes, sd = self.state, self.routes, self.scenario
+        n_s = self.num_slots - self.num_learned
+        if n_s == 0 or self.cfg.traffic_density <= 0:
+            return
+        w_n, e_n = self.num_worlds, sd.entry_routes.shape[0]
+        arrive = self._rand(w_n, e_n) < self.cfg.traffic_density * self.dt * rate
+        if not bool(arrive.any()):
+            return
+        pick = (self._rand(w_n, e_n) * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
+        route = sd.entry_routes[torch.arange(e_n, device=self.device).expand(w_n, e_n), pick]
+        s0 = routes.spawn_s[route]
+        s_j = self._path_s(route)  # [W, E, V]
+        gap = s_j - s0.unsqueeze(-1)
+        alive = st.alive.unsqueeze(1)
+        v_des_lim = routes.gather(routes.speed_limit, route, routes.point_index(s0))
+        near = alive & ~torch.isnan(gap) & (gap > -12.0) & (gap < 12.0 + 1.5 * v_des_lim.unsqueeze(-1))
+        arrive &= ~near.any(-1)
+        ahead = torch.where(alive & ~torch.isnan(gap) & (gap > 0), gap, torch.full_like(gap, 1e6))
+        d_lead, j_lead = ahead.min(-1)
+        v_lead = st.speed.gather(1, j_lead)
+        spread = self.cfg.behavior_randomization
+        v0 = 1.0 - 2 * spread * self._rand(w_n, e_n)
+        speed = torch.where(d_lead < 60.0, torch.minimum(v_lead, v0 * v_des_lim), v0 * v_des_lim)
+        tw = TIME_WANTED * (1 + spread * (2 * self._rand(w_n, e_n) - 1))
+        empty = ~st.alive
+        empty[:, : self.num_learned] = False
+        rank = torch.cumsum(empty.long(), 1) - 1
+        n_arr = arrive.sum(1, keepdim=True)
+        order = torch.argsort((~arrive).to(torch.int8), dim=1, stable=True)
+        take = empty & (rank < n_arr)
+        if not bool(take.any()):
+            return
+        k = rank.clamp(0, e_n - 1)
+        entry = order.gather(1, k)
+
+        def pick_e(t: torch.Tensor) -> torch.Tensor:
+            return t.gather(1, entry)
+
+        self._place(take, pick_e(route), pick_e(s0), pick_e(speed), pick_e(v0), pick_e(tw), None)
+        self.stats["scripted_spawned"] += int(take.sum())
+
+    def _place(
+        self,
+        mask: torch.Tensor,
+        route: torch.Tensor,
+        s0: torch.Tensor,
+        speed: torch.Tensor,
+        v0: torch.Tensor,
+        time_wanted: torch.Tensor,
+        goal: torch.Tensor | None,
+    ) -> None:
+        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``)."""
+        st, routes = self.state, self.routes
+        pos, head = routes.sample(route, s0)
+        new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
+        self.next_vid.add_(mask.long().sum(1))
+
+        def put(field: torch.Tensor, value: torch.Tensor | float) -> None:
+            field.copy_(torch.where(mask, value, field))
+
+        put(st.x, pos[..., 0])
+        put(st.y, pos[..., 1])
+        put(st.heading, head)
+        put(st.speed, speed)
+        for f in (st.accel, st.prev_accel, st.steer, st.lateral, st.heading_err, st.wait, st.lc_timer, st.odometer):
+            put(f, 0.0)
+        put(st.route, route)
+        put(st.prev_route, route)
+        put(st.s, s0)
+        put(st.start_s, s0)
+        put(st.goal_s, goal if goal is not None else routes.arrive_s[route])
+        put(st.vid, new_ids)
+        put(st.age, 0)
+        put(st.v0, v0)
+        put(st.time_wanted, time_wanted)
+        st.crashed.copy_(st.crashed & ~mask)
+        st.alive.copy_(st.alive | mask)
+        self._zero_control(mask)
+
+    def spawn_learned(self, mask: torch.Tensor, candidates: int = 4) -> None:
+        """Place new learned cars into the learned slots ``mask [W, L]``.
+
+        Simultaneous spawns in one world draw from disjoint spawn cells (so they never overlap each
+        other); each slot tries ``candidates`` cells and takes the first one clear of the cars
+        already on the road. When none is clear the first candidate is used (counted in
+        ``stats["spawn_conflicts"]``).
+        """
+        if not bool(mask.any()):
+            return
+        st, routes, sd = self.state, self.routes, self.scenario
+        w_idx, l_idx = mask.nonzero(as_tuple=True)
+        n_c = sd.learned_cells.shape[0]
+        perm = torch.argsort(self._rand(self.num_worlds, n_c), dim=1)[w_idx]  # [P, C]
+        rank = (torch.cumsum(mask.long(), 1) - 1)[w_idx, l_idx]
+        n_sp = mask.long().sum(1)[w_idx]
+        m = torch.arange(candidates, device=self.device)
+        c_idx = rank.unsqueeze(1) + n_sp.unsqueeze(1) * m  # [P, M]
+        c_ok = c_idx < n_c
+        cell = perm.gather(1, c_idx.clamp(max=n_c - 1))
+        info = sd.learned_cells[cell]  # [P, M, 3]
+        entry = info[..., 0].long()
+        s0 = info[..., 1] + (info[..., 2] - info[..., 1]) * self._rand(*cell.shape)
+        cnt = self._learned_count[entry]
+        pick = (self._rand(*cell.shape) * cnt).long().clamp(max=sd.learned_routes.shape[1] - 1)
+        route = sd.learned_routes[entry, pick]
+        # Clearance against the cars on the road (excluding the slots being refilled).
+        sub = VehicleState(**{k: v[w_idx] for k, v in vars(st).items()})
+        sub.alive = sub.alive.clone()
+        sub.alive[torch.arange(len(w_idx), device=self.device), l_idx] = False
+        s_j = traffic.path_positions(sub, routes, route)  # [P, M, V]
+        gap = s_j - s0.unsqueeze(-1)
+        v_j = sub.speed.unsqueeze(1)
+        alive = sub.alive.unsqueeze(1)
+        blocked = alive & ~torch.isnan(gap) & (gap > -(12.0 + 1.5 * v_j)) & (gap < 14.0)
+        pos, _ = routes.sample(route, s0)
+        dx = sub.x.unsqueeze(1) - pos[..., 0:1]
+        dy = sub.y.unsqueeze(1) - pos[..., 1:2]
+        blocked |= alive & (dx * dx + dy * dy < 10.0**2)
+        clear = ~blocked.any(-1) & c_ok
+        first = torch.where(clear.any(1), clear.float().argmax(1), torch.zeros_like(rank))
+        self.stats["spawn_conflicts"] += int((~clear.any(1)).sum())
+        sel = first.unsqueeze(1)
+        route_p, s0_p = route.gather(1, sel).squeeze(1), s0.gather(1, sel).squeeze(1)
+        ahead = torch.where(alive & ~torch.isnan(gap) & (gap > 0), gap, torch.full_like(gap, 1e6))
+        d_lead, j_lead = ahead.gather(1, sel.unsqueeze(-1).expand(-1, 1, ahead.shape[-1])).squeeze(1).min(-1)
+        v_lead = sub.speed.gather(1, j_lead.unsqueeze(1)).squeeze(1)
+        v_lim = routes.gather(routes.speed_limit, route_p, routes.point_index(s0_p))
+        speed = torch.where(d_lead < 40.0, torch.minimum(v_lead, 0.7 * v_lim), 0.7 * v_lim)
+        full = torch.zeros_like(st.alive)
+        full[w_idx, l_idx] = True
+
+        def scatter(vals: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+            out = torch.zeros_like(like)
+            out[w_idx, l_idx] = vals.to(like.dtype)
+            return out
+
+        goal = routes.arrive_s[route_p] if sd.trip_length is None else s0_p + sd.trip_length
+        self._place(
+            full,
+            scatter(route_p, st.route),
+            scatter(s0_p, st.s),
+            scatter(speed, st.speed),
+            torch.ones_like(st.v0),
+            torch.full_like(st.time_wanted, TIME_WANTED),
+            scatter(goal, st.goal_s),
+        )
+
+    # ------------------------------------------------------------------ observation
+    def observe(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(obs [W, L, F], raw [W, L, F], critic_extra [W, L, C], neighbor_ids [W, L, K])``."""
+        stop = self.routes.stop_s[self.state.route]
+        return self.observer.observe(self.state, self.must_yield, stop)

@@ -1,0 +1,28 @@
+"""Builds the versioned env modules' ``parallel_env`` / ``env`` / ``raw_env`` functions."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from mazone.envs.driving import DrivingParallelEnv
+
+
+def make_functions(scenario: str) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
+    """``(raw_env, parallel_env, env)`` for ``scenario``."""
+
+    def raw_env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> DrivingParallelEnv:
+        return DrivingParallelEnv(scenario, num_learned=num_learned, render_mode=render_mode, **config)
+
+    def parallel_env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> DrivingParallelEnv:
+        return raw_env(num_learned=num_learned, render_mode=render_mode, **config)
+
+    def env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> Any:
+        return parallel_to_aec(raw_env(num_learned=num_learned, render_mode=render_mode, **config))
+
+    raw_env.__doc__ = f"The raw ParallelEnv of the {scenario} scenario (see :class:`DrivingParallelEnv`)."
+    parallel_env.__doc__ = f"PettingZoo ParallelEnv of the {scenario} scenario."
+    env.__doc__ = f"PettingZoo AEC env of the {scenario} scenario (``parallel_to_aec``)."
+    return raw_env, parallel_env, env

@@ -1,0 +1,229 @@
+"""The PettingZoo ParallelEnv over one world of the batched engine.
+
+Agents are the learned cars, named ``learned_<n>`` with a fresh ``<n>`` for every car that enters
+(names are never reused in an episode). An agent leaves when its car collides, leaves the road,
+arrives (terminated) or reaches ``max_steps`` (truncated). With ``respawn=False`` (default) the
+episode ends when every learned car has left; with ``respawn=True`` a new agent enters each freed
+slot and the episode ends after ``max_steps`` environment steps (all agents truncated).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from pettingzoo import ParallelEnv
+
+from mazone.core.world import ACCEL_RANGE, EVENT_NAMES, STEER_RANGE, World
+from mazone.vector import resolve_config
+
+
+class DrivingParallelEnv(ParallelEnv):
+    """One world of ``num_learned`` learned cars among scripted traffic.
+
+    Args:
+        scenario: ``"intersection"``, ``"highway"``, a ``.toml`` file or a config object.
+        num_learned: number of learned cars (agents) on the road at once.
+        render_mode: ``None`` or ``"rgb_array"`` (a top-down image).
+        **config: scenario config keys (see :mod:`mazone.scenarios.config`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "name": "mazone_driving_v0", "is_parallelizable": True, "render_fps": 10}
+
+    def __init__(self, scenario: Any, num_learned: int = 4, render_mode: str | None = None, **config: Any) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array' (got {render_mode!r})")
+        if num_learned < 1:
+            raise ValueError(f"num_learned must be >= 1 for a PettingZoo env (got {num_learned})")
+        self.config = resolve_config(scenario, num_learned=num_learned, **config)
+        self.render_mode = render_mode
+        self.world = World(self.config, 1, "cpu", seed=0)
+        spec = self.world.spec
+        self.feature_names = spec.names
+        self.observation_layout = dict(spec.layout)
+        self.feature_low, self.feature_high = spec.low.copy(), spec.high.copy()
+        self.metadata = dict(
+            self.metadata, name=f"mazone_{self.config.scenario}_v0", render_fps=int(round(1 / self.config.dt))
+        )
+        n_l = self.config.num_learned
+        self._max_cars = n_l * (self.config.max_steps + 1) if self.config.respawn else n_l
+        self.possible_agents = [f"learned_{i}" for i in range(self._max_cars)]
+        self._obs_space = gymnasium.spaces.Box(-1.0, 1.0, (spec.size,), np.float32)
+        self._act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.agents: list[str] = []
+        self._slot_agent: list[str | None] = [None] * n_l
+        self._next_name = 0
+        self._t = 0
+        self._renderer: Any = None
+
+    # ---------------------------------------------------------------- spaces
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._obs_space
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._act_space
+
+    # ---------------------------------------------------------------- helpers
+    def _name_slots(self, slots: list[int]) -> None:
+        for s in slots:
+            name = f"learned_{self._next_name}"
+            self._next_name += 1
+            self._slot_agent[s] = name
+            self.agents.append(name)
+
+    def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        obs, _, _, ids = self.world.observe()
+        o = obs[0].numpy()
+        out, infos = {}, {}
+        for s, name in enumerate(self._slot_agent):
+            if name is not None and name in self.agents:
+                out[name] = o[s].astype(np.float32, copy=True)
+                infos[name] = {"neighbor_ids": ids[0, s].tolist(), "vehicle_id": int(self.world.state.vid[0, s])}
+        return out, infos
+
+    @property
+    def agent_vehicle_ids(self) -> dict[str, int]:
+        """Agent name -> vehicle id of its car."""
+        return {n: int(self.world.state.vid[0, s]) for s, n in enumerate(self._slot_agent) if n in self.agents}
+
+    # ---------------------------------------------------------------- API
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        if seed is not None:
+            self._obs_space.seed(seed)
+            self._act_space.seed(seed)
+            self.world.gen.manual_seed(int(seed))
+        self.world.reset()
+        self.agents = []
+        self._slot_agent = [None] * self.config.num_learned
+        self._next_name = 0
+        self._t = 0
+        self._name_slots(list(range(self.config.num_learned)))
+        obs, infos = self._observe()
+        for name in infos:
+            infos[name].update({"reward_terms": {k: 0.0 for k in self.world.weights}, "event": None, "speed": 0.0})
+        return obs, infos
+
+    def _check(self, actions: dict[str, Any]) -> np.ndarray:
+        n_l = self.config.num_learned
+        live = set(self.agents)
+        unknown = [a for a in actions if a not in live]
+        if unknown:
+            raise ValueError(f"actions given for agents that are not alive: {unknown} (alive: {sorted(live)})")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing actions for alive agents {missing}")
+        arr = np.zeros((n_l, 2), dtype=np.float32)
+        for s, name in enumerate(self._slot_agent):
+            if name in live:
+                a = np.asarray(actions[name], dtype=np.float64)
+                if a.shape != (2,):
+                    raise ValueError(f"action of {name} must have shape (2,), got {a.shape}")
+                if not np.isfinite(a).all():
+                    raise ValueError(f"action of {name} contains NaN or inf: {a.tolist()}")
+                arr[s] = np.clip(a, -1.0, 1.0)
+        return arr
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if not self.agents:
+            if actions:
+                raise ValueError(f"actions given for agents that are not alive: {sorted(actions)} (no agent is alive)")
+            return {}, {}, {}, {}, {}
+        arr = torch.as_tensor(self._check(actions))
+        res = self.world.step((arr[:, 0] * ACCEL_RANGE[1]).unsqueeze(0), (arr[:, 1] * STEER_RANGE[1]).unsqueeze(0))
+        self._t += 1
+        rewards, terms, truncs, infos = {}, {}, {}, {}
+        env_over = self.config.respawn and self._t >= self.config.max_steps
+        stepped: dict[str, int] = {}
+        finished: list[int] = []
+        for s, name in enumerate(self._slot_agent):
+            if name is None or name not in self.agents:
+                continue
+            stepped[name] = s
+            code = int(res.event[0, s])
+            term, trunc = bool(res.terminated[0, s]), bool(res.truncated[0, s])
+            if env_over and not term:
+                trunc = True
+                code = code or EVENT_NAMES.index("timeout")
+            rewards[name] = float(res.reward[0, s])
+            terms[name], truncs[name] = term, trunc
+            infos[name] = {
+                "reward_terms": {k: float(v[0, s]) for k, v in res.terms.items()},
+                "event": EVENT_NAMES[code] if code else None,
+                "speed": float(res.speed[0, s]),
+                "vehicle_id": int(res.vid[0, s]),
+            }
+            if term or trunc:
+                finished.append(s)
+        # Observe before any respawn: finished cars' slots still hold their last state.
+        obs_t, _, _, ids = self.world.observe()
+        o = obs_t[0].numpy()
+        obs = {}
+        for name, s in stepped.items():
+            obs[name] = o[s].astype(np.float32, copy=True)
+            infos[name]["neighbor_ids"] = ids[0, s].tolist()
+        done_names = {self._slot_agent[s] for s in finished}
+        self.agents = [a for a in self.agents if a not in done_names]
+        if env_over:
+            self.world.state.alive[0, : self.config.num_learned] = False
+            self.agents = []
+        elif self.config.respawn and finished:
+            mask = torch.zeros(1, self.config.num_learned, dtype=torch.bool)
+            mask[0, finished] = True
+            self.world.spawn_learned(mask)
+            self._name_slots(finished)
+            new_obs, new_infos = self._observe()
+            for s in finished:
+                name = self._slot_agent[s]
+                assert name is not None
+                obs[name] = new_obs[name]
+                rewards[name], terms[name], truncs[name] = 0.0, False, False
+                infos[name] = {
+                    **new_infos[name],
+                    "reward_terms": {k: 0.0 for k in self.world.weights},
+                    "event": None,
+                    "speed": float(self.world.state.speed[0, s]),
+                }
+        return obs, rewards, terms, truncs, infos
+
+    # ---------------------------------------------------------------- extras
+    def scripted_actions(self) -> dict[str, np.ndarray]:
+        """The scripted controller's action for every alive agent (the ``scripted`` baseline)."""
+        a = self.world.scripted_learned_actions()[0].numpy()
+        return {n: a[s].astype(np.float32) for s, n in enumerate(self._slot_agent) if n in self.agents}
+
+    def road_drawing(self) -> Any:
+        """The static road as a :class:`mazone.viz.frame.RoadDrawing`."""
+        from mazone.viz.frame import road_drawing_from_network
+
+        return road_drawing_from_network(self.world.scenario.network)
+
+    def vehicle_frame(self) -> Any:
+        """The vehicles now, as a :class:`mazone.viz.frame.VehicleFrame`."""
+        from mazone.viz.frame import VehicleFrame
+
+        st = self.world.state
+        m = st.alive[0]
+        return VehicleFrame(
+            id=st.vid[0][m].numpy().astype(np.int64),
+            x=st.x[0][m].numpy().astype(np.float64),
+            y=st.y[0][m].numpy().astype(np.float64),
+            heading=st.heading[0][m].numpy().astype(np.float64),
+            speed=st.speed[0][m].numpy().astype(np.float64),
+            length=st.length[0][m].numpy().astype(np.float64),
+            width=st.width[0][m].numpy().astype(np.float64),
+            learned=st.learned[0][m].numpy().astype(bool),
+        )
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        from mazone.viz.render import render_top_down
+
+        if self._renderer is None:
+            self._renderer = self.road_drawing()
+        return render_top_down(self._renderer, self.vehicle_frame())
+
+    def close(self) -> None:
+        self._renderer = None

@@ -1,0 +1,24 @@
+"""``intersection_v0``: learned cars cross highway-env's 4-way intersection among scripted traffic.
+
+| | |
+|---|---|
+| Agents | ``learned_<n>`` (a fresh name for every car that enters) |
+| Action space | ``Box(-1, 1, (2,))``: [acceleration, steering], mapped to [-5, 5] m/s^2 and [-pi/4, pi/4] rad (highway-env ``ContinuousAction``) |
+| Observation space | ``Box(-1, 1, (F,))``: ego, route lookahead, road sensors, K nearest vehicles (``env.feature_names``, ``env.observation_layout``) |
+| Reward | named terms in ``infos[agent]["reward_terms"]``: progress, arrived, collision, off_road, comfort |
+
+Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array") and every key of
+:class:`mazone.scenarios.config.IntersectionConfig` (``traffic_density``, ``right_of_way``
+("priority_road" | "right_hand"), ``routes``, ``max_steps``, ``dt``, ``respawn``, ...).
+
+Scripted cars follow IDM and the right of way (priority road from highway-env's lane priorities, or
+priority to the right as in the CarIntersect paper) and yield to learned cars too.
+
+Version history: v0 — first release.
+"""
+
+from mazone.envs._factory import make_functions
+
+raw_env, parallel_env, env = make_functions("intersection")
+
+__all__ = ["env", "parallel_env", "raw_env"]

@@ -1,0 +1,74 @@
+"""What a scenario hands the engine: a road network, compiled routes and spawn rules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from highway_env.road.road import RoadNetwork
+
+from mazone.core.road import ConflictTable, RouteSet
+
+
+@dataclass
+class ScenarioDef:
+    """A compiled scenario.
+
+    Attributes:
+        name: scenario name.
+        network: the highway-env road network the routes are sampled from.
+        routes: compiled routes (every route any car may drive).
+        conflicts: conflict zones between routes (``None``: no crossing traffic).
+        lane_neighbors: ``[R, 2]`` route of the lane left / right of each route (-1: none), for
+            lane changes (``None``: routes are fixed).
+        entry_routes: ``[E, K]`` routes scripted cars entering at entry ``e`` may take (-1 pad).
+        learned_routes: ``[E, K]`` routes learned cars entering at entry ``e`` may take (-1 pad).
+        learned_cells: ``[C, 3]`` spawn cells for learned cars: ``(entry, s_min, s_max)`` [m]; two
+            cars placed in different cells at once never overlap.
+        trip_length: if set, a learned car arrives after driving this far [m] instead of at the
+            route's ``arrive_s``.
+        off_road_lateral: lateral offset from the route beyond which a car is off the road [m].
+        speed_scale: speed normalising the observation [m/s].
+        extent: ``(xmin, xmax, ymin, ymax)`` of the road [m].
+    """
+
+    name: str
+    network: RoadNetwork
+    routes: RouteSet
+    conflicts: ConflictTable | None
+    lane_neighbors: torch.Tensor | None
+    entry_routes: torch.Tensor
+    learned_routes: torch.Tensor
+    learned_cells: torch.Tensor
+    trip_length: float | None
+    off_road_lateral: float
+    speed_scale: float
+    extent: tuple[float, float, float, float]
+
+    def to(self, device: torch.device | str) -> ScenarioDef:
+        def mv(x: object) -> object:
+            return x.to(device) if isinstance(x, torch.Tensor) else x
+
+        conf = self.conflicts
+        if conf is not None:
+            conf = ConflictTable(**{k: v.to(device) for k, v in vars(conf).items()})
+        return ScenarioDef(
+            name=self.name,
+            network=self.network,
+            routes=self.routes.to(device),
+            conflicts=conf,
+            lane_neighbors=mv(self.lane_neighbors),  # type: ignore[arg-type]
+            entry_routes=self.entry_routes.to(device),
+            learned_routes=self.learned_routes.to(device),
+            learned_cells=self.learned_cells.to(device),
+            trip_length=self.trip_length,
+            off_road_lateral=self.off_road_lateral,
+            speed_scale=self.speed_scale,
+            extent=self.extent,
+        )
+
+
+def pad_rows(rows: list[list[int]]) -> torch.Tensor:
+    """``[len(rows), max_len]`` long tensor padded with -1."""
+    k = max(len(r) for r in rows)
+    return torch.tensor([r + [-1] * (k - len(r)) for r in rows], dtype=torch.long)

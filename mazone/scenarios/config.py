@@ -1,0 +1,230 @@
+"""Typed, frozen, validated scenario configuration.
+
+Every field carries its valid range (``metadata["range"]``, inclusive) or choices
+(``metadata["choices"]``) and a docstring-like ``metadata["doc"]``. Keyword arguments and TOML files
+both go through :meth:`ScenarioConfig.from_dict`, which raises a ``ValueError`` naming the key and
+the valid range for unknown keys or bad values.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+ACTION_TYPES = ("continuous",)
+OBSERVATIONS = ("default",)
+REWARD_PRESETS = ("default",)
+
+
+def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None = None) -> Any:  # noqa: A002
+    meta: dict[str, Any] = {"doc": doc}
+    if range is not None:
+        meta["range"] = range
+    if choices is not None:
+        meta["choices"] = choices
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Keys every scenario accepts."""
+
+    scenario: ClassVar[str] = ""
+
+    num_learned: int = _f(4, "learned cars per world", range=(0, 64))
+    num_scripted: int = _f(12, "scripted-traffic vehicle slots per world", range=(0, 256))
+    traffic_density: float = _f(0.12, "scripted arrivals per entry lane and second [veh/s]", range=(0.0, 2.0))
+    action_type: str = _f("continuous", "action space of learned cars", choices=ACTION_TYPES)
+    observation: str = _f("default", "observation feature set", choices=OBSERVATIONS)
+    reward: Any = _f("default", "reward preset name, or a dict of term name -> weight (see mazone.core.reward)")
+    max_steps: int = _f(400, "steps after which a learned car's episode is truncated", range=(1, 100_000))
+    dt: float = _f(0.1, "simulation and policy step [s]", range=(0.01, 1.0))
+    num_neighbors: int = _f(8, "nearest vehicles in the observation (K)", range=(1, 32))
+    neighbor_radius: float = _f(60.0, "neighbours farther than this are not observed [m]", range=(5.0, 500.0))
+    lookahead_points: int = _f(8, "route lookahead points in the observation", range=(1, 32))
+    lookahead_spacing: float = _f(4.0, "spacing of route lookahead points [m]", range=(0.5, 50.0))
+    respawn: bool = _f(
+        False,
+        "PettingZoo envs: a finished learned car's slot is refilled by a new agent (vector_env always respawns)",
+    )
+    behavior_randomization: float = _f(0.1, "relative spread of scripted desired speeds and headways", range=(0.0, 0.5))
+    right_of_way: str = _f(
+        "priority_road",
+        "intersection rule: 'priority_road' (lane priorities) or 'right_hand' (priority to the right)",
+        choices=("priority_road", "right_hand"),
+    )
+
+    def __post_init__(self) -> None:
+        for fld in fields(self):
+            value = getattr(self, fld.name)
+            rng = fld.metadata.get("range")
+            choices = fld.metadata.get("choices")
+            if fld.name == "reward":
+                _check_reward(value)
+                continue
+            if isinstance(fld.default, bool):
+                if not isinstance(value, bool):
+                    raise ValueError(f"config key '{fld.name}' must be a bool (got {value!r})")
+                continue
+            if isinstance(fld.default, (int, float)) and not isinstance(fld.default, bool):
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(f"config key '{fld.name}' must be a number (got {value!r})")
+                if isinstance(fld.default, int) and not float(value).is_integer():
+                    raise ValueError(f"config key '{fld.name}' must be an integer (got {value!r})")
+                if not math.isfinite(float(value)):
+                    raise ValueError(f"config key '{fld.name}' must be finite (got {value!r})")
+            if rng is not None and not (rng[0] <= value <= rng[1]):
+                raise ValueError(
+                    f"config key '{fld.name}' = {value!r} is out of range; valid range is [{rng[0]}, {rng[1]}]"
+                )
+            if choices is not None and value not in choices:
+                raise ValueError(f"config key '{fld.name}' = {value!r} is not valid; choose one of {list(choices)}")
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], source: str = "") -> ScenarioConfig:
+        """Build a config from ``values``; unknown keys raise ``ValueError`` naming them."""
+        where = f" in {source}" if source else ""
+        unknown = sorted(set(values) - set(cls.keys()))
+        if unknown:
+            raise ValueError(
+                f"unknown config key(s) {unknown}{where} for scenario '{cls.scenario}'; valid keys: "
+                f"{sorted(cls.keys())}"
+            )
+        kw = {}
+        for fld in fields(cls):
+            if fld.name in values:
+                v = values[fld.name]
+                if isinstance(fld.default, float) and isinstance(v, int) and not isinstance(v, bool):
+                    v = float(v)
+                if isinstance(fld.default, int) and not isinstance(fld.default, bool):
+                    if isinstance(v, float) and v.is_integer():
+                        v = int(v)
+                kw[fld.name] = v
+        try:
+            return cls(**kw)
+        except ValueError as exc:
+            raise ValueError(f"{exc}{where}") from None
+
+    def replace(self, **changes: Any) -> ScenarioConfig:
+        return type(self).from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def describe(cls) -> dict[str, str]:
+        """Key -> documentation with default and range."""
+        out = {}
+        for f in fields(cls):
+            default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+            extra = f.metadata.get("range") or f.metadata.get("choices")
+            out[f.name] = f"{f.metadata.get('doc', '')} (default {default!r}; valid {extra})"
+        return out
+
+
+def _check_reward(value: Any) -> None:
+    from mazone.core.reward import validate_reward_spec
+
+    validate_reward_spec(value)
+
+
+@dataclass(frozen=True)
+class IntersectionConfig(ScenarioConfig):
+    """The 4-way intersection of highway-env's ``IntersectionEnv`` (100 m approaches, 10 m/s)."""
+
+    scenario: ClassVar[str] = "intersection"
+    routes: tuple = _f(
+        ("right", "straight", "left"),
+        "route kinds in play for every entry",
+        choices=None,
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        routes = tuple(self.routes)
+        valid = ("right", "straight", "left")
+        if not routes or any(r not in valid for r in routes) or len(set(routes)) != len(routes):
+            raise ValueError(
+                f"config key 'routes' = {self.routes!r} is not valid; use a non-empty subset of {list(valid)}"
+            )
+        object.__setattr__(self, "routes", routes)
+
+
+@dataclass(frozen=True)
+class HighwayConfig(ScenarioConfig):
+    """A straight multi-lane highway (highway-env ``RoadNetwork.straight_road_network``)."""
+
+    scenario: ClassVar[str] = "highway"
+    num_scripted: int = _f(40, "scripted-traffic vehicle slots per world", range=(0, 256))
+    traffic_density: float = _f(0.6, "scripted arrivals per lane and second [veh/s]", range=(0.0, 2.0))
+    lanes: int = _f(3, "number of lanes", range=(1, 8))
+    speed_limit: float = _f(30.0, "speed limit [m/s]", range=(5.0, 50.0))
+    road_length: float = _f(600.0, "length of the road [m]", range=(100.0, 5000.0))
+    trip_length: float = _f(300.0, "distance a learned car drives to arrive [m]", range=(20.0, 4000.0))
+    max_steps: int = _f(300, "steps after which a learned car's episode is truncated", range=(1, 100_000))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.trip_length > self.road_length - 40.0:
+            raise ValueError(
+                f"config key 'trip_length' = {self.trip_length} is out of range; valid range is "
+                f"[20.0, road_length - 40 = {self.road_length - 40.0}]"
+            )
+
+
+CONFIGS: dict[str, type[ScenarioConfig]] = {
+    "intersection": IntersectionConfig,
+    "highway": HighwayConfig,
+}
+
+
+def make_config(scenario: str, **values: Any) -> ScenarioConfig:
+    """Validated config for ``scenario`` from keyword arguments."""
+    if scenario not in CONFIGS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {sorted(CONFIGS)}")
+    return CONFIGS[scenario].from_dict(values)
+
+
+def load_toml(path: str | Path) -> tuple[str, ScenarioConfig]:
+    """Read a TOML scenario file: a ``scenario = "..."`` key plus config keys (top level or ``[config]``)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"scenario file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"scenario file {path} is not valid TOML: {exc}") from None
+    scenario = data.pop("scenario", None)
+    if scenario is None:
+        raise ValueError(f"scenario file {path} has no 'scenario' key; valid values: {sorted(CONFIGS)}")
+    if scenario not in CONFIGS:
+        raise ValueError(f"scenario file {path}: key 'scenario' = {scenario!r}; valid values: {sorted(CONFIGS)}")
+    values = dict(data.pop("config", {}))
+    values.update(data)
+    if "routes" in values:
+        values["routes"] = tuple(values["routes"])
+    return scenario, CONFIGS[scenario].from_dict(values, source=str(path))
+
+
+__all__ = [
+    "CONFIGS",
+    "HighwayConfig",
+    "IntersectionConfig",
+    "ScenarioConfig",
+    "load_toml",
+    "make_config",
+]

@@ -1,0 +1,89 @@
+"""Oriented-box overlap against an independent polygon-clipping reference."""
+
+import numpy as np
+import torch
+
+from mazone.core.collision import box_corners, boxes_overlap, neighbor_collisions, pairwise_collisions
+
+
+def _clip(subject, clipper):
+    """Sutherland-Hodgman clipping of convex polygon ``subject`` by convex ``clipper`` (CCW)."""
+    out = list(subject)
+    for i in range(len(clipper)):
+        a, b = clipper[i], clipper[(i + 1) % len(clipper)]
+        inp, out = out, []
+        if not inp:
+            break
+
+        def inside(p):
+            return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) >= 0
+
+        def cross(p, q):
+            r = np.array(q) - np.array(p)
+            s = np.array(b) - np.array(a)
+            t = ((a[0] - p[0]) * s[1] - (a[1] - p[1]) * s[0]) / (r[0] * s[1] - r[1] * s[0])
+            return np.array(p) + t * r
+
+        for j in range(len(inp)):
+            p, q = inp[j], inp[(j + 1) % len(inp)]
+            if inside(q):
+                if not inside(p):
+                    out.append(cross(p, q))
+                out.append(q)
+            elif inside(p):
+                out.append(cross(p, q))
+    return out
+
+
+def _area(poly):
+    if len(poly) < 3:
+        return 0.0
+    p = np.array(poly)
+    return 0.5 * abs(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1)))
+
+
+def test_sat_matches_polygon_intersection_on_random_boxes():
+    rng = np.random.default_rng(0)
+    n = 3000
+    a = np.stack(
+        [
+            rng.uniform(-4, 4, n),
+            rng.uniform(-4, 4, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(1, 6, n),
+            rng.uniform(0.5, 3, n),
+        ],
+        -1,
+    )
+    b = np.stack(
+        [
+            rng.uniform(-4, 4, n),
+            rng.uniform(-4, 4, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(1, 6, n),
+            rng.uniform(0.5, 3, n),
+        ],
+        -1,
+    )
+    got = boxes_overlap(torch.tensor(a), torch.tensor(b)).numpy()
+    ca = box_corners(*[torch.tensor(a[:, k]) for k in range(5)]).numpy()
+    cb = box_corners(*[torch.tensor(b[:, k]) for k in range(5)]).numpy()
+    ref = np.array([_area(_clip(list(ca[i]), list(cb[i]))) > 1e-9 for i in range(n)])
+    assert 0.2 < ref.mean() < 0.8  # the sample exercises both outcomes
+    assert (got == ref).all()
+
+
+def test_pairwise_and_neighbor_collisions_agree():
+    rng = np.random.default_rng(1)
+    w, v = 8, 12
+    x = torch.tensor(rng.uniform(0, 20, (w, v)), dtype=torch.float32)
+    y = torch.tensor(rng.uniform(0, 20, (w, v)), dtype=torch.float32)
+    h = torch.tensor(rng.uniform(-3, 3, (w, v)), dtype=torch.float32)
+    length, width = torch.full((w, v), 5.0), torch.full((w, v), 2.0)
+    alive = torch.tensor(rng.uniform(size=(w, v)) < 0.8)
+    full = pairwise_collisions(x, y, h, length, width, alive)
+    idx = torch.arange(v).expand(w, v, v)
+    valid = alive.unsqueeze(2) & alive.unsqueeze(1) & ~torch.eye(v, dtype=torch.bool)
+    assert full.any() and not full.all()
+    assert torch.equal(neighbor_collisions(x, y, h, length, width, idx, valid), full)
+    assert not (full & ~alive).any()

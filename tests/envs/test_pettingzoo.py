@@ -1,0 +1,117 @@
+"""PettingZoo's own API tests, whole-episode determinism, spaces and bad input."""
+
+import numpy as np
+import pytest
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+
+from mazone.envs import highway_v0, intersection_v0
+
+CONFIGS = [
+    (intersection_v0, {"num_learned": 3}),
+    (intersection_v0, {"num_learned": 2, "right_of_way": "right_hand", "traffic_density": 0.3}),
+    (intersection_v0, {"num_learned": 4, "respawn": True, "max_steps": 50}),
+    (highway_v0, {"num_learned": 3}),
+    (highway_v0, {"num_learned": 2, "lanes": 4, "respawn": True, "max_steps": 50}),
+]
+
+
+@pytest.mark.parametrize("mod,cfg", CONFIGS)
+def test_parallel_api(mod, cfg):
+    parallel_api_test(mod.parallel_env(**cfg), num_cycles=120)
+
+
+@pytest.mark.parametrize("mod,cfg", CONFIGS[:1] + CONFIGS[3:4])
+def test_seed_and_aec_api(mod, cfg):
+    parallel_seed_test(lambda: mod.parallel_env(**cfg), num_cycles=40)
+    api_test(mod.env(**cfg), num_cycles=60)
+
+
+def _rollout(env, seed, steps=150):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace = [sorted((k, v.tobytes()) for k, v in obs.items())]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        act = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, info = env.step(act)
+        trace.append(sorted((k, v.tobytes(), rew[k], term[k], trunc[k], info[k]["event"]) for k, v in obs.items()))
+    return trace
+
+
+@pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
+def test_whole_episodes_are_bit_identical_for_a_seed(mod):
+    a = _rollout(mod.parallel_env(num_learned=3), seed=7)
+    b = _rollout(mod.parallel_env(num_learned=3), seed=7)
+    c = _rollout(mod.parallel_env(num_learned=3), seed=8)
+    assert a == b
+    assert a != c
+
+
+@pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
+def test_observations_inside_box_and_infos(mod):
+    env = mod.parallel_env(num_learned=4, respawn=True, max_steps=80)
+    obs, infos = env.reset(seed=3)
+    space = env.observation_space(env.agents[0])
+    assert all(env.observation_space(a) is space for a in env.possible_agents[:10])
+    assert len(env.feature_names) == space.shape[0]
+    assert env.observation_layout["neighbor_0"].stop - env.observation_layout["neighbor_0"].start == 8
+    seen = set(env.agents)
+    for _ in range(80):
+        if not env.agents:
+            break
+        obs, rew, term, trunc, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+        for a, o in obs.items():
+            assert space.contains(o) and np.isfinite(o).all()
+            terms = infos[a]["reward_terms"]
+            assert set(terms) == {"progress", "arrived", "collision", "off_road", "comfort"}
+            w = env.world.weights
+            assert rew[a] == pytest.approx(sum(w[k] * v for k, v in terms.items()), abs=1e-5)
+            assert infos[a]["event"] in (None, "collision", "off_road", "arrived", "timeout")
+            assert len(infos[a]["neighbor_ids"]) == env.config.num_neighbors
+        seen |= set(env.agents)
+    names = sorted(seen, key=lambda n: int(n.split("_")[1]))
+    assert len(names) == len(set(names))  # never revived
+
+
+def test_bad_actions_raise_clear_errors():
+    env = intersection_v0.parallel_env(num_learned=2)
+    env.reset(seed=0)
+    good = {a: np.zeros(2, np.float32) for a in env.agents}
+    with pytest.raises(ValueError, match="shape"):
+        env.step({**good, env.agents[0]: np.zeros(3)})
+    with pytest.raises(ValueError, match="NaN"):
+        env.step({**good, env.agents[0]: np.array([np.nan, 0.0])})
+    with pytest.raises(ValueError, match="not alive"):
+        env.step({**good, "learned_99": np.zeros(2)})
+    with pytest.raises(ValueError, match="missing"):
+        env.step({env.agents[0]: np.zeros(2)})
+
+
+def test_bad_config_names_key_and_range():
+    with pytest.raises(ValueError, match=r"traffic_density.*\[0.0, 2.0\]"):
+        intersection_v0.parallel_env(traffic_density=5.0)
+    with pytest.raises(ValueError, match="unknown config key.*bogus"):
+        intersection_v0.parallel_env(bogus=1)
+    with pytest.raises(ValueError, match="right_of_way"):
+        intersection_v0.parallel_env(right_of_way="left_hand")
+
+
+def test_episode_always_ends():
+    env = intersection_v0.parallel_env(num_learned=2, max_steps=30)
+    env.reset(seed=0)
+    for _ in range(31):
+        if not env.agents:
+            break
+        env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert not env.agents
+
+
+def test_scripted_learned_cars_arrive():
+    env = intersection_v0.parallel_env(num_learned=4, traffic_density=0.05)
+    env.reset(seed=1)
+    events = {}
+    while env.agents:
+        _, _, term, trunc, infos = env.step(env.scripted_actions())
+        events.update({a: infos[a]["event"] for a in term if term[a] or trunc[a]})
+    assert list(events.values()).count("arrived") >= 3, events

@@ -1,0 +1,71 @@
+"""The batched front-end: shapes, auto-respawn, fresh tensors, bad input."""
+
+import pytest
+import torch
+
+import mazone
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "highway"])
+def test_shapes_and_respawn(scenario):
+    env = mazone.vector_env(scenario, num_worlds=4, num_learned=3, max_steps=40)
+    obs = env.reset(seed=0)
+    assert obs.shape == (12, env.obs_dim) and obs.dtype == torch.float32
+    done_seen = 0
+    for _ in range(60):
+        act = torch.rand(12, 2) * 2 - 1
+        before = act.clone()
+        obs2, rew, term, trunc, info = env.step(act)
+        assert torch.equal(act, before)  # actions never modified
+        assert obs2.data_ptr() != obs.data_ptr()
+        assert obs2.abs().max() <= 1.0 and torch.isfinite(obs2).all()
+        assert info["critic_obs"].shape == (12, env.critic_obs_dim)
+        done = term | trunc
+        done_seen += int(done.sum())
+        assert (info["event"][done] > 0).all() and (info["event"][~done] == 0).all()
+        assert env.world.state.alive[:, :3].all()  # every row holds a live car
+        obs = obs2
+    assert done_seen >= 12  # max_steps=40 forces every slot to finish at least once
+
+
+def test_final_observation_and_ids():
+    env = mazone.vector_env("intersection", num_worlds=2, num_learned=2, max_steps=5)
+    env.reset(seed=0)
+    ids0 = env.vehicle_ids().clone()
+    for _ in range(5):
+        obs, _, term, trunc, info = env.step(torch.zeros(4, 2))
+    done = term | trunc
+    assert done.all()
+    assert not torch.equal(info["final_observation"][done], obs[done])
+    assert (env.vehicle_ids() != ids0).all()
+
+
+def test_bad_actions():
+    env = mazone.vector_env("intersection", num_worlds=2, num_learned=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(torch.zeros(4, 2))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(torch.full((4, 2), float("nan")))
+
+
+def test_scripted_only_traffic_runs():
+    env = mazone.vector_env("intersection", num_worlds=3, num_learned=0)
+    env.reset(seed=0)
+    assert env.num_envs == 0
+    for _ in range(10):
+        env.step(torch.zeros(0, 2))
+    assert env.world.state.alive.any()
+
+
+def test_empty_road_baseline():
+    env = mazone.vector_env("highway", num_worlds=1, num_learned=1)
+    b = env.baseline_observation("empty_road")
+    lay = env.observation_layout
+    assert b.shape == (env.obs_dim,)
+    assert b[lay["neighbor_0"].start] == -1.0
+    raw = env.feature_low + (b.numpy() + 1) / 2 * (env.feature_high - env.feature_low)
+    names = env.feature_names
+    assert raw[names.index("ego_speed")] == pytest.approx(raw[names.index("ego_speed_limit")]) == pytest.approx(30.0)
