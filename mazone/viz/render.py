@@ -41,9 +41,7 @@ WINDSHIELD_FRACTION = 0.25
 """Front fraction of a car's length drawn darker so the heading is visible."""
 
 _ViewKey = tuple[int, int, float, float, float]
-_ROAD_CACHE: weakref.WeakKeyDictionary[RoadDrawing, dict[_ViewKey, np.ndarray]] = (
-    weakref.WeakKeyDictionary()
-)
+_ROAD_CACHE: weakref.WeakKeyDictionary[RoadDrawing, dict[_ViewKey, np.ndarray]] = weakref.WeakKeyDictionary()
 _DASH_CACHE: weakref.WeakKeyDictionary[RoadDrawing, tuple[list[np.ndarray], list[np.ndarray]]] = (
     weakref.WeakKeyDictionary()
 )
@@ -85,9 +83,18 @@ def view_transform(
     return float(cx), float(cy), float(ppm)
 
 
-def world_to_pixels(
-    xy: np.ndarray, width: int, height: int, cx: float, cy: float, ppm: float
-) -> np.ndarray:
+def follow_center(frame: VehicleFrame) -> tuple[float, float]:
+    """A camera centre [m] that follows the learned cars: their centroid (of all cars if there is
+    no learned one, ``(0, 0)`` for an empty frame). For long roads (highways) pass it as
+    ``render_top_down(..., center=follow_center(frame), pixels_per_meter=5.0)``.
+    """
+    pick = frame.learned if frame.learned.any() else np.ones(frame.num_vehicles, dtype=bool)
+    if not pick.any():
+        return 0.0, 0.0
+    return float(frame.x[pick].mean()), float(frame.y[pick].mean())
+
+
+def world_to_pixels(xy: np.ndarray, width: int, height: int, cx: float, cy: float, ppm: float) -> np.ndarray:
     """Map world points ``[..., 2]`` [m] to pixel coordinates ``[..., 2]`` (column, row) [px]."""
     px = (xy[..., 0] - cx) * ppm + width / 2
     py = (xy[..., 1] - cy) * ppm + height / 2
@@ -100,10 +107,7 @@ def _visible_runs(pix: np.ndarray, width: int, height: int, margin: float) -> li
     Each run is widened by one sample on both sides so segments crossing the border stay whole.
     """
     inside = (
-        (pix[:, 0] >= -margin)
-        & (pix[:, 0] <= width + margin)
-        & (pix[:, 1] >= -margin)
-        & (pix[:, 1] <= height + margin)
+        (pix[:, 0] >= -margin) & (pix[:, 0] <= width + margin) & (pix[:, 1] >= -margin) & (pix[:, 1] <= height + margin)
     )
     if inside.all():
         return [slice(0, pix.shape[0])]
@@ -111,9 +115,7 @@ def _visible_runs(pix: np.ndarray, width: int, height: int, margin: float) -> li
     keep[1:] |= inside[:-1]
     keep[:-1] |= inside[1:]
     edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
-    return [
-        slice(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= 2
-    ]
+    return [slice(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= 2]
 
 
 def dash_segments(polyline: np.ndarray) -> np.ndarray:
@@ -147,9 +149,7 @@ def _flat(pix: np.ndarray) -> list[float]:
     return pix.reshape(-1).tolist()
 
 
-def _draw_road(
-    drawing: RoadDrawing, width: int, height: int, cx: float, cy: float, ppm: float
-) -> np.ndarray:
+def _draw_road(drawing: RoadDrawing, width: int, height: int, cx: float, cy: float, ppm: float) -> np.ndarray:
     img = Image.new("RGB", (width, height), GRASS_RGB)
     draw = ImageDraw.Draw(img)
     margin = float(drawing.lane_widths.max(initial=0.0)) * ppm + 2.0
@@ -179,17 +179,13 @@ def _draw_road(
             elif kind == "striped":
                 dash_pix = world_to_pixels(dashes, width, height, cx, cy, ppm)  # [D, 2, 2]
                 lo, hi = dash_pix.min(axis=1), dash_pix.max(axis=1)
-                seen = (
-                    (hi[:, 0] >= 0) & (lo[:, 0] <= width) & (hi[:, 1] >= 0) & (lo[:, 1] <= height)
-                )
+                seen = (hi[:, 0] >= 0) & (lo[:, 0] <= width) & (hi[:, 1] >= 0) & (lo[:, 1] <= height)
                 for dash in dash_pix[seen]:
                     draw.line(_flat(dash), fill=MARKING_RGB, width=line_px)
     return np.asarray(img, dtype=np.uint8)
 
 
-def _road_layer(
-    drawing: RoadDrawing, width: int, height: int, cx: float, cy: float, ppm: float
-) -> np.ndarray:
+def _road_layer(drawing: RoadDrawing, width: int, height: int, cx: float, cy: float, ppm: float) -> np.ndarray:
     key: _ViewKey = (width, height, cx, cy, ppm)
     views = _ROAD_CACHE.setdefault(drawing, {})
     layer = views.get(key)
@@ -239,9 +235,7 @@ def render_top_down(
     if frame.num_vehicles:
         corners = frame.corners()  # [M, 4, 2]: FL, FR, RR, RL
         # windshield band: the front WINDSHIELD_FRACTION of the body
-        band_back = corners[:, [0, 1]] + WINDSHIELD_FRACTION * (
-            corners[:, [3, 2]] - corners[:, [0, 1]]
-        )
+        band_back = corners[:, [0, 1]] + WINDSHIELD_FRACTION * (corners[:, [3, 2]] - corners[:, [0, 1]])
         band = np.concatenate([corners[:, [0, 1]], band_back[:, [1, 0]]], axis=1)
         body_pix = world_to_pixels(corners, width, height, cx, cy, ppm)
         band_pix = world_to_pixels(band, width, height, cx, cy, ppm)

@@ -10,6 +10,7 @@ from mazone.viz.render import (
     MARKING_RGB,
     ROAD_RGB,
     SCRIPTED_RGB,
+    follow_center,
     render_top_down,
 )
 
@@ -44,9 +45,7 @@ def test_shape_dtype_and_road(intersection_drawing):
 def test_car_position_and_rotation(intersection_drawing):
     ppm = 5.0
     # a 10 m x 4 m learned car, 20 m east and 10 m "down" of the centre, heading along +x
-    img = render_top_down(
-        intersection_drawing, one_car(20.0, 10.0, 0.0), center=(0.0, 0.0), pixels_per_meter=ppm
-    )
+    img = render_top_down(intersection_drawing, one_car(20.0, 10.0, 0.0), center=(0.0, 0.0), pixels_per_meter=ppm)
     car = mask_of(img, LEARNED_RGB)
     rows, cols = np.nonzero(car)
     # body fill minus the dark windshield band at the front (+x)
@@ -75,24 +74,18 @@ def test_learned_and_scripted_colours(intersection_drawing, make_frame):
     assert mask_of(img, LEARNED_RGB).sum() > 0
     assert mask_of(img, SCRIPTED_RGB).sum() > 0
     scripted_only = VehicleFrame(**{**frame.__dict__, "learned": np.zeros(6, bool), "route": {}})
-    img2 = render_top_down(
-        intersection_drawing, scripted_only, center=(0.0, 0.0), pixels_per_meter=4.0
-    )
+    img2 = render_top_down(intersection_drawing, scripted_only, center=(0.0, 0.0), pixels_per_meter=4.0)
     assert mask_of(img2, LEARNED_RGB).sum() == 0
 
 
 def test_camera_follows_on_long_highway(highway_drawing):
     frame = one_car(150.0, 4.0, 0.0, learned=False, length=5.0, width=2.0)
-    img = render_top_down(
-        highway_drawing, frame, width=200, height=100, center=(150.0, 4.0), pixels_per_meter=8.0
-    )
+    img = render_top_down(highway_drawing, frame, width=200, height=100, center=(150.0, 4.0), pixels_per_meter=8.0)
     rows, cols = np.nonzero(mask_of(img, SCRIPTED_RGB))
     assert abs(cols.mean() - 100 + 2.5 * 8 * 0.25 / 2) < 3 and abs(rows.mean() - 50) < 2
     # dashes start every 7.33 m of arc length from the lane start (x = 0), wherever the camera is
     for cx in (100.0, 103.0):
-        img = render_top_down(
-            highway_drawing, frame, width=200, height=100, center=(cx, 4.0), pixels_per_meter=8.0
-        )
+        img = render_top_down(highway_drawing, frame, width=200, height=100, center=(cx, 4.0), pixels_per_meter=8.0)
         row = mask_of(img, MARKING_RGB)[50 - 16]  # the striped line between lanes 0 and 1, y = 2
         starts = np.flatnonzero(np.diff(row.astype(int)) == 1) + 1
         starts = starts[(starts > 2) & (starts < 198)]
@@ -122,3 +115,11 @@ def test_render_speed_report(intersection_drawing, make_frame, capsys):
     with capsys.disabled():
         print(f"\nrender_top_down 600x600, 20 cars: {ms:.2f} ms/frame")
     assert img.shape == (600, 600, 3)
+
+
+def test_follow_center(make_frame):
+    frame = make_frame(n=6, n_learned=2)
+    assert follow_center(frame) == pytest.approx((frame.x[:2].mean(), frame.y[:2].mean()))
+    scripted = VehicleFrame(**{**frame.__dict__, "learned": np.zeros(6, bool)})
+    assert follow_center(scripted) == pytest.approx((frame.x.mean(), frame.y.mean()))
+    assert follow_center(empty_vehicle_frame()) == (0.0, 0.0)
