@@ -31,8 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--checkpoint",
         default="pretrained",
-        help="checkpoint path written by 'mazone train', 'scripted' or 'pretrained' "
-        "(default: pretrained)",
+        help="checkpoint path written by 'mazone train', 'scripted' or 'pretrained' (default: pretrained)",
     )
     parser.add_argument("--scenario", default="intersection", choices=SCENARIOS)
     parser.add_argument("--steps", type=int, default=300, help="env steps to record (>= 1)")
@@ -43,12 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="log Integrated Gradients overlays, the feature bar chart and decision texts",
     )
     parser.add_argument("--seed", type=int, default=0, help="reset seed of the first episode")
-    parser.add_argument(
-        "--num-learned", type=int, default=None, help="learned cars (default: the scenario's)"
-    )
-    parser.add_argument(
-        "--ig-steps", type=int, default=32, help="IG quadrature points per attribution (>= 1)"
-    )
+    parser.add_argument("--num-learned", type=int, default=None, help="learned cars (default: the scenario's)")
+    parser.add_argument("--ig-steps", type=int, default=32, help="IG quadrature points per attribution (>= 1)")
     parser.add_argument("--baseline", default="auto", choices=BASELINE_CHOICES)
     parser.add_argument(
         "--explain-output",
@@ -56,9 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0,
         help="continuous policies: the action component explained (0 = acceleration)",
     )
-    parser.add_argument(
-        "--stochastic", action="store_true", help="sample actions instead of the mean / argmax"
-    )
+    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean / argmax")
     parser.add_argument("--json", action="store_true", help="print a JSON summary")
 
 
@@ -107,6 +100,7 @@ def main(args: argparse.Namespace) -> int:
         "agents": summary.agents,
         "events": summary.events,
         "attributions": summary.attributions,
+        "baseline": summary.baseline,
         "seconds": round(summary.seconds, 3),
     }
     if args.json:

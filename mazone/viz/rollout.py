@@ -53,12 +53,11 @@ class RolloutSummary:
     agents: int
     events: dict[str, int] = field(default_factory=dict)
     attributions: int = 0
+    baseline: str | None = None
     seconds: float = 0.0
 
 
-def _observation_rows(
-    obs: Mapping[str, Any], agents: list[str]
-) -> tuple[np.ndarray, np.ndarray | None]:
+def _observation_rows(obs: Mapping[str, Any], agents: list[str]) -> tuple[np.ndarray, np.ndarray | None]:
     """Stack PettingZoo observations into ``[N, F]`` (and action masks ``[N, n]`` if given)."""
     rows, masks = [], []
     for agent in agents:
@@ -87,9 +86,7 @@ def _lookup_xy(frame: VehicleFrame, ids: np.ndarray) -> np.ndarray:
     return xy
 
 
-def _decision_text(
-    action: np.ndarray | int, action_names: tuple[str, ...], prob: float | None
-) -> str:
+def _decision_text(action: np.ndarray | int, action_names: tuple[str, ...], prob: float | None) -> str:
     if prob is not None:
         label = action_names[int(action)] if int(action) < len(action_names) else str(action)
         return f"{label} (p={prob:.2f})"
@@ -99,9 +96,7 @@ def _decision_text(
 class _Explainer:
     """Integrated Gradients of one policy on batches of PettingZoo observations."""
 
-    def __init__(
-        self, policy: Any, raw_env: Any, baseline: str, ig_steps: int, explain_output: int
-    ) -> None:
+    def __init__(self, policy: Any, raw_env: Any, baseline: str, ig_steps: int, explain_output: int) -> None:
         if policy.actor is None:
             raise ValueError("attributions need a network policy; 'scripted' has none")
         self.discrete = bool(policy.discrete)
@@ -111,6 +106,7 @@ class _Explainer:
         obs_dim = len(self.feature_names)
         if baseline == "auto":
             baseline = "empty_road" if hasattr(raw_env, "baseline_observation") else "zeros"
+        self.baseline_name = baseline
         self.baseline = resolve_baseline(baseline, obs_dim, venv=raw_env)
         self.ig_steps = ig_steps
         self.explain_output = explain_output
@@ -181,9 +177,7 @@ def record_rollout(
     if baseline not in BASELINE_CHOICES:
         raise ValueError(f"baseline must be one of {BASELINE_CHOICES}, got {baseline!r}")
     raw = env.unwrapped
-    explainer = (
-        _Explainer(policy, raw, baseline, ig_steps, explain_output) if attributions else None
-    )
+    explainer = _Explainer(policy, raw, baseline, ig_steps, explain_output) if attributions else None
     start = time.perf_counter()
     obs, infos = env.reset(seed=seed)
     action_names = _action_names(env, bool(policy.discrete))
@@ -193,6 +187,8 @@ def record_rollout(
             raise ValueError(f"explain_output must be in [0, {n_out - 1}], got {explain_output}")
     drawing = raw.road_drawing()
     logger.log_road(drawing, view_bounds=_view_bounds(drawing, raw.vehicle_frame()))
+    if explainer is not None:
+        logger.log_message(0, f"Integrated Gradients: {ig_steps} steps, baseline {explainer.baseline_name!r}")
     rewards: dict[str, float] = {}
     finished: list[tuple[str, Mapping[str, Any]]] = []  # done on the last transition
     with_events: list[tuple[str, Mapping[str, Any]]] = []
@@ -269,6 +265,7 @@ def record_rollout(
         agents=len(seen),
         events=dict(event_counts),
         attributions=n_attr,
+        baseline=explainer.baseline_name if explainer is not None else None,
         seconds=time.perf_counter() - start,
     )
 

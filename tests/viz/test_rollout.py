@@ -43,6 +43,20 @@ def test_rollout_rows_events_and_reset(tmp_path, intersection_network):
     # overlays of learned_0 are cleared once it is gone
     assert [s for s, _ in rows["/world/attribution/learned_0"]] == [3]
     assert summary.attributions == len(rows["/attribution/decision"])
+    assert summary.baseline == "zeros"  # the fake env builds no "empty_road" baseline
+    assert log[0] == (0, "Integrated Gradients: 32 steps, baseline 'zeros'")
+
+
+def test_auto_baseline_uses_the_scenario_empty_road(tmp_path, intersection_network):
+    class WithBaseline(FakeParallelEnv):
+        def baseline_observation(self, kind):
+            assert kind == "empty_road"
+            return torch.full((9,), 0.5)
+
+    env = WithBaseline(intersection_network)
+    with RerunLogger(tmp_path / "b.rrd") as lg:
+        summary = record_rollout(env, FakePolicy(), lg, 2, attributions=True)
+    assert summary.baseline == "empty_road"
 
 
 def test_bar_chart_is_ig_of_the_selected_agent(tmp_path, intersection_network):
