@@ -5,13 +5,8 @@ from rerun.chunk import RrdReader
 from viz_helpers import read_rows
 
 from mazone.viz.frame import VehicleEvent, VehicleFrame, road_drawing_from_network
-from mazone.viz.rerun_logger import (
-    RerunLogger,
-    polygon_scanlines,
-    share_colors,
-    tint_colors,
-    vehicle_trails,
-)
+from mazone.viz.overlays import polygon_scanlines, share_colors, tint_colors, vehicle_trails
+from mazone.viz.rerun_logger import RerunLogger
 
 FEATURES = [f"f{k}" for k in range(6)]
 AREA = np.array([[-15.0, -15.0], [15.0, -15.0], [15.0, 15.0], [-15.0, 15.0]])

@@ -4,7 +4,8 @@ import torch
 from viz_helpers import FakeParallelEnv, FakePolicy, read_rows
 
 from mazone.explain.ig import integrated_gradients, policy_output_fn
-from mazone.viz.rerun_logger import LINK_RADIUS_M, SHARE_FULL_SCALE, RerunLogger
+from mazone.viz.overlays import LINK_RADIUS_M, SHARE_FULL_SCALE
+from mazone.viz.rerun_logger import RerunLogger
 from mazone.viz.rollout import record_rollout
 
 torch.set_num_threads(1)
