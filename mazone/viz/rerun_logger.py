@@ -70,7 +70,7 @@ _WARN_EVENTS = frozenset({"collision", "off_road"})
 
 # draw order: larger is on top
 _Z_SURFACE, _Z_AREA, _Z_CENTER, _Z_MARKING = 0.0, 0.5, 0.8, 1.0
-_Z_ROUTE, _Z_TRAIL, _Z_ATTENDED, _Z_VEHICLE, _Z_LINK, _Z_EVENT = 2.0, 3.0, 4.0, 5.0, 6.0, 7.0
+_Z_ROUTE, _Z_TRAIL, _Z_ATTENDED, _Z_LINK, _Z_VEHICLE, _Z_EVENT = 2.0, 3.0, 4.0, 5.0, 6.0, 7.0
 
 
 def _closed_outlines(corners: np.ndarray) -> np.ndarray:
@@ -339,7 +339,7 @@ class RerunLogger:
             "world/vehicles/learned",
             rr.LineStrips2D(
                 outlines[learned],
-                radii=0.2,
+                radii=0.3,
                 colors=LEARNED_RGB,
                 labels=names,
                 draw_order=_Z_VEHICLE,
