@@ -75,8 +75,9 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
         data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
         raise CheckpointError(
-            f"checkpoint {str(path)!r} holds objects other than tensors and plain data; it is not "
-            "a mazone checkpoint and is not unpickled (no code from checkpoints is executed)"
+            f"checkpoint {str(path)!r} could not be read safely: it is not a torch file of tensors "
+            "and plain data (corrupted, or it holds pickled objects, which are not unpickled: no "
+            "code from a checkpoint is ever executed)"
         ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else f"{type(exc).__name__} (empty file?)"
@@ -85,10 +86,7 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
             f"torch file written by 'mazone train'): {reason}"
         ) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} is not a mazone policy checkpoint "
-            "(written by 'mazone train')"
-        )
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a mazone policy checkpoint (written by 'mazone train')")
     if int(data.get("format_version", -1)) > FORMAT_VERSION:
         raise CheckpointError(
             f"checkpoint {str(path)!r} has format version {data.get('format_version')}; "
@@ -99,7 +97,6 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
         raise CheckpointError(f"checkpoint {str(path)!r} lacks the entries {missing}")
     if scenario is not None and data["scenario"] != scenario:
         raise CheckpointError(
-            f"checkpoint {str(path)!r} was trained on scenario {data['scenario']!r}, "
-            f"not {scenario!r}"
+            f"checkpoint {str(path)!r} was trained on scenario {data['scenario']!r}, not {scenario!r}"
         )
     return data

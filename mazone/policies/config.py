@@ -42,25 +42,17 @@ class TrainConfig:
     """Everything a training run depends on (stored inside every checkpoint)."""
 
     scenario: str = _f("intersection", "scenario to train on", choices=SCENARIOS)
-    seed: int = _f(
-        0, "seed of the engine, the torch RNG and the opponent sampler", range=(0, 2**31 - 1)
-    )
+    seed: int = _f(0, "seed of the engine, the torch RNG and the opponent sampler", range=(0, 2**31 - 1))
     num_worlds: int = _f(256, "parallel worlds W (rows = W x num_learned)", range=(1, 65536))
     num_learned: int = _f(4, "learned cars per world", range=(1, 64))
     env: dict = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
     iterations: int = _f(150, "PPO iterations (rollout + update)", range=(1, 1_000_000))
     num_steps_per_env: int = _f(32, "rollout steps per row and iteration", range=(1, 4096))
-    save_interval: int = _f(
-        25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000)
-    )
+    save_interval: int = _f(25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000))
     device: str = _f("cpu", "torch device of the engine and the networks")
     # PPO (rsl_rl.algorithms.PPO)
-    learning_rate: float = _f(
-        1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0)
-    )
-    schedule: str = _f(
-        "adaptive", "'adaptive' (KL-driven) or 'fixed' learning rate", choices=("adaptive", "fixed")
-    )
+    learning_rate: float = _f(1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0))
+    schedule: str = _f("adaptive", "'adaptive' (KL-driven) or 'fixed' learning rate", choices=("adaptive", "fixed"))
     desired_kl: float = _f(0.01, "target KL divergence of the adaptive schedule", range=(1e-5, 1.0))
     num_learning_epochs: int = _f(4, "PPO epochs per iteration", range=(1, 100))
     num_mini_batches: int = _f(4, "mini-batches per epoch", range=(1, 1024))
@@ -70,16 +62,12 @@ class TrainConfig:
     value_loss_coef: float = _f(1.0, "value loss weight", range=(0.0, 100.0))
     entropy_coef: float = _f(0.005, "entropy bonus weight", range=(0.0, 1.0))
     max_grad_norm: float = _f(1.0, "gradient norm clip", range=(1e-3, 100.0))
-    init_std: float = _f(
-        0.6, "initial action std of the Gaussian head (continuous actions)", range=(1e-3, 10.0)
-    )
+    init_std: float = _f(0.6, "initial action std of the Gaussian head (continuous actions)", range=(1e-3, 10.0))
     # network
     network: str = _f("residual_set", "actor/critic network", choices=NETWORKS)
     encoder_dim: int = _f(32, "residual_set: width of each part encoder", range=(1, 4096))
     hidden_dim: int = _f(64, "residual_set: width of the residual trunk", range=(1, 4096))
-    num_residual_blocks: int = _f(
-        3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64)
-    )
+    num_residual_blocks: int = _f(3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64))
     mlp_hidden_dims: tuple = _f((128, 128), "mlp: hidden layer widths")
     activation: str = _f("elu", "activation function (rsl-rl names)")
     obs_normalization: bool = _f(False, "normalize inputs with running statistics")
@@ -90,34 +78,21 @@ class TrainConfig:
         "slots is driven by frozen snapshots sampled from earlier checkpoints (not trained on)",
         choices=OPPONENTS,
     )
-    opponent_fraction: float = _f(
-        0.25, "pool: fraction of learned rows driven by snapshots", range=(0.0, 0.95)
-    )
-    pool_size: int = _f(
-        8, "pool: most recent checkpoints the snapshots are sampled from", range=(1, 10_000)
-    )
-    opponent_resample_interval: int = _f(
-        5, "pool: iterations between snapshot draws", range=(1, 1_000_000)
-    )
+    opponent_fraction: float = _f(0.25, "pool: fraction of learned rows driven by snapshots", range=(0.0, 0.95))
+    pool_size: int = _f(8, "pool: most recent checkpoints the snapshots are sampled from", range=(1, 10_000))
+    opponent_resample_interval: int = _f(5, "pool: iterations between snapshot draws", range=(1, 1_000_000))
     opponent_checkpoints: tuple = _f((), "pool: extra checkpoint files always in the pool")
 
     def __post_init__(self) -> None:
         for fld in fields(self):
             _check_field(fld, getattr(self, fld.name))
         if not isinstance(self.env, dict):
-            raise ValueError(
-                f"config key 'env' must be a table of scenario keys (got {self.env!r})"
-            )
+            raise ValueError(f"config key 'env' must be a table of scenario keys (got {self.env!r})")
         for key in ("num_learned",):
             if key in self.env:
-                raise ValueError(
-                    f"set '{key}' at the top level of the training config, not in [env]"
-                )
+                raise ValueError(f"set '{key}' at the top level of the training config, not in [env]")
         if any(int(w) < 1 for w in self.mlp_hidden_dims) or len(self.mlp_hidden_dims) == 0:
-            raise ValueError(
-                "config key 'mlp_hidden_dims' must be positive widths "
-                f"(got {self.mlp_hidden_dims!r})"
-            )
+            raise ValueError(f"config key 'mlp_hidden_dims' must be positive widths (got {self.mlp_hidden_dims!r})")
         rows = self.num_worlds * self.num_learned
         if self.opponents == "pool":
             trained = rows - round(self.opponent_fraction * rows)
@@ -141,9 +116,7 @@ class TrainConfig:
         names = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(names))
         if unknown:
-            raise ValueError(
-                f"unknown training config key(s) {unknown}{where}; valid keys: {sorted(names)}"
-            )
+            raise ValueError(f"unknown training config key(s) {unknown}{where}; valid keys: {sorted(names)}")
         kw = {}
         for name, v in values.items():
             default = _default(names[name])
@@ -213,18 +186,14 @@ _CLI_SKIP = {"env", "mlp_hidden_dims", "opponent_checkpoints"}
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """Add one ``--flag`` per :class:`TrainConfig` field (default ``None`` = not given)."""
-    group = parser.add_argument_group(
-        "training config (overrides the scenario defaults and --config)"
-    )
+    group = parser.add_argument_group("training config (overrides the scenario defaults and --config)")
     for fld in fields(TrainConfig):
         if fld.name in _CLI_SKIP or fld.name == "scenario":
             continue
         default = _default(fld)
         flag = "--" + fld.name.replace("_", "-")
         extra = fld.metadata.get("range") or fld.metadata.get("choices")
-        help_text = f"{fld.metadata['doc']} (default {default!r}" + (
-            f"; valid {extra})" if extra else ")"
-        )
+        help_text = f"{fld.metadata['doc']} (default {default!r}" + (f"; valid {extra})" if extra else ")")
         if isinstance(default, bool):
             group.add_argument(
                 flag,
@@ -263,8 +232,7 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         action="append",
         default=None,
-        help="scenario config key for mazone.vector_env, e.g. --env traffic_density=0.5 "
-        "(repeatable)",
+        help="scenario config key for mazone.vector_env, e.g. --env traffic_density=0.5 (repeatable)",
     )
 
 
@@ -287,10 +255,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         if not isinstance(env_table, dict):
             raise ValueError(f"'env' in {source} must be a table")
         if "scenario" in values and values["scenario"] != args.scenario:
-            raise ValueError(
-                f"{source} sets scenario = {values['scenario']!r} "
-                f"but --scenario is {args.scenario!r}"
-            )
+            raise ValueError(f"{source} sets scenario = {values['scenario']!r} but --scenario is {args.scenario!r}")
         base.update(values)
         base["env"] = {**base["env"], **env_table}
     for fld in fields(TrainConfig):
@@ -337,11 +302,7 @@ def _check_field(fld: Any, value: Any) -> None:
         raise ValueError(f"config key '{name}' must be a list (got {value!r})")
     rng = fld.metadata.get("range")
     if rng is not None and not (rng[0] <= value <= rng[1]):
-        raise ValueError(
-            f"config key '{name}' = {value!r} is out of range; valid range is [{rng[0]}, {rng[1]}]"
-        )
+        raise ValueError(f"config key '{name}' = {value!r} is out of range; valid range is [{rng[0]}, {rng[1]}]")
     choices = fld.metadata.get("choices")
     if choices is not None and value not in choices:
-        raise ValueError(
-            f"config key '{name}' = {value!r} is not valid; choose one of {list(choices)}"
-        )
+        raise ValueError(f"config key '{name}' = {value!r} is not valid; choose one of {list(choices)}")

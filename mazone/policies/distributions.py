@@ -44,9 +44,7 @@ def apply_action_mask(logits: torch.Tensor, mask: torch.Tensor | None) -> torch.
     if mask.dtype != torch.bool:
         raise ValueError(f"action mask must be a bool tensor, got dtype {mask.dtype}")
     if mask.shape[-1] != logits.shape[-1]:
-        raise ValueError(
-            f"action mask has {mask.shape[-1]} actions, the logits have {logits.shape[-1]}"
-        )
+        raise ValueError(f"action mask has {mask.shape[-1]} actions, the logits have {logits.shape[-1]}")
     if not bool(mask.any(dim=-1).all()):
         raise ValueError("action mask: every row must allow at least one action")
     return logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
@@ -86,9 +84,7 @@ class MaskedCategorical(Distribution):
         index = self._dist.sample()
         return nn.functional.one_hot(index, self.output_dim).to(self._dist.logits.dtype)
 
-    def deterministic_output(
-        self, mlp_output: torch.Tensor, mask: torch.Tensor | None = None
-    ) -> torch.Tensor:
+    def deterministic_output(self, mlp_output: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """The most likely allowed action, one-hot ``[..., n]`` (float)."""
         index = apply_action_mask(mlp_output, mask).argmax(dim=-1)
         return nn.functional.one_hot(index, self.output_dim).to(mlp_output.dtype)
@@ -132,9 +128,7 @@ class MaskedCategorical(Distribution):
         """Log-probability ``[...]`` of one-hot actions ``[..., n]`` (the index is their argmax)."""
         return self._dist.log_prob(outputs.argmax(dim=-1))
 
-    def kl_divergence(
-        self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]
-    ) -> torch.Tensor:
+    def kl_divergence(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
         """KL(old || new) per row ``[...]`` of two categoricals given by their log-probabilities."""
         old = Categorical(logits=old_params[0], validate_args=False)
         new = Categorical(logits=new_params[0], validate_args=False)

@@ -10,6 +10,9 @@ Opponents: with an opponent pool, in every env episode ``round(opponent_fraction
 of the cars present at reset (and each later arrival with that probability) are driven by a
 snapshot drawn from the pool (seeded); they are not counted in the figures.
 
+:func:`evaluate_vector` computes the same figures from one batch of :func:`mazone.vector_env`
+worlds (``mazone eval --backend vector``): much faster, a different (equally fixed) sample.
+
 Figures (:func:`evaluate`): ``success_rate``, ``collision_rate``, ``off_road_rate``,
 ``timeout_rate`` (fractions of trips), ``mean_time_to_goal_s`` (mean duration of the arrived trips,
 NaN if none), ``mean_speed_mps`` (mean speed over all evaluated car-steps), ``mean_return``, and
@@ -83,7 +86,7 @@ def evaluate(
         raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
     config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
     env = make_parallel_env(scenario, num_learned, config)
-    dt = float(getattr(env.unwrapped, "dt", None) or config.get("dt", 0.1))
+    dt = float(env.unwrapped.config.dt)
     rng = np.random.default_rng(seed)
     records: list[dict[str, Any]] = []
     speed_sum, speed_steps = 0.0, 0
@@ -97,9 +100,7 @@ def evaluate(
         role: dict[str, Policy] = {}
         if opponents:
             k = round(opponent_fraction * len(env.agents))
-            chosen = (
-                set(rng.choice(len(env.agents), size=k, replace=False).tolist()) if k else set()
-            )
+            chosen = set(rng.choice(len(env.agents), size=k, replace=False).tolist()) if k else set()
             for i, agent in enumerate(env.agents):
                 role[agent] = opponents[rng.integers(len(opponents))] if i in chosen else policy
         trips: dict[str, dict[str, Any]] = {}
@@ -125,9 +126,7 @@ def evaluate(
                     speed_sum += speed
                     speed_steps += 1
                 if terminations.get(agent) or truncations.get(agent):
-                    trip["event"] = info.get("event") or (
-                        "timeout" if truncations.get(agent) else "none"
-                    )
+                    trip["event"] = info.get("event") or ("timeout" if truncations.get(agent) else "none")
                     if "kpis" in info:
                         trip["kpis"] = {k: _plain(v) for k, v in info["kpis"].items()}
                     if role[agent] is policy:
@@ -138,9 +137,99 @@ def evaluate(
     return summarize(records, env_episode, speed_sum / max(speed_steps, 1))
 
 
-def summarize(
-    records: list[dict[str, Any]], env_episodes: int, mean_speed: float
+def evaluate_vector(
+    policy: Policy,
+    scenario: str,
+    episodes: int = 500,
+    seed: int = 0,
+    num_learned: int = 4,
+    env_config: dict[str, Any] | None = None,
+    opponents: Sequence[Policy] = (),
+    opponent_fraction: float = 0.25,
+    deterministic: bool = True,
 ) -> dict[str, Any]:
+    """Batched evaluation through :func:`mazone.vector_env` (much faster than the PettingZoo env).
+
+    ``ceil(episodes / evaluated cars per world)`` worlds are reset together with ``seed``; the
+    first trip of each evaluated row is one episode (rows whose first car has finished keep
+    driving, so traffic stays as dense as in training, but are no longer counted). With
+    ``opponents``, a seeded ``opponent_fraction`` of the rows is driven by one opponent each
+    (round robin) and not counted. Same figures as :func:`evaluate`; ``env_episode`` is the world.
+    """
+    import mazone
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if opponents and not 0.0 < opponent_fraction < 1.0:
+        raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
+    fraction = opponent_fraction if opponents else 0.0
+    num_worlds = max(1, math.ceil(episodes / (num_learned * (1.0 - fraction))))
+    while True:
+        rows = num_worlds * num_learned
+        num_opp = round(fraction * rows)
+        if rows - num_opp >= episodes and (not opponents or num_opp >= 1):
+            break
+        num_worlds += 1
+    config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
+    venv = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, **config)
+    obs = venv.reset(seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    perm = torch.randperm(rows, generator=g)
+    evaluated = torch.ones(rows, dtype=torch.bool)
+    evaluated[perm[:num_opp]] = False
+    opp_rows = perm[:num_opp].sort().values
+    finished = ~evaluated
+    event = torch.zeros(rows, dtype=torch.long)
+    steps = torch.zeros(rows, dtype=torch.long)
+    returns = torch.zeros(rows, dtype=torch.float64)
+    speed_sum = torch.zeros(rows, dtype=torch.float64)
+    term_sums: dict[str, torch.Tensor] = {}
+    mask = venv.action_mask() if hasattr(venv, "action_mask") else None
+    with torch.inference_mode():
+        while not bool(finished.all()):
+            actions = policy.act(obs, deterministic=deterministic, env=venv, action_mask=mask)
+            for i, opponent in enumerate(opponents):
+                mine = opp_rows[i :: len(opponents)]
+                sub_mask = None if mask is None else mask[mine]
+                theirs = opponent.act(obs[mine], deterministic=deterministic, env=venv, action_mask=sub_mask)
+                actions = actions.clone()
+                actions[mine] = theirs if not opponent.is_scripted else theirs[mine]
+            obs, reward, terminated, truncated, info = venv.step(actions)
+            mask = info.get("action_mask")
+            active = ~finished
+            steps += active.long()
+            returns += torch.where(active, reward.double(), 0.0)
+            speed_sum += torch.where(active, info["speed"].double(), 0.0)
+            for name, value in info["reward_terms"].items():
+                term_sums.setdefault(name, torch.zeros(rows, dtype=torch.float64))
+                term_sums[name] += torch.where(active, value.double(), 0.0)
+            done = (terminated | truncated) & active
+            event = torch.where(done, info["event"], event)
+            finished |= done
+    names = ("none", "collision", "off_road", "arrived", "timeout")
+    dt = float(venv.dt)
+    records = []
+    for row in evaluated.nonzero().flatten().tolist()[:episodes]:
+        n = int(steps[row])
+        records.append(
+            {
+                "env_episode": row // num_learned,
+                "seed": seed,
+                "agent": f"row_{row}",
+                "event": names[int(event[row])],
+                "steps": n,
+                "return": float(returns[row]),
+                "reward_terms": {k: float(v[row]) for k, v in term_sums.items()},
+                "time_s": n * dt,
+                "mean_speed_mps": float(speed_sum[row]) / max(n, 1),
+            }
+        )
+    kept = torch.tensor([int(r["agent"][4:]) for r in records])
+    mean_speed = float(speed_sum[kept].sum() / steps[kept].sum().clamp(min=1))
+    return summarize(records, num_worlds, mean_speed)
+
+
+def summarize(records: list[dict[str, Any]], env_episodes: int, mean_speed: float) -> dict[str, Any]:
     """Aggregate trip records into the ``mazone eval --json`` object."""
     n = len(records)
     events = [r["event"] for r in records]
@@ -200,9 +289,7 @@ def _actions(env: Any, obs: dict[str, Any], role: dict[str, Policy], determinist
     for agents in groups.values():
         policy = role[agents[0]]
         with torch.inference_mode():
-            actions.update(
-                policy.act({a: obs[a] for a in agents}, deterministic=deterministic, env=env)
-            )
+            actions.update(policy.act({a: obs[a] for a in agents}, deterministic=deterministic, env=env))
     return actions
 
 

@@ -3,7 +3,7 @@ r"""``mazone eval``: success / collision / off-road / timeout rates of a policy,
 Examples::
 
     mazone eval --checkpoint pretrained --scenario intersection --episodes 500 --seed 0 --json
-    mazone eval --checkpoint scripted --scenario highway --episodes 200
+    mazone eval --checkpoint scripted --scenario highway --episodes 200 --backend vector
     mazone eval --checkpoint runs/a/policy.pt --scenario intersection \\
         --opponents pool --opponent-checkpoints runs/b/policy.pt pretrained --opponent-fraction 0.5
 """
@@ -22,17 +22,13 @@ from mazone.policies.config import SCENARIOS, parse_value
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the ``eval`` flags on ``parser``."""
-    parser.add_argument(
-        "--checkpoint", required=True, help="checkpoint path, 'scripted' or 'pretrained'"
-    )
+    parser.add_argument("--checkpoint", required=True, help="checkpoint path, 'scripted' or 'pretrained'")
     parser.add_argument("--scenario", choices=SCENARIOS, default="intersection", help="scenario")
     parser.add_argument("--episodes", type=int, default=500, help="car trips to evaluate")
     parser.add_argument("--seed", type=int, default=0, help="seed of env episode 0 (then +1 each)")
     parser.add_argument("--num-learned", type=int, default=4, help="learned cars per world")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument(
-        "--stochastic", action="store_true", help="sample actions instead of the mean / argmax"
-    )
+    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean / argmax")
     parser.add_argument(
         "--opponents",
         choices=("self", "pool"),
@@ -45,9 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         help="opponent pool: checkpoint paths, 'pretrained' or 'scripted'",
     )
-    parser.add_argument(
-        "--opponent-fraction", type=float, default=0.25, help="fraction of cars driven by the pool"
-    )
+    parser.add_argument("--opponent-fraction", type=float, default=0.25, help="fraction of cars driven by the pool")
     parser.add_argument(
         "--env",
         dest="env_overrides",
@@ -56,12 +50,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="scenario config key (default: the checkpoint's training env config); repeatable",
     )
+    parser.add_argument(
+        "--backend",
+        choices=("pettingzoo", "vector"),
+        default="pettingzoo",
+        help="'pettingzoo': env episode j reset with seed + j (the reference); 'vector': all "
+        "trips at once in mazone.vector_env worlds reset with --seed (much faster)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
 def main(args: argparse.Namespace) -> int:
     """Evaluate and print the figures; returns the process exit code."""
-    from mazone.policies.eval import evaluate, load_opponents, policy_env_config
+    from mazone.policies.eval import (
+        evaluate,
+        evaluate_vector,
+        load_opponents,
+        policy_env_config,
+    )
     from mazone.policies.loader import load_policy
 
     torch.set_num_threads(max(1, args.threads))
@@ -75,12 +81,9 @@ def main(args: argparse.Namespace) -> int:
         if args.opponents == "pool" and not args.opponent_checkpoints:
             raise ValueError("--opponents pool needs --opponent-checkpoints")
         policy = load_policy(args.checkpoint, args.scenario)
-        opponents = (
-            load_opponents(args.opponent_checkpoints, args.scenario)
-            if args.opponents == "pool"
-            else []
-        )
-        result = evaluate(
+        opponents = load_opponents(args.opponent_checkpoints, args.scenario) if args.opponents == "pool" else []
+        run = evaluate if args.backend == "pettingzoo" else evaluate_vector
+        result = run(
             policy,
             args.scenario,
             episodes=args.episodes,
@@ -99,6 +102,7 @@ def main(args: argparse.Namespace) -> int:
         "checkpoint": args.checkpoint,
         "seed": args.seed,
         "opponents": args.opponent_checkpoints if args.opponents == "pool" else "self",
+        "backend": args.backend,
         **result,
     }
     if args.json:

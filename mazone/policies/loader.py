@@ -106,15 +106,11 @@ class Policy:
             return self._act_dict(obs, deterministic, env)
         if self.model is None:
             if env is None or not hasattr(env, "scripted_actions"):
-                raise ValueError(
-                    "the 'scripted' policy needs env= (a VectorEnv with scripted_actions())"
-                )
+                raise ValueError("the 'scripted' policy needs env= (a VectorEnv with scripted_actions())")
             return env.scripted_actions()
         return self._act_tensor(obs, deterministic, action_mask)
 
-    def _act_tensor(
-        self, obs: torch.Tensor, deterministic: bool, action_mask: torch.Tensor | None
-    ) -> torch.Tensor:
+    def _act_tensor(self, obs: torch.Tensor, deterministic: bool, action_mask: torch.Tensor | None) -> torch.Tensor:
         model = self.model
         if obs.dim() != 2 or obs.shape[-1] != model.obs_dim:
             raise ValueError(f"obs must have shape [N, {model.obs_dim}], got {tuple(obs.shape)}")
@@ -134,9 +130,7 @@ class Policy:
             model.distribution.update(mean)
             return model.distribution.sample().clamp(-1.0, 1.0).to(obs.device)
 
-    def _act_dict(
-        self, obs: Mapping[str, Any], deterministic: bool, env: object | None
-    ) -> dict[str, Any]:
+    def _act_dict(self, obs: Mapping[str, Any], deterministic: bool, env: object | None) -> dict[str, Any]:
         agents = list(obs)
         if self.model is None:
             raw = getattr(env, "unwrapped", env)
@@ -216,9 +210,7 @@ def build_actor(data: Mapping[str, Any], device: str = "cpu") -> nn.Module:
     try:
         cls, kwargs = resolve_class(data["rsl_cfg"]["actor"])
         obs_groups = data["rsl_cfg"]["obs_groups"]
-        model = cls(
-            example_observations(spaces), obs_groups, "actor", int(spaces["num_actions"]), **kwargs
-        )
+        model = cls(example_observations(spaces), obs_groups, "actor", int(spaces["num_actions"]), **kwargs)
         model.load_state_dict(data["actor_state_dict"], strict=True)
     except (KeyError, TypeError, RuntimeError, ImportError, AttributeError) as exc:
         raise CheckpointError(f"checkpoint actor could not be rebuilt: {exc}") from None

@@ -72,16 +72,12 @@ class _PolicyModel(nn.Module):
         """
         super().__init__()
         if output_activation not in _OUTPUT_ACTIVATIONS:
-            raise ValueError(
-                f"output_activation must be one of {_OUTPUT_ACTIVATIONS}, got {output_activation!r}"
-            )
+            raise ValueError(f"output_activation must be one of {_OUTPUT_ACTIVATIONS}, got {output_activation!r}")
         self.obs_groups = list(obs_groups[obs_set])
         self.obs_dim = 0
         for group in self.obs_groups:
             if obs[group].dim() != 2:
-                raise ValueError(
-                    f"observation group {group!r} must be 2-D [N, F], got {obs[group].shape}"
-                )
+                raise ValueError(f"observation group {group!r} must be 2-D [N, F], got {obs[group].shape}")
             self.obs_dim += int(obs[group].shape[-1])
         self.obs_normalization = bool(obs_normalization)
         self.obs_normalizer: nn.Module = (
@@ -127,9 +123,7 @@ class _PolicyModel(nn.Module):
     ) -> torch.Tensor:
         """rsl-rl forward: a sample if ``stochastic_output`` else the deterministic output."""
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
-        action_mask = (
-            obs[ACTION_MASK_GROUP] if self._masked and ACTION_MASK_GROUP in obs.keys() else None
-        )
+        action_mask = obs[ACTION_MASK_GROUP] if self._masked and ACTION_MASK_GROUP in obs.keys() else None
         out = self.core(self.get_latent(obs))
         if self.output_activation == "tanh":
             out = torch.tanh(out)
@@ -145,9 +139,7 @@ class _PolicyModel(nn.Module):
             return self.distribution.sample()
         return self.distribution.deterministic_output(out)
 
-    def get_latent(
-        self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state: None = None
-    ) -> torch.Tensor:
+    def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state: None = None) -> torch.Tensor:
         """Concatenate this model's observation groups and normalize them -> ``[N, obs_dim]``."""
         return self.obs_normalizer(torch.cat([obs[g] for g in self.obs_groups], dim=-1))
 
@@ -208,9 +200,7 @@ class MLPPolicyModel(_PolicyModel):
     ) -> None:
         """See :class:`_PolicyModel`; ``hidden_dims`` are the hidden layer widths (>= 1 layer)."""
         if len(hidden_dims) == 0 or min(hidden_dims) < 1:
-            raise ValueError(
-                f"hidden_dims must be a non-empty list of positive ints, got {hidden_dims}"
-            )
+            raise ValueError(f"hidden_dims must be a non-empty list of positive ints, got {hidden_dims}")
         super().__init__(
             obs,
             obs_groups,
@@ -223,9 +213,7 @@ class MLPPolicyModel(_PolicyModel):
             activation=activation,
         )
 
-    def _build_core(
-        self, input_dim: int, output_dim: int, hidden_dims: list[int], activation: str
-    ) -> nn.Module:
+    def _build_core(self, input_dim: int, output_dim: int, hidden_dims: list[int], activation: str) -> nn.Module:
         return MLP(input_dim, output_dim, hidden_dims, activation)
 
 
@@ -279,27 +267,19 @@ class ResidualSetNet(nn.Module):
         """
         super().__init__()
         if encoder_dim < 1 or hidden_dim < 1:
-            raise ValueError(
-                f"encoder_dim and hidden_dim must be >= 1, got {encoder_dim}, {hidden_dim}"
-            )
+            raise ValueError(f"encoder_dim and hidden_dim must be >= 1, got {encoder_dim}, {hidden_dim}")
         if num_residual_blocks < 0:
             raise ValueError(f"num_residual_blocks must be >= 0, got {num_residual_blocks}")
-        ranges = {
-            name: _as_range(name, value, input_dim) for name, value in observation_layout.items()
-        }
+        ranges = {name: _as_range(name, value, input_dim) for name, value in observation_layout.items()}
         for required in ("ego", "route", "neighbor_0"):
             if required not in ranges:
-                raise ValueError(
-                    f"observation_layout needs a {required!r} entry; it has {sorted(ranges)}"
-                )
+                raise ValueError(f"observation_layout needs a {required!r} entry; it has {sorted(ranges)}")
         neighbor_ranges = []
         while f"neighbor_{len(neighbor_ranges)}" in ranges:
             neighbor_ranges.append(ranges[f"neighbor_{len(neighbor_ranges)}"])
         widths = {len(r) for r in neighbor_ranges}
         if len(widths) != 1:
-            raise ValueError(
-                f"observation_layout: neighbor slots must have equal widths, got {sorted(widths)}"
-            )
+            raise ValueError(f"observation_layout: neighbor slots must have equal widths, got {sorted(widths)}")
         self.num_neighbors = len(neighbor_ranges)
         self.neighbor_dim = widths.pop()
         used = set(ranges["ego"]) | set(ranges["route"])
@@ -328,20 +308,14 @@ class ResidualSetNet(nn.Module):
         self.route_encoder = encoder(len(ranges["route"]), 1)
         self.other_encoder = encoder(len(other), 1) if other else None
         parts = 4 if other else 3
-        self.project = nn.Sequential(
-            nn.Linear(parts * encoder_dim, hidden_dim), resolve_nn_activation(activation)
-        )
-        self.blocks = nn.Sequential(
-            *[ResidualBlock(hidden_dim, activation) for _ in range(num_residual_blocks)]
-        )
+        self.project = nn.Sequential(nn.Linear(parts * encoder_dim, hidden_dim), resolve_nn_activation(activation))
+        self.blocks = nn.Sequential(*[ResidualBlock(hidden_dim, activation) for _ in range(num_residual_blocks)])
         self.head = nn.Linear(hidden_dim, output_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, F]`` -> ``[N, output_dim]``."""
         ego = self.ego_encoder(x.index_select(-1, self.ego_index))
-        neighbors = x.index_select(-1, self.neighbor_index).unflatten(
-            -1, (self.num_neighbors, self.neighbor_dim)
-        )
+        neighbors = x.index_select(-1, self.neighbor_index).unflatten(-1, (self.num_neighbors, self.neighbor_dim))
         pooled = self.neighbor_encoder(neighbors).amax(dim=-2)
         parts = [ego, pooled, self.route_encoder(x.index_select(-1, self.route_index))]
         if self.other_encoder is not None:
@@ -392,9 +366,7 @@ def layout_to_ranges(layout: dict[str, slice]) -> dict[str, list[int]]:
     out = {}
     for name, value in layout.items():
         if not isinstance(value, slice) or value.step not in (None, 1):
-            raise ValueError(
-                f"observation_layout[{name!r}] must be a contiguous slice, got {value!r}"
-            )
+            raise ValueError(f"observation_layout[{name!r}] must be a contiguous slice, got {value!r}")
         out[str(name)] = [int(value.start or 0), int(value.stop)]
     return out
 
@@ -408,7 +380,6 @@ def _as_range(name: str, value: list[int] | tuple[int, int] | slice, input_dim: 
         start, stop = value
     if not 0 <= int(start) < int(stop) <= input_dim:
         raise ValueError(
-            f"observation_layout[{name!r}] = [{start}, {stop}) must satisfy "
-            f"0 <= start < stop <= {input_dim}"
+            f"observation_layout[{name!r}] = [{start}, {stop}) must satisfy 0 <= start < stop <= {input_dim}"
         )
     return range(int(start), int(stop))

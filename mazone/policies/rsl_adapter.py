@@ -11,8 +11,8 @@ Per step (all batched, no Python loop over rows):
   - ``dones = terminated | truncated`` (the engine auto-respawns done rows; the returned
     observation of such a row is the new car's) and
     ``extras["time_outs"] = truncated & ~terminated``;
-  - observation groups: ``"policy"`` ``[num_envs, F]``, ``"critic"`` = policy features followed by
-    the engine's privileged ``critic_obs`` ``[num_envs, F + Fc]``, and ``"action_mask"``
+  - observation groups: ``"policy"`` ``[num_envs, F]``, ``"critic"``: the engine's ``critic_obs``
+    ``[num_envs, Fc]`` (the policy features followed by privileged ones), and ``"action_mask"``
     (bool ``[num_envs, n]``) for discrete action spaces with a mask; all fresh tensors;
   - ``extras["log"]``: per finished episode 0/1 indicators ``Episode/success_rate``,
     ``Episode/collision_rate``, ``Episode/off_road_rate``, ``Episode/timeout_rate`` and
@@ -107,8 +107,7 @@ class MazoneVecEnv(VecEnv):
         """Step every world once; see the module docstring for the semantics."""
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(
-                f"actions must have shape ({self.num_envs}, {self.num_actions}), "
-                f"got {tuple(actions.shape)}"
+                f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}"
             )
         engine_actions = self._to_engine(actions)
         if self.train_rows is not None:
@@ -210,13 +209,11 @@ class MazoneVecEnv(VecEnv):
         priv = critic if rows is None else critic[rows]
         data = {
             "policy": policy.clone() if rows is None else policy,
-            "critic": torch.cat([policy, priv], dim=-1),
+            "critic": priv.clone() if rows is None else priv,
         }
         if self.discrete:
             if mask is None:
-                mask_rows = torch.ones(
-                    policy.shape[0], self.num_actions, dtype=torch.bool, device=self.device
-                )
+                mask_rows = torch.ones(policy.shape[0], self.num_actions, dtype=torch.bool, device=self.device)
             else:
                 mask_rows = mask.clone() if rows is None else mask[rows]
             data[ACTION_MASK_GROUP] = mask_rows
@@ -231,9 +228,7 @@ class MazoneVecEnv(VecEnv):
         terms: dict[str, torch.Tensor],
     ) -> dict[str, torch.Tensor]:
         finished = event[dones]
-        log = {
-            key: (finished == EVENT_NAMES.index(name)).float() for name, key in OUTCOME_KEYS.items()
-        }
+        log = {key: (finished == EVENT_NAMES.index(name)).float() for name, key in OUTCOME_KEYS.items()}
         log["Episode/length_s"] = length[dones].float() * self.dt
         log["Traffic/mean_speed_mps"] = speed.float()
         for name, value in terms.items():

@@ -76,9 +76,7 @@ def build_rsl_cfg(cfg: TrainConfig, env: MazoneVecEnv) -> dict[str, Any]:
     model.update(activation=cfg.activation, obs_normalization=cfg.obs_normalization)
     actor = copy.deepcopy(model)
     if env.discrete:
-        actor["distribution_cfg"] = {
-            "class_name": "mazone.policies.distributions:MaskedCategorical"
-        }
+        actor["distribution_cfg"] = {"class_name": "mazone.policies.distributions:MaskedCategorical"}
     else:
         actor["distribution_cfg"] = {
             "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
@@ -246,9 +244,7 @@ class SelfPlayRunner(OnPolicyRunner):
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         """Run ``num_learning_iterations`` PPO iterations (inference-mode rollout + update)."""
         if init_at_random_ep_len:
-            raise ValueError(
-                "init_at_random_ep_len is not supported: the engine owns episode lengths"
-            )
+            raise ValueError("init_at_random_ep_len is not supported: the engine owns episode lengths")
         cfg = self.train_config
         if self.pool is not None and not self.pool.fixed + self.pool.recent:
             self._save_snapshot()  # the initial policy is the first opponent
@@ -303,13 +299,9 @@ class SelfPlayRunner(OnPolicyRunner):
         """Restore a training checkpoint written by :meth:`save` (``weights_only`` load)."""
         data = read_checkpoint(path, scenario=self.train_config.scenario)
         if data.get("kind") != "training":
-            raise CheckpointError(
-                f"checkpoint {str(path)!r} holds no training state (kind {data.get('kind')!r})"
-            )
+            raise CheckpointError(f"checkpoint {str(path)!r} holds no training state (kind {data.get('kind')!r})")
         if data["rsl_cfg"] != self.rsl_cfg:
-            raise CheckpointError(
-                f"checkpoint {str(path)!r} was made with another network/PPO configuration"
-            )
+            raise CheckpointError(f"checkpoint {str(path)!r} was made with another network/PPO configuration")
         self.alg.load(data, load_cfg, strict)
         self.iteration = int(data["iteration"])
         self.current_learning_iteration = self.iteration
@@ -332,14 +324,12 @@ class SelfPlayRunner(OnPolicyRunner):
                 self.env.set_opponent(_as_opponent(self.pool.policy(self.pool.current)))
         return data.get("infos") or {}
 
-    def checkpoint_payload(
-        self, training: bool = True, infos: dict | None = None
-    ) -> dict[str, Any]:
+    def checkpoint_payload(self, training: bool = True, infos: dict | None = None) -> dict[str, Any]:
         """The checkpoint dict (plain data and tensors; see :mod:`mazone.policies.checkpoint`)."""
         env, venv = self.env, self.env.venv
         spaces = {
             "obs_dim": int(venv.obs_dim),
-            "critic_obs_dim": int(venv.obs_dim) + int(venv.critic_obs_dim),
+            "critic_obs_dim": int(venv.critic_obs_dim),
             "action_type": env.action_type,
             "num_actions": env.num_actions,
             "discrete": env.discrete,
@@ -439,9 +429,7 @@ def train(
     elif cfg is None:
         raise ValueError("cfg is required unless resume is set")
     elif out_dir is not None and (Path(out_dir) / LAST).exists():
-        raise ValueError(
-            f"{str(out_dir)!r} already holds a run ({LAST}); pass resume or another out dir"
-        )
+        raise ValueError(f"{str(out_dir)!r} already holds a run ({LAST}); pass resume or another out dir")
     if iterations is not None:
         cfg = cfg.replace(iterations=iterations)
     env = make_env(cfg)
@@ -477,11 +465,7 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return (
-            "{"
-            + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items())
-            + "}"
-        )
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
     raise ValueError(f"cannot write {value!r} as TOML")
 
 

@@ -32,7 +32,7 @@ class FakeVectorEnv:
             "route": slice(7, 9),
             "clock": slice(9, 10),
         }
-        self.obs_dim, self.critic_obs_dim = 10, 2
+        self.obs_dim, self.critic_obs_dim = 10, 12
         self.reward_weights = {"progress": 1.0, "arrival": 1.0}
         self.gen = torch.Generator().manual_seed(0 if seed is None else seed)
         self.pos = torch.zeros(self.num_envs, 2)
@@ -68,7 +68,7 @@ class FakeVectorEnv:
         )
 
     def critic_observation(self):
-        return self.goal * 2 - 1
+        return torch.cat([self.observation(), self.goal * 2 - 1], dim=1)
 
     def action_mask(self):
         if self.num_actions is None:

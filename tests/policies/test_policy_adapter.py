@@ -21,7 +21,8 @@ def test_step_semantics_match_the_engine_exactly():
         r_obs, r_rew, r_term, r_trunc, r_info = ref.step(actions.clamp(-1, 1))
         assert torch.equal(actions, kept)  # never modified in place
         torch.testing.assert_close(obs["policy"], r_obs)
-        torch.testing.assert_close(obs["critic"], torch.cat([r_obs, r_info["critic_obs"]], -1))
+        torch.testing.assert_close(obs["critic"], r_info["critic_obs"])
+        torch.testing.assert_close(obs["critic"][:, :10], r_obs)
         torch.testing.assert_close(rew, r_rew)
         assert torch.equal(dones, r_term | r_trunc)
         assert torch.equal(extras["time_outs"], r_trunc & ~r_term)

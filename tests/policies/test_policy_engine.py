@@ -1,0 +1,119 @@
+"""The policies stack on the real engine (mazone.vector_env and the PettingZoo envs), kept small."""
+
+import json
+import math
+
+import pytest
+import torch
+
+import mazone
+from mazone.cli import main as cli_main
+from mazone.policies.config import TrainConfig
+from mazone.policies.eval import evaluate
+from mazone.policies.loader import load_policy
+from mazone.policies.rsl_adapter import MazoneVecEnv
+from mazone.policies.train import train
+
+torch.set_num_threads(1)
+
+TINY = dict(
+    num_worlds=4,
+    num_learned=2,
+    num_steps_per_env=8,
+    num_mini_batches=2,
+    num_learning_epochs=1,
+    encoder_dim=8,
+    hidden_dim=16,
+    save_interval=1,
+    env={"max_steps": 30},
+)
+
+
+def test_adapter_matches_the_vector_env():
+    ref = mazone.vector_env("intersection", num_worlds=3, num_learned=2, max_steps=15)
+    ref_obs = ref.reset(seed=5)
+    env = MazoneVecEnv(mazone.vector_env("intersection", num_worlds=3, num_learned=2, max_steps=15), seed=5)
+    torch.testing.assert_close(env.get_observations()["policy"], ref_obs)
+    g = torch.Generator().manual_seed(0)
+    truncations = 0
+    for _ in range(20):
+        actions = torch.rand(6, 2, generator=g) * 2.4 - 1.2
+        obs, rew, dones, extras = env.step(actions)
+        r_obs, r_rew, r_term, r_trunc, r_info = ref.step(actions.clamp(-1, 1))
+        torch.testing.assert_close(obs["policy"], r_obs)
+        torch.testing.assert_close(obs["critic"], r_info["critic_obs"])
+        torch.testing.assert_close(rew, r_rew)
+        assert torch.equal(dones, r_term | r_trunc)
+        assert torch.equal(extras["time_outs"], r_trunc & ~r_term)
+        assert set(extras["log"]) >= {f"Reward/{k}" for k in ref.reward_weights}
+        truncations += int(r_trunc.sum())
+    assert truncations > 0
+
+
+def test_training_smoke_resume_and_eval(tmp_path):
+    lines = []
+    runner = train(TrainConfig(**TINY, iterations=2), tmp_path, log=lines.append)
+    assert len(lines) == 2
+    for record in runner.history:
+        assert all(math.isfinite(record[k]) for k in ("loss_value", "loss_surrogate"))
+    resumed = train(None, tmp_path, resume=True, iterations=3, log=lines.append)
+    assert resumed.iteration == 3 and len(resumed.history) == 3
+    policy = load_policy(str(tmp_path / "policy.pt"), "intersection")
+    assert policy.action_type == "continuous" and policy.actor is not None
+    result = evaluate(policy, "intersection", episodes=4, seed=0, num_learned=2)
+    assert result["episodes"] == 4 and len(result["per_episode"]) == 4
+    rates = sum(result[f"{k}_rate"] for k in ("success", "collision", "off_road", "timeout"))
+    assert rates == pytest.approx(1.0)
+    again = evaluate(policy, "intersection", episodes=4, seed=0, num_learned=2)
+    assert again["per_episode"] == result["per_episode"]  # fixed seeds: identical
+    pool = evaluate(
+        policy,
+        "intersection",
+        episodes=4,
+        seed=0,
+        num_learned=2,
+        opponents=[policy],
+        opponent_fraction=0.5,
+    )
+    assert pool["episodes"] == 4
+
+
+def test_eval_cli_json_for_scripted(capsys):
+    code = cli_main(
+        [
+            "eval",
+            "--checkpoint",
+            "scripted",
+            "--scenario",
+            "intersection",
+            "--episodes",
+            "4",
+            "--num-learned",
+            "2",
+            "--json",
+            "--env",
+            "max_steps=40",
+        ]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in (
+        "episodes",
+        "success_rate",
+        "collision_rate",
+        "off_road_rate",
+        "timeout_rate",
+        "mean_time_to_goal_s",
+        "mean_speed_mps",
+        "per_episode",
+    ):
+        assert key in out
+    assert out["episodes"] == 4 and out["checkpoint"] == "scripted"
+    assert {r["event"] for r in out["per_episode"]} <= {"arrived", "collision", "off_road", "timeout"}
+
+
+def test_eval_cli_reports_bad_checkpoint(tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert cli_main(["eval", "--checkpoint", str(bad), "--episodes", "1"]) == 2
+    assert "could not be read safely" in capsys.readouterr().err
