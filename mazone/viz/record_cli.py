@@ -56,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from mazone.policies.eval import policy_env_config
     from mazone.policies.loader import load_policy
 
     if args.steps < 1:
@@ -64,13 +65,12 @@ def main(args: argparse.Namespace) -> int:
     # one world of tiny batches: extra threads cost more than they give
     torch.set_num_threads(1)
     env_module = importlib.import_module(f"mazone.envs.{args.scenario}_v0")
-    env_kwargs: dict[str, object] = {}
-    if args.num_learned is not None:
-        env_kwargs["num_learned"] = args.num_learned
     try:
         policy = load_policy(args.checkpoint, args.scenario)
-        if not policy.is_scripted:
-            env_kwargs["action_type"] = policy.action_type
+        # the scenario config the policy was trained with (observation layout, action type, ...)
+        env_kwargs = policy_env_config(policy)
+        if args.num_learned is not None:
+            env_kwargs["num_learned"] = args.num_learned
         env = env_module.parallel_env(**env_kwargs)
         if args.attributions and policy.is_scripted:
             raise ValueError("--attributions needs a network policy; 'scripted' has none")

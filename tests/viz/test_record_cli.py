@@ -22,6 +22,8 @@ def fake_engine(monkeypatch, intersection_network):
         policy = FakePolicy()
         if spec == "scripted":
             policy.is_scripted, policy.actor = True, None
+        else:
+            policy.checkpoint = {"train_config": {"env": {"traffic_density": 0.5}}}
         return policy
 
     module = types.ModuleType("mazone.envs.intersection_v0")
@@ -53,7 +55,8 @@ def test_record_writes_rrd_and_json(tmp_path, fake_engine, capsys):
     assert summary["steps"] == 20 and summary["events"] == {"collision": 1}
     assert summary["attributions"] > 0
     assert fake_engine["policy"] == ("ckpt.pt", "intersection")
-    assert fake_engine["env_kwargs"] == {"num_learned": 2, "action_type": "continuous"}
+    # the env is built with the policy's training env config
+    assert fake_engine["env_kwargs"] == {"num_learned": 2, "traffic_density": 0.5}
     rows = read_rows(out)
     assert len(rows["/world/vehicles/learned"]) == 21
     assert len(rows["/attribution/features"]) == 20
@@ -65,9 +68,7 @@ def test_record_scripted_without_attributions(tmp_path, fake_engine, capsys):
     assert "wrote" in capsys.readouterr().out
     assert fake_engine["env_kwargs"] == {}
     assert "/attribution/features" not in read_rows(out)
-    rc = cli.main(
-        ["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out), "--attributions"]
-    )
+    rc = cli.main(["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out), "--attributions"])
     assert rc == 2
     assert "network policy" in capsys.readouterr().err
 

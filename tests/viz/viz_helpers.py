@@ -17,9 +17,7 @@ def read_rows(path):
         data = rb.to_pydict()
         steps = data.get("step", [None] * rb.num_rows)
         for i in range(rb.num_rows):
-            rows[chunk.entity_path].append(
-                (steps[i], {k: v[i] for k, v in data.items() if ":" in k})
-            )
+            rows[chunk.entity_path].append((steps[i], {k: v[i] for k, v in data.items() if ":" in k}))
     for v in rows.values():
         v.sort(key=lambda r: -1 if r[0] is None else r[0])
     return rows
@@ -43,9 +41,7 @@ class FakeParallelEnv:
         self.network = network
         self.max_steps = max_steps
         self.discrete = discrete
-        self.action_names = (
-            ("slower", "idle", "faster") if discrete else ("acceleration", "steering")
-        )
+        self.action_names = ("slower", "idle", "faster") if discrete else ("acceleration", "steering")
         self.unwrapped = self
         self._drawing = None
 
@@ -74,11 +70,7 @@ class FakeParallelEnv:
     def vehicle_frame(self):
         ids = np.array(sorted(self.cars), dtype=np.int64)
         c = np.array([self.cars[i] for i in ids], dtype=np.float64).reshape(-1, 5)
-        route = {
-            int(v): np.array([[c[k, 0], c[k, 1]], [60.0, c[k, 1]]])
-            for k, v in enumerate(ids)
-            if c[k, 4]
-        }
+        route = {int(v): np.array([[c[k, 0], c[k, 1]], [60.0, c[k, 1]]]) for k, v in enumerate(ids) if c[k, 4]}
         return VehicleFrame(
             id=ids,
             x=c[:, 0].copy(),
@@ -107,11 +99,7 @@ class FakeParallelEnv:
                 else:
                     row += [(self.cars[n][0] - x) / 50, (self.cars[n][1] - y) / 50, 1.0]
             o = np.clip(np.asarray(row, dtype=np.float32), -1, 1)
-            out[a] = (
-                {"observation": o, "action_mask": np.array([True, True, False])}
-                if self.discrete
-                else o
-            )
+            out[a] = {"observation": o, "action_mask": np.array([True, True, False])} if self.discrete else o
         return out
 
     def _info(self, a, event):
@@ -161,14 +149,13 @@ class FakePolicy:
     """Linear policy with the loader's Policy interface (actor, act, action_type, discrete)."""
 
     is_scripted = False
+    checkpoint: dict = {}
 
     def __init__(self, obs_dim=9, discrete=False, seed=0):
         torch.manual_seed(seed)
         self.discrete = discrete
         self.action_type = "meta" if discrete else "continuous"
-        self.actor = torch.nn.Sequential(
-            torch.nn.Linear(obs_dim, 3 if discrete else 2), torch.nn.Tanh()
-        )
+        self.actor = torch.nn.Sequential(torch.nn.Linear(obs_dim, 3 if discrete else 2), torch.nn.Tanh())
 
     def act(self, obs, deterministic=True, env=None):
         if self.is_scripted:
