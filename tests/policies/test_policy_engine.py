@@ -9,7 +9,7 @@ import torch
 import mazone
 from mazone.cli import main as cli_main
 from mazone.policies.config import TrainConfig
-from mazone.policies.eval import evaluate
+from mazone.policies.eval import evaluate, evaluate_vector
 from mazone.policies.loader import load_policy
 from mazone.policies.rsl_adapter import MazoneVecEnv
 from mazone.policies.train import train
@@ -117,3 +117,45 @@ def test_eval_cli_reports_bad_checkpoint(tmp_path, capsys):
     bad.write_bytes(b"not a checkpoint")
     assert cli_main(["eval", "--checkpoint", str(bad), "--episodes", "1"]) == 2
     assert "could not be read safely" in capsys.readouterr().err
+
+
+def test_vector_eval_backend_is_fixed_by_its_seed():
+    policy = load_policy("scripted", "intersection")
+    a = evaluate_vector(policy, "intersection", episodes=6, seed=1, num_learned=2, env_config={"max_steps": 40})
+    b = evaluate_vector(policy, "intersection", episodes=6, seed=1, num_learned=2, env_config={"max_steps": 40})
+    assert a["episodes"] == 6 and a["per_episode"] == b["per_episode"]
+    assert all(r["steps"] <= 40 for r in a["per_episode"])
+
+
+def test_train_cli_and_resume_flags(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = [
+        "train",
+        "--scenario",
+        "intersection",
+        "--out",
+        str(out),
+        "--iterations",
+        "1",
+        "--num-worlds",
+        "2",
+        "--num-learned",
+        "2",
+        "--num-steps-per-env",
+        "4",
+        "--num-mini-batches",
+        "1",
+        "--hidden-dim",
+        "8",
+        "--encoder-dim",
+        "4",
+        "--env",
+        "max_steps=20",
+    ]
+    assert cli_main(argv) == 0
+    assert (out / "policy.pt").exists() and (out / "config.toml").exists()
+    assert cli_main(argv) == 2  # the folder already holds a run
+    assert "already holds a run" in capsys.readouterr().err
+    assert cli_main(["train", "--out", str(out), "--resume", "--num-worlds", "4"]) == 2
+    assert "only --iterations" in capsys.readouterr().err
+    assert cli_main(["train", "--out", str(out), "--resume", "--iterations", "2"]) == 0
