@@ -83,8 +83,9 @@ def write_samples_csv(samples: Samples, path: Path) -> None:
 
 
 def _png(fig: plt.Figure) -> bytes:
+    fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
     return buf.getvalue()
 
@@ -161,27 +162,40 @@ def _matrix(rows: list, num_rows: int) -> np.ndarray:
                     dtype=float).reshape(num_rows, -1)
 
 
-def _strongest(block: dict, rows: list[str], count: int) -> list[tuple[int, int, float]]:
+def _strongest(block: dict, rows: list[str], count: int, allowed: np.ndarray,
+               excluded: set[tuple[int, int]]) -> list[tuple[int, int, float]]:
+    """The ``count`` largest-|r| (row, col, r) of the ``"all"`` matrix among ``allowed`` rows."""
     r = _matrix(block["groups"]["all"]["r"], len(rows))
-    order = np.argsort(-np.nan_to_num(np.abs(r), nan=-1.0), axis=None)[:count]
+    score = np.nan_to_num(np.abs(r), nan=-1.0)
+    score[~allowed, :] = -1.0
+    for i, j in excluded:
+        score[i, j] = -1.0
+    order = np.argsort(-score, axis=None)[:count]
     return [(int(i // r.shape[1]), int(i % r.shape[1]), float(r.flat[i])) for i in order
-            if np.isfinite(r.flat[i])]
+            if score.flat[i] >= 0]
 
 
 def _figures(samples: Samples, stats: dict) -> dict[str, bytes]:
-    shares, names, _ = analysis_features(samples)
+    shares, names, members = analysis_features(samples)
     top = list(np.argsort(-shares.mean(axis=0))[:TOP_FEATURES])
     figs = {
         "fig_boxplots.png": _boxplots(shares, names, samples, top),
         "fig_mean_ci.png": _mean_ci(stats, names, samples, top),
     }
     vidx = value_features(samples)
-    strongest = _strongest(stats["spearman"]["attribution_vs_feature"], names, TOP_SCATTER)
+    # a share against its own feature's value mostly shows IG's (x - baseline) factor: skip
+    position = {f: j for j, f in enumerate(vidx)}
+    own = {(i, position[m]) for i, ms in enumerate(members) for m in ms if m in position}
+    important = shares.mean(axis=0) > stats["summary"]["mu0"]
+    if not important.any():
+        important[:] = True
+    strongest = _strongest(stats["spearman"]["attribution_vs_feature"], names, TOP_SCATTER,
+                           important, own)
     if strongest:
         pairs = [(i, samples.raw[:, vidx[j]], samples.feature_names[vidx[j]], rho)
                  for i, j, rho in strongest]
         figs["fig_scatter_values.png"] = _scatter(
-            pairs, shares, names, samples, "Share vs feature value (Figs. 4)")
+            pairs, shares, names, samples, "Share vs another feature's value (Fig. 4)")
     r_out = _matrix(stats["spearman"]["attribution_vs_output"]["groups"]["all"]["r"], len(names))
     target_col = _target_column(samples)
     col = r_out[:, target_col] if r_out.size else np.array([])
