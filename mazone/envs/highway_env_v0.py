@@ -47,7 +47,8 @@ Infos (per agent)
 
 Constructor arguments
     ``env_id`` (a highway-env Gymnasium id), ``num_learned`` (>= 1; at most 4 on intersection
-    ids, whose layout has one approach lane per arm), ``render_mode`` (None, "rgb_array",
+    ids, whose layout has one approach lane per arm, and 7 on parking ids; ids that always place
+    one ego car are rejected), ``render_mode`` (None, "rgb_array",
     "human"), and any highway-env config key as a keyword argument (``duration`` [s],
     ``policy_frequency`` [Hz], ``simulation_frequency`` [Hz], ``action`` / ``observation``:
     the per-agent type dicts, wrapped in the multi-agent types here).
@@ -368,7 +369,7 @@ class HighwayEnvParallel(ParallelEnv):
                 f"num_learned must be >= 1{upper} for {env_id!r}, got {num_learned}"
                 + ("" if limit is None else f": its layout places at most {limit} controlled cars")
             )
-        if render_mode is not None:
+        if render_mode == "rgb_array":
             # SDL's "dummy" driver makes highway-env skip drawing (black frames); "offscreen"
             # draws into memory without a display.
             os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
