@@ -79,20 +79,13 @@ class RoadDrawing:
         ):
             if len(getattr(self, name)) != n:
                 raise ValueError(
-                    f"RoadDrawing.{name} has {len(getattr(self, name))} entries, "
-                    f"expected one per lane ({n})"
+                    f"RoadDrawing.{name} has {len(getattr(self, name))} entries, expected one per lane ({n})"
                 )
         if self.lane_widths.shape != (n,):
-            raise ValueError(
-                f"RoadDrawing.lane_widths has shape {self.lane_widths.shape}, expected ({n},)"
-            )
-        for i, (c, lb, rb) in enumerate(
-            zip(self.centers, self.left_boundaries, self.right_boundaries, strict=True)
-        ):
+            raise ValueError(f"RoadDrawing.lane_widths has shape {self.lane_widths.shape}, expected ({n},)")
+        for i, (c, lb, rb) in enumerate(zip(self.centers, self.left_boundaries, self.right_boundaries, strict=True)):
             if c.ndim != 2 or c.shape[1] != 2 or c.shape[0] < 2:
-                raise ValueError(
-                    f"RoadDrawing.centers[{i}] has shape {c.shape}, expected [P>=2, 2]"
-                )
+                raise ValueError(f"RoadDrawing.centers[{i}] has shape {c.shape}, expected [P>=2, 2]")
             if lb.shape != c.shape or rb.shape != c.shape:
                 raise ValueError(
                     f"RoadDrawing boundaries of lane {i} have shapes {lb.shape}, "
@@ -107,14 +100,11 @@ class RoadDrawing:
             or self.intersection_area.shape[0] < 3
         ):
             raise ValueError(
-                f"RoadDrawing.intersection_area has shape "
-                f"{self.intersection_area.shape}, expected [Q>=3, 2]"
+                f"RoadDrawing.intersection_area has shape {self.intersection_area.shape}, expected [Q>=3, 2]"
             )
         x0, y0, x1, y1 = self.bounds
         if not (x1 >= x0 and y1 >= y0):
-            raise ValueError(
-                f"RoadDrawing.bounds {self.bounds} must be (x_min, y_min, x_max, y_max)"
-            )
+            raise ValueError(f"RoadDrawing.bounds {self.bounds} must be (x_min, y_min, x_max, y_max)")
 
 
 def road_drawing_from_network(
@@ -236,15 +226,10 @@ class VehicleFrame:
         if np.any(self.length <= 0) or np.any(self.width <= 0):
             raise ValueError("VehicleFrame.length and .width must be > 0 [m]")
         if self.learned.shape != m or self.learned.dtype != np.bool_:
-            raise ValueError(
-                f"VehicleFrame.learned must be bool {m}, got "
-                f"{self.learned.dtype} {self.learned.shape}"
-            )
+            raise ValueError(f"VehicleFrame.learned must be bool {m}, got {self.learned.dtype} {self.learned.shape}")
         for vid, poly in self.route.items():
             if poly.ndim != 2 or poly.shape[1] != 2:
-                raise ValueError(
-                    f"VehicleFrame.route[{vid}] has shape {poly.shape}, expected [P, 2]"
-                )
+                raise ValueError(f"VehicleFrame.route[{vid}] has shape {poly.shape}, expected [P, 2]")
 
     def corners(self) -> np.ndarray:
         """Body corners ``float64 [M, 4, 2]`` [m]: front-left, front-right, rear-right, rear-left.

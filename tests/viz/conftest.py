@@ -20,14 +20,10 @@ def intersection_drawing(intersection_network) -> RoadDrawing:
 
 @pytest.fixture(scope="session")
 def highway_drawing() -> RoadDrawing:
-    return road_drawing_from_network(
-        RoadNetwork.straight_road_network(lanes=3, length=300.0, speed_limit=30.0)
-    )
+    return road_drawing_from_network(RoadNetwork.straight_road_network(lanes=3, length=300.0, speed_limit=30.0))
 
 
-def _make_frame(
-    n: int = 6, n_learned: int = 2, seed: int = 0, spread: float = 40.0
-) -> VehicleFrame:
+def _make_frame(n: int = 6, n_learned: int = 2, seed: int = 0, spread: float = 40.0) -> VehicleFrame:
     rng = np.random.default_rng(seed)
     ids = np.arange(10, 10 + n, dtype=np.int64)
     return VehicleFrame(

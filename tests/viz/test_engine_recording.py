@@ -50,9 +50,7 @@ def test_attributions_on_the_engine(tmp_path):
     obs_dim = len(env.unwrapped.feature_names)
     path = tmp_path / "att.rrd"
     with RerunLogger(path) as lg:
-        summary = record_rollout(
-            env, FakePolicy(obs_dim=obs_dim), lg, 6, seed=0, attributions=True, ig_steps=8
-        )
+        summary = record_rollout(env, FakePolicy(obs_dim=obs_dim), lg, 6, seed=0, attributions=True, ig_steps=8)
     rows = read_rows(path)
     assert summary.attributions == len(rows["/attribution/decision"]) >= 6
     bars = rows["/attribution/features"][0][1]["BarChart:values"][0]["buffer"]

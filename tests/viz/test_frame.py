@@ -24,9 +24,7 @@ def test_intersection_drawing_matches_network(intersection_network, intersection
         # boundaries are exactly half a lane width either side of the center
         np.testing.assert_allclose(np.linalg.norm(lb - c, axis=1), lane.width_at(0) / 2, atol=1e-9)
         np.testing.assert_allclose(np.linalg.norm(rb - c, axis=1), lane.width_at(0) / 2, atol=1e-9)
-        np.testing.assert_allclose(
-            lb[3], lane.position(3.0 * lane.length / (len(c) - 1), -2.0), atol=1e-9
-        )
+        np.testing.assert_allclose(lb[3], lane.position(3.0 * lane.length / (len(c) - 1), -2.0), atol=1e-9)
         # 1 m sampling
         assert np.linalg.norm(np.diff(c, axis=0), axis=1).max() <= 1.0 + 1e-9
     # the incoming lane o0 -> ir0 is [striped, continuous]
