@@ -46,7 +46,7 @@ class TrainConfig:
     num_worlds: int = _f(256, "parallel worlds W (rows = W x num_learned)", range=(1, 65536))
     num_learned: int = _f(4, "learned cars per world", range=(1, 64))
     env: dict = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
-    iterations: int = _f(150, "PPO iterations (rollout + update)", range=(1, 1_000_000))
+    iterations: int = _f(200, "PPO iterations (rollout + update)", range=(1, 1_000_000))
     num_steps_per_env: int = _f(32, "rollout steps per row and iteration", range=(1, 4096))
     save_interval: int = _f(25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000))
     device: str = _f("cpu", "torch device of the engine and the networks")
@@ -54,10 +54,10 @@ class TrainConfig:
     learning_rate: float = _f(1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0))
     schedule: str = _f("adaptive", "'adaptive' (KL-driven) or 'fixed' learning rate", choices=("adaptive", "fixed"))
     desired_kl: float = _f(0.01, "target KL divergence of the adaptive schedule", range=(1e-5, 1.0))
-    num_learning_epochs: int = _f(4, "PPO epochs per iteration", range=(1, 100))
+    num_learning_epochs: int = _f(3, "PPO epochs per iteration", range=(1, 100))
     num_mini_batches: int = _f(4, "mini-batches per epoch", range=(1, 1024))
     clip_param: float = _f(0.2, "PPO ratio clip", range=(0.01, 1.0))
-    gamma: float = _f(0.99, "discount per step", range=(0.0, 1.0))
+    gamma: float = _f(0.998, "discount per step (the highway paper: 0.998)", range=(0.0, 1.0))
     lam: float = _f(0.95, "GAE lambda", range=(0.0, 1.0))
     value_loss_coef: float = _f(1.0, "value loss weight", range=(0.0, 100.0))
     entropy_coef: float = _f(0.005, "entropy bonus weight", range=(0.0, 1.0))
@@ -65,8 +65,8 @@ class TrainConfig:
     init_std: float = _f(0.6, "initial action std of the Gaussian head (continuous actions)", range=(1e-3, 10.0))
     # network
     network: str = _f("residual_set", "actor/critic network", choices=NETWORKS)
-    encoder_dim: int = _f(32, "residual_set: width of each part encoder", range=(1, 4096))
-    hidden_dim: int = _f(64, "residual_set: width of the residual trunk", range=(1, 4096))
+    encoder_dim: int = _f(16, "residual_set: width of each part encoder", range=(1, 4096))
+    hidden_dim: int = _f(32, "residual_set: width of the residual trunk", range=(1, 4096))
     num_residual_blocks: int = _f(3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64))
     mlp_hidden_dims: tuple = _f((128, 128), "mlp: hidden layer widths")
     activation: str = _f("elu", "activation function (rsl-rl names)")
@@ -158,7 +158,7 @@ def default_config(scenario: str) -> TrainConfig:
         raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
     if scenario == "highway":
         env = {"action_type": "meta"} if "meta" in _engine_action_types() else {}
-        return TrainConfig(scenario="highway", entropy_coef=0.01, env=env)
+        return TrainConfig(scenario="highway", num_worlds=128, entropy_coef=0.01, env=env)
     return TrainConfig(scenario="intersection")
 
 
