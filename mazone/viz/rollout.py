@@ -6,8 +6,9 @@ Timeline convention: row ``t`` of the ``step`` timeline shows state ``s_t`` (the
 action each learned car chose at ``s_t`` and its attribution, and the speed, reward and reward
 terms with which the car *arrived* at ``s_t``. Events (collisions, arrivals, ...) of the
 transition ``s_t -> s_{t+1}`` are logged at ``t + 1``, at the car's position in ``s_{t+1}`` (or in
-``s_t`` if it left the world). ``steps`` actions give ``steps + 1`` rows (the last row has no
-actions). When every car is done the env is reset and the timeline continues.
+``s_t`` if it left the world). ``steps`` env steps give ``steps + 1`` rows; the last row shows the
+action the policy chooses at ``s_steps`` (not executed). When every car is done the env is reset
+and the timeline continues.
 """
 
 from __future__ import annotations
@@ -203,7 +204,7 @@ def record_rollout(
         agents = [a for a in env.agents if a in obs]
         seen.update((episodes, a) for a in agents)
         actions: dict[str, Any] = {}
-        if t < steps and agents:
+        if agents:  # also on the last row: what the policy would do next (not executed)
             actions = policy.act({a: obs[a] for a in agents}, deterministic=deterministic, env=env)
         values = {n: {**_agent_values(i, rewards.get(n)), "done": True} for n, i in finished}
         for a in agents:

@@ -59,7 +59,7 @@ def test_record_writes_rrd_and_json(tmp_path, fake_engine, capsys):
     assert fake_engine["env_kwargs"] == {"num_learned": 2, "traffic_density": 0.5}
     rows = read_rows(out)
     assert len(rows["/world/vehicles/learned"]) == 21
-    assert len(rows["/attribution/features"]) == 20
+    assert len(rows["/attribution/features"]) == 21  # rows 0..20, the last one not executed
 
 
 def test_record_scripted_without_attributions(tmp_path, fake_engine, capsys):

@@ -84,9 +84,9 @@ def test_bar_chart_is_ig_of_the_selected_agent(tmp_path, intersection_network):
 def test_discrete_policy_logs_probabilities(tmp_path, intersection_network):
     _, rows, _, _ = run(tmp_path, intersection_network, steps=3, discrete=True, attributions=True)
     probs = [r["Scalars:scalars"][0] for _, r in rows["/agents/learned_1/action_prob/slower"]]
-    assert len(probs) == 3 and all(0 <= p <= 1 for p in probs)
+    assert len(probs) == 4 and all(0 <= p <= 1 for p in probs)  # rows 0..3
     masked = [r["Scalars:scalars"][0] for _, r in rows["/agents/learned_1/action_prob/faster"]]
-    assert masked == [0.0, 0.0, 0.0]  # the action mask forbids action 2
+    assert masked == [0.0] * 4  # the action mask forbids action 2
     assert "(p=" in rows["/attribution/decision"][0][1]["TextLog:text"][0]
 
 
