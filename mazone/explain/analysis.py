@@ -6,7 +6,9 @@
 - ``features``: the analysis features with their mean share. Neighbour slots are summed per
   characteristic parameter (``neighbors_x`` = sum over slots of ``neighbor_k_x``), as the paper
   sums objects and road markers; every other feature is its own analysis feature.
-- ``t_tests``, ``welch_anova``, ``games_howell``: :mod:`mazone.explain.stats` on the shares.
+- ``t_tests`` (per action group, and ``"all"``: the overall distribution, as the paper tests
+  its continuous agent), ``welch_anova`` (features significant in some t-test), ``games_howell``
+  (features with a significant Welch ANOVA): :mod:`mazone.explain.stats` on the shares.
 - ``pearson`` / ``spearman``: ``attribution_vs_feature``: share of every analysis feature against
   the raw value of every non-neighbour feature (the paper's Tables 4, 5), per action group and over
   all samples (``"all"``); ``attribution_vs_output``: share against every policy output (action
@@ -92,8 +94,10 @@ def analyze(
     full_shares = normalize_attributions(samples.attributions)
     groups, group_names = samples.groups, list(samples.group_names)
 
-    t_tests = one_sided_t_tests(shares, groups, group_names, names, mu0=mu0, alpha=alpha)
-    significant = [f for f in names if any(t_tests[g][f]["significant"] for g in group_names)]
+    t_tests = one_sided_t_tests(shares, np.zeros(len(samples), dtype=np.int64), ["all"], names,
+                                mu0=mu0, alpha=alpha)
+    t_tests.update(one_sided_t_tests(shares, groups, group_names, names, mu0=mu0, alpha=alpha))
+    significant = [f for f in names if any(t_tests[g][f]["significant"] for g in t_tests)]
     anova = welch_anova(shares, groups, group_names, names, significant, alpha=alpha)
     post_hoc = games_howell(shares, groups, group_names, names,
                             [f for f in significant if anova[f]["significant"]], alpha=alpha)
@@ -152,7 +156,7 @@ def analyze(
             {"name": n, "members": [samples.feature_names[m] for m in members[i]],
              "mean_share": float(shares[:, i].mean()),
              "std_share": float(shares[:, i].std()),
-             "significant_in": [g for g in group_names if t_tests[g][n]["significant"]]}
+             "significant_in": [g for g in t_tests if t_tests[g][n]["significant"]]}
             for i, n in enumerate(names)
         ],
         "feature_names": list(samples.feature_names),

@@ -314,9 +314,10 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
     summary = _table(["item", "value"], [[_e(k), _e(v)] for k, v in s.items()])
     group_names = [g for g in samples.group_names if s["groups"].get(g, 0) > 0]
     t_rows = []
+    t_groups = ["all"] + group_names
     for f in stats["features"]:
         cells = [_e(f["name"]), _fmt(f["mean_share"])]
-        for g in group_names:
+        for g in t_groups:
             t = stats["t_tests"][g][f["name"]]
             text = (f'{_fmt(t["mean"])} [{_fmt(t["ci_low"])}, {_fmt(t["ci_high"])}] '
                     f'p={_fmt(t["p"], 2)}')
@@ -340,7 +341,7 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
 <h2>Figures</h2>{images}
 <h2>One-sided t-tests (H0: mu = {s["mu0"]}, H1: mu &gt; {s["mu0"]}, alpha {s["alpha"]})</h2>
 <p>Mean share [95 % CI] and p per action group; bold = significant.</p>
-<div class="scroll">{_table(["feature", "mean share"] + group_names, t_rows)}</div>
+<div class="scroll">{_table(["feature", "mean share"] + t_groups, t_rows)}</div>
 <h2>Welch's ANOVA across action groups (features significant in a t-test)</h2>
 {_table(["feature", "F", "p", "significant"], anova_rows)}
 <h2>Games-Howell post-hoc: significant pairs</h2>

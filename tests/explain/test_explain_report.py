@@ -60,6 +60,10 @@ def test_stats_json_correlation_shapes(blocked_samples):
     assert set(block["groups"]) == {"all", "brake", "cruise", "accelerate"}
     all_r = block["groups"]["all"]["r"]
     assert len(all_r) == len(block["rows"]) and len(all_r[0]) == len(block["cols"])
+    assert list(stats["t_tests"]) == ["all", "brake", "cruise", "accelerate"]
+    assert stats["t_tests"]["all"]["ego_speed"]["n"] == len(blocked_samples)
+    assert sum(stats["t_tests"][g]["ego_speed"]["n"] for g in ("brake", "cruise", "accelerate")) \
+        == len(blocked_samples)
     out = stats["pearson"]["attribution_vs_output"]
     assert out["cols"] == ["accel", "steer"]
     mi = stats["mutual_information"]
