@@ -73,17 +73,15 @@ def _observation_rows(obs: Mapping[str, Any], agents: list[str]) -> tuple[np.nda
 
 def _lookup_xy(frame: VehicleFrame, ids: np.ndarray) -> np.ndarray:
     """Positions ``[..., 2]`` [m] of vehicle ``ids`` in ``frame``; NaN where absent or ``-1``."""
+    xy = np.full((*ids.shape, 2), np.nan)
+    if frame.num_vehicles == 0:
+        return xy
     order = np.argsort(frame.id)
     sorted_ids = frame.id[order]
-    pos = np.clip(np.searchsorted(sorted_ids, ids), 0, max(sorted_ids.shape[0] - 1, 0))
-    found = (sorted_ids.shape[0] > 0) & (ids >= 0)
-    if sorted_ids.shape[0]:
-        found = found & (sorted_ids[pos] == ids)
-    xy = np.full((*ids.shape, 2), np.nan)
-    if sorted_ids.shape[0]:
-        src = order[pos]
-        xy[..., 0] = np.where(found, frame.x[src], np.nan)
-        xy[..., 1] = np.where(found, frame.y[src], np.nan)
+    pos = np.minimum(np.searchsorted(sorted_ids, ids), sorted_ids.shape[0] - 1)
+    found = (sorted_ids[pos] == ids) & (ids >= 0)
+    src = order[pos[found]]
+    xy[found] = np.stack([frame.x[src], frame.y[src]], axis=-1)
     return xy
 
 
