@@ -102,3 +102,17 @@ def test_rollout_without_attributions_and_bad_arguments(tmp_path, intersection_n
         record_rollout(env, FakePolicy(), lg, 3, baseline="mean")
     with pytest.raises(ValueError, match="explain_output"):
         record_rollout(env, FakePolicy(), lg, 3, attributions=True, explain_output=2)
+
+
+def test_lookup_xy_marks_empty_and_absent_slots():
+    from mazone.viz.frame import empty_vehicle_frame
+    from mazone.viz.rollout import _lookup_xy
+
+    frame = FakeParallelEnv.__new__(FakeParallelEnv)
+    frame.cars = {5: [1.0, 2.0, 0.0, 0.0, True], 3: [7.0, 8.0, 0.0, 0.0, False]}
+    vf = frame.vehicle_frame()
+    xy = _lookup_xy(vf, np.array([[3, -1], [9, 5]]))
+    np.testing.assert_array_equal(xy[0, 0], [7.0, 8.0])
+    np.testing.assert_array_equal(xy[1, 1], [1.0, 2.0])
+    assert np.isnan(xy[0, 1]).all() and np.isnan(xy[1, 0]).all()
+    assert np.isnan(_lookup_xy(empty_vehicle_frame(), np.array([1]))).all()
