@@ -53,9 +53,9 @@ class IDMParams:
     """Time between lane-change decisions [s] (``LANE_CHANGE_DELAY``)."""
     stop_margin: float = 1.0
     """Front-bumper distance kept before a stop line when yielding [m] (mazone)."""
-    gap_margin: float = 1.5
+    gap_margin: float = 1.0
     """Time margin between two cars' occupancy of a conflict zone [s] (mazone)."""
-    yield_horizon: float = 8.0
+    yield_horizon: float = 6.0
     """Cars reaching the conflict later than this are ignored [s] (mazone)."""
     emergency_horizon: float = 1.5
     """Horizon of the constant-velocity collision check [s] (mazone)."""
@@ -376,6 +376,12 @@ def mobil(
         polite = torch.where(has_rear, new_f_pred - new_f_a, 0.0) + torch.where(d_or < INF, old_f_pred - old_f_a, 0.0)
         gain = self_pred - self_a + p.politeness * polite
         clear = (d_nf > st.length + 2.0) & (d_nr > st.length + 2.0)
+        # A car two lanes over could merge into the same gap in the same step: keep clear of it.
+        far = lane_neighbors[cand_c, side]
+        if bool((far >= 0).any()):
+            s_far = path_positions(st, routes, far.clamp(min=0), nb, coords) - st.s.unsqueeze(2)
+            beside = nb.valid & (s_far.abs() < st.length.unsqueeze(2) + 8.0)
+            clear &= ~(beside.any(-1) & (far >= 0))
         take = ok & safe & clear & (gain >= p.lane_change_min_gain) & (gain > best_gain)
         best_gain = torch.where(take, gain, best_gain)
         choice = torch.where(take, cand_c, choice)

@@ -118,6 +118,7 @@ class World:
             "scripted_spawned": 0,
             "scripted_exited": 0,
             "scripted_exited_60s": 0,
+            "lane_changes": 0,
         }
         e = self.scenario.entry_routes
         self._entry_count = (e >= 0).sum(1)
@@ -244,10 +245,14 @@ class World:
         st.lc_timer.add_(self.dt)
         done = (st.prev_route != st.route) & (st.lateral.abs() < 1.0)
         st.prev_route.copy_(torch.where(done, st.route, st.prev_route))
+        # No lane changes in the entry zone, where cars spawned this step are not yet in the
+        # neighbour lists.
         active = (~st.learned) & st.alive & (st.lc_timer >= p.lane_change_delay) & (st.prev_route == st.route)
+        active &= st.s > routes.spawn_s[st.route] + 40.0
         if bool(active.any()):
             choice = traffic.mobil(st, routes, nb, p, self.nb, active)
             changed = choice != st.route
+            self.stats["lane_changes"] += int(changed.sum())
             st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
             st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
             st.route.copy_(choice)
@@ -393,8 +398,10 @@ class World:
         put(st.y, pos[..., 1])
         put(st.heading, head)
         put(st.speed, speed)
-        for f in (st.accel, st.prev_accel, st.steer, st.lateral, st.heading_err, st.wait, st.lc_timer, st.odometer):
+        for f in (st.accel, st.prev_accel, st.steer, st.lateral, st.heading_err, st.wait, st.odometer):
             put(f, 0.0)
+        # Random phase of the lane-change decisions, so that neighbours do not decide in lockstep.
+        put(st.lc_timer, self._rand(*mask.shape) * self.params.lane_change_delay)
         put(st.route, route)
         put(st.prev_route, route)
         put(st.s, s0)

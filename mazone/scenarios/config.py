@@ -47,7 +47,7 @@ class ScenarioConfig:
     action_type: str = _f("continuous", "action space of learned cars", choices=ACTION_TYPES)
     observation: str = _f("default", "observation feature set", choices=OBSERVATIONS)
     reward: Any = _f("default", "reward preset name, or a dict of term name -> weight (see mazone.core.reward)")
-    max_steps: int = _f(400, "steps after which a learned car's episode is truncated", range=(1, 100_000))
+    max_steps: int = _f(600, "steps after which a learned car's episode is truncated", range=(1, 100_000))
     dt: float = _f(0.1, "simulation and policy step [s]", range=(0.01, 1.0))
     num_neighbors: int = _f(8, "nearest vehicles in the observation (K)", range=(1, 32))
     neighbor_radius: float = _f(60.0, "neighbours farther than this are not observed [m]", range=(5.0, 500.0))

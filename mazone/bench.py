@@ -1,0 +1,136 @@
+"""``mazone bench``: throughput and memory of the engine, and highway-env measured in the same run.
+
+Figures:
+
+- ``vector_env``: learned-agent-steps/s and vehicle-steps/s (alive vehicles x steps / wall s) of
+  ``mazone.vector_env`` with random actions, for both scenarios at several ``num_worlds``
+  (observations and rewards included, ``final_observation`` off as in training).
+- ``pettingzoo``: env steps/s of the single-world ``parallel_env`` (4 learned + 8 scripted).
+- ``memory``: peak resident memory growth for building and stepping 4096 intersection worlds.
+- ``reference``: highway-env's ``intersection-v1`` with 4 controlled cars (random continuous
+  actions), and mazone's simulated agent-seconds per wall second divided by highway-env's.
+
+Timings on shared machines are noisy: compare ratios measured in one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import resource
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_vector(scenario: str, num_worlds: int, num_learned: int, steps: int, seed: int = 0) -> dict[str, Any]:
+    """Time ``steps`` random-action steps of ``vector_env``."""
+    import mazone
+
+    env = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, final_observation=False)
+    env.reset(seed=seed)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(3):
+        env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    vehicles = 0
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+        vehicles += int(env.world.state.alive.sum())
+    wall = time.perf_counter() - start
+    return {
+        "scenario": scenario,
+        "num_worlds": num_worlds,
+        "num_learned": num_learned,
+        "steps": steps,
+        "wall_s": wall,
+        "steps_per_s": steps / wall,
+        "agent_steps_per_s": steps * env.num_envs / wall,
+        "vehicle_steps_per_s": vehicles / wall,
+        "mean_vehicles_per_world": vehicles / steps / num_worlds,
+        "sim_agent_seconds_per_wall_s": steps * env.num_envs * env.dt / wall,
+    }
+
+
+def bench_pettingzoo(scenario: str, steps: int, seed: int = 0) -> dict[str, Any]:
+    """Env steps/s of the single-world PettingZoo env with 4 learned and 8 scripted slots."""
+    from mazone.envs.driving import DrivingParallelEnv
+
+    env = DrivingParallelEnv(scenario, num_learned=4, num_scripted=8, respawn=True, max_steps=100_000)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
+    wall = time.perf_counter() - start
+    return {"scenario": scenario, "env_steps_per_s": steps / wall, "steps": steps, "wall_s": wall}
+
+
+def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
+    """Peak RSS growth [MiB] of building and stepping ``num_worlds`` intersection worlds."""
+    import mazone
+
+    gc.collect()
+    before = _rss_mb()
+    env = mazone.vector_env("intersection", num_worlds=num_worlds, num_learned=8, final_observation=False)
+    env.world.reset(seed=0, warmup_s=1.0)
+    env._ready = True
+    for _ in range(steps):
+        env.step(torch.rand(env.num_envs, 2) * 2 - 1)
+    return {"num_worlds": num_worlds, "peak_rss_growth_mib": _rss_mb() - before, "peak_rss_mib": _rss_mb()}
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    torch.set_num_threads(1)
+    worlds = [64, 256, 1024] if not quick else [16, 64]
+    steps = 30 if not quick else 10
+    out: dict[str, Any] = {"torch_threads": torch.get_num_threads(), "vector_env": []}
+    for scenario in ("intersection", "highway"):
+        for w in worlds:
+            out["vector_env"].append(bench_vector(scenario, w, 8, steps))
+            print(f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)
+    out["pettingzoo"] = [bench_pettingzoo(s, 100 if not quick else 20) for s in ("intersection", "highway")]
+    from mazone.bench_reference import measure_highway_env
+
+    ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
+    out["reference_highway_env"] = {k: v for k, v in ref.items() if k != "config"}
+    out["reference_highway_env"]["env_id"] = ref["config"]["env_id"]
+    best = max((r for r in out["vector_env"] if r["scenario"] == "intersection"), key=lambda r: r["sim_agent_seconds_per_wall_s"])
+    out["speedup_sim_agent_seconds_vs_highway_env"] = best["sim_agent_seconds_per_wall_s"] / ref["sim_agent_seconds_per_wall_s"]
+    out["speedup_config"] = {"mazone": {k: best[k] for k in ("num_worlds", "num_learned")}, "highway_env": "intersection-v1, 4 controlled"}
+    if not quick:
+        out["memory"] = bench_memory()
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run, not for reporting)")
+
+
+def main(args: argparse.Namespace) -> int:
+    res = run(quick=args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for r in res["vector_env"]:
+            print(
+                f"vector_env {r['scenario']:12s} W={r['num_worlds']:5d}: {r['agent_steps_per_s']:10.0f} agent-steps/s "
+                f"{r['vehicle_steps_per_s']:10.0f} vehicle-steps/s"
+            )
+        for r in res["pettingzoo"]:
+            print(f"pettingzoo {r['scenario']:12s}: {r['env_steps_per_s']:.0f} env steps/s")
+        ref = res["reference_highway_env"]
+        print(f"highway-env intersection-v1 (4 agents): {ref['sim_agent_seconds_per_wall_s']:.1f} sim agent-s per wall s")
+        print(f"speed-up (sim agent-seconds per wall second): {res['speedup_sim_agent_seconds_vs_highway_env']:.0f}x")
+        if "memory" in res:
+            print(f"memory, 4096 worlds: +{res['memory']['peak_rss_growth_mib']:.0f} MiB peak RSS")
+    return 0
