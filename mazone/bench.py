@@ -96,16 +96,27 @@ def run(quick: bool = False) -> dict[str, Any]:
     for scenario in ("intersection", "highway"):
         for w in worlds:
             out["vector_env"].append(bench_vector(scenario, w, 8, steps))
-            print(f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)
+            print(
+                f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
+                file=sys.stderr,
+            )
     out["pettingzoo"] = [bench_pettingzoo(s, 100 if not quick else 20) for s in ("intersection", "highway")]
     from mazone.bench_reference import measure_highway_env
 
     ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
     out["reference_highway_env"] = {k: v for k, v in ref.items() if k != "config"}
     out["reference_highway_env"]["env_id"] = ref["config"]["env_id"]
-    best = max((r for r in out["vector_env"] if r["scenario"] == "intersection"), key=lambda r: r["sim_agent_seconds_per_wall_s"])
-    out["speedup_sim_agent_seconds_vs_highway_env"] = best["sim_agent_seconds_per_wall_s"] / ref["sim_agent_seconds_per_wall_s"]
-    out["speedup_config"] = {"mazone": {k: best[k] for k in ("num_worlds", "num_learned")}, "highway_env": "intersection-v1, 4 controlled"}
+    best = max(
+        (r for r in out["vector_env"] if r["scenario"] == "intersection"),
+        key=lambda r: r["sim_agent_seconds_per_wall_s"],
+    )
+    out["speedup_sim_agent_seconds_vs_highway_env"] = (
+        best["sim_agent_seconds_per_wall_s"] / ref["sim_agent_seconds_per_wall_s"]
+    )
+    out["speedup_config"] = {
+        "mazone": {k: best[k] for k in ("num_worlds", "num_learned")},
+        "highway_env": "intersection-v1, 4 controlled",
+    }
     if not quick:
         out["memory"] = bench_memory()
     return out
@@ -129,7 +140,9 @@ def main(args: argparse.Namespace) -> int:
         for r in res["pettingzoo"]:
             print(f"pettingzoo {r['scenario']:12s}: {r['env_steps_per_s']:.0f} env steps/s")
         ref = res["reference_highway_env"]
-        print(f"highway-env intersection-v1 (4 agents): {ref['sim_agent_seconds_per_wall_s']:.1f} sim agent-s per wall s")
+        print(
+            f"highway-env intersection-v1 (4 agents): {ref['sim_agent_seconds_per_wall_s']:.1f} sim agent-s per wall s"
+        )
         print(f"speed-up (sim agent-seconds per wall second): {res['speedup_sim_agent_seconds_vs_highway_env']:.0f}x")
         if "memory" in res:
             print(f"memory, 4096 worlds: +{res['memory']['peak_rss_growth_mib']:.0f} MiB peak RSS")

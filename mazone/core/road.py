@@ -74,6 +74,9 @@ class RouteSet:
         lane_id: ``[R, P]`` global index of the lane each point lies on (-1 past the end).
         lane_offset: ``[R, NL]`` arc length [m] at which lane ``l`` starts on route ``r``;
             ``nan`` where the route does not use the lane.
+        shared_until: ``[R, R]`` for routes that start on the same lane, the arc length [m] up to
+            which their centrelines stay within ``diverge_clearance`` (cars on them must still
+            follow each other there); 0 for routes with different starts.
         length: ``[R]`` route length [m] (without padding).
         spawn_s, arrive_s, end_s, stop_s: ``[R]`` see :class:`RouteSpec`.
         learned_spawn: ``[R, 2]`` spawn interval for learned cars [m].
@@ -97,6 +100,7 @@ class RouteSet:
     priority: torch.Tensor
     lane_id: torch.Tensor
     lane_offset: torch.Tensor
+    shared_until: torch.Tensor
     lane_start_s: torch.Tensor
     length: torch.Tensor
     spawn_s: torch.Tensor
@@ -210,6 +214,7 @@ def compile_routes(
     pad: float = 30.0,
     a_lat_max: float = 3.0,
     b_comf: float = 2.0,
+    diverge_clearance: float = 3.0,
     device: torch.device | str = "cpu",
 ) -> RouteSet:
     """Sample ``specs`` on ``net`` into a :class:`RouteSet`.
@@ -221,6 +226,7 @@ def compile_routes(
         pad: straight extrapolation past each route's end [m].
         a_lat_max: lateral acceleration used for curve speeds [m/s^2].
         b_comf: comfortable deceleration used ahead of curves [m/s^2].
+        diverge_clearance: centreline distance [m] past which two routes from one lane diverge.
         device: torch device of the result.
     """
     if ds <= 0:
@@ -269,6 +275,12 @@ def compile_routes(
             limit[r, p] = lane.speed_limit if lane.speed_limit is not None else 30.0
             width[r, p] = lane.width_at(0.0)
             prio[r, p] = lane.priority
+    shared = np.zeros((r_n, r_n))
+    for a in range(r_n):
+        for b in range(r_n):
+            if specs[a].lanes[0] == specs[b].lanes[0]:
+                apart = np.linalg.norm(pts[a] - pts[b], axis=-1) > diverge_clearance
+                shared[a, b] = (np.argmax(apart) if apart.any() else p_n) * ds
     seg = np.concatenate([pts[:, 1:] - pts[:, :-1], pts[:, -1:] - pts[:, -2:-1]], axis=1)
     seg_len2 = np.maximum((seg**2).sum(-1), 1e-12)
     dh = np.angle(np.exp(1j * (np.roll(head, -1, axis=1) - head)))
@@ -306,6 +318,7 @@ def compile_routes(
         priority=t(prio),
         lane_id=t(lane_id, torch.long),
         lane_offset=t(lane_offset),
+        shared_until=t(shared),
         lane_start_s=t(lane_start),
         length=t(lengths),
         spawn_s=t([s.spawn_s for s in specs]),

@@ -176,7 +176,13 @@ def path_positions(
     s_q = torch.where(lane >= 0, s_q, float("nan"))
     s_p = off[base + lane_p.clamp(min=0)] + local_p
     use_p = changing & (lane_p >= 0) & torch.isnan(s_q)
-    return torch.where(use_p, s_p, s_q)
+    s_q = torch.where(use_p, s_p, s_q)
+    # A car that took another branch from the same lane is still in the way until the branches part.
+    route_j = nb.take(st.route) if nb is not None else st.route.unsqueeze(1)
+    s_j = nb.take(st.s) if nb is not None else st.s.unsqueeze(1)
+    rear_j = s_j - (nb.take(st.length) if nb is not None else st.length.unsqueeze(1)) / 2
+    until = torch.take(routes.shared_until, route_q.unsqueeze(2) * routes.num_routes + route_j)
+    return torch.where(torch.isnan(s_q) & (rear_j < until), s_j, s_q)
 
 
 def leaders(
