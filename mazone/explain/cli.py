@@ -70,7 +70,7 @@ def main(args: argparse.Namespace) -> int:
             raise ValueError("--checkpoint must be a trained policy (a path or 'pretrained'); "
                              "the scripted controller has no network to explain")
         venv = mazone.vector_env(args.scenario, num_worlds=args.num_worlds, seed=args.seed,
-                                 **policy_env_config(policy))
+                                 final_observation=False, **policy_env_config(policy))
     except ValueError as exc:
         print(f"mazone explain: error: {exc}", file=sys.stderr)
         return 2

@@ -253,18 +253,21 @@ def attribute(
     low = np.asarray(venv.feature_low, dtype=np.float64)
     high = np.asarray(venv.feature_high, dtype=np.float64)
     obs_np = np.asarray(data["obs"], dtype=np.float32)
-    x = torch.from_numpy(obs_np)
-    base = resolve_baseline(baseline, x.shape[1], venv)
+    params = list(actor.parameters()) if isinstance(actor, torch.nn.Module) else []
+    device = params[0].device if params else torch.device("cpu")
+    x = torch.from_numpy(obs_np).to(device)
+    base = resolve_baseline(baseline, x.shape[1], venv).to(device)
     fn = policy_output_fn(actor, action_type)
     mask_np = data.get("action_mask")
-    extra = () if mask_np is None else (torch.from_numpy(np.asarray(mask_np, dtype=bool)),)
+    extra = () if mask_np is None else (
+        torch.from_numpy(np.asarray(mask_np, dtype=bool)).to(device),)
     with torch.no_grad():
-        outputs = fn(x, *extra)
+        outputs = fn(x, *extra).cpu()
     actions = np.asarray(data["actions"])
     discrete = action_type != "continuous"
     if discrete:
         chosen = torch.as_tensor(actions.reshape(len(actions), -1)[:, 0], dtype=torch.long)
-        target: int | Tensor = chosen
+        target: int | Tensor = chosen.to(device)
         names = getattr(venv, "action_names", None)
         output_names = tuple(names) if names else tuple(f"action_{i}" for i in
                                                         range(outputs.shape[1]))
@@ -285,6 +288,7 @@ def attribute(
     attr, delta = integrated_gradients(fn, x, base, steps=steps, target=target,
                                        batch_size=batch_size, extra_args=extra,
                                        progress=progress, precision=precision)
+    attr, delta = attr.cpu(), delta.cpu()
     ids = np.asarray(data["neighbor_ids"], dtype=np.int64)
     if neighbor_slots(layout):
         slot_attr = object_attributions(attr, layout, torch.from_numpy(ids))[0].numpy()
@@ -318,7 +322,7 @@ def attribute(
         slot_attributions=slot_attr,
         row=np.asarray(data["row"], dtype=np.int64),
         step=np.asarray(data["step"], dtype=np.int64),
-        baseline=base.numpy(),
+        baseline=base.cpu().numpy(),
         baseline_name=baseline if isinstance(baseline, str) else "user",
         steps=steps,
         action_mask=None if mask_np is None else np.asarray(mask_np, dtype=bool),
