@@ -222,6 +222,21 @@ DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
         sign=1,
     ),
     Expectation(
+        name="neighbor_positions_while_braking",
+        description="the other cars' positions matter more while braking (the paper's Fig. 5)",
+        kind="group_greater",
+        features=("neighbors_x", "neighbors_y"),
+        groups=("brake", "SLOWER"),
+    ),
+    Expectation(
+        name="accel_with_speed",
+        description="the faster the car drives, the more it attends to its acceleration",
+        kind="correlation",
+        features=("ego_accel",),
+        value="ego_speed",
+        sign=1,
+    ),
+    Expectation(
         name="lateral_position_in_lane_changes",
         description="the lateral position matters more in lane changes",
         kind="group_greater",
