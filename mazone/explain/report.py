@@ -311,7 +311,9 @@ th{background:#eee} td:first-child{text-align:left}
 
 def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
     s = stats["summary"]
-    summary = _table(["item", "value"], [[_e(k), _e(v)] for k, v in s.items()])
+    summary = _table(["item", "value"], [
+        [_e(k), _e(", ".join(f"{a}: {b}" for a, b in v.items()) if isinstance(v, dict) else v)]
+        for k, v in s.items()])
     group_names = [g for g in samples.group_names if s["groups"].get(g, 0) > 0]
     t_rows = []
     t_groups = ["all"] + group_names
