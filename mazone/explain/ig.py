@@ -139,8 +139,10 @@ def integrated_gradients(
         ``attributions.sum(-1) - (f(x) - f(baseline))``.
 
     """
-    if x.dim() != 2:
-        raise ValueError(f"x must be [N, F], got shape {tuple(x.shape)}")
+    if x.dim() != 2 or x.shape[0] < 1:
+        raise ValueError(f"x must be [N >= 1, F], got shape {tuple(x.shape)}")
+    if not x.is_floating_point():
+        raise ValueError(f"x must be a floating-point tensor, got {x.dtype}")
     n, num_features = x.shape
     if baseline.dim() == 1:
         if baseline.shape[0] != num_features:

@@ -122,6 +122,14 @@ def test_bad_arguments(kwargs, match):
         integrated_gradients(fn, torch.zeros(5, 4), torch.zeros(4), **kwargs)
 
 
+def test_bad_inputs():
+    fn = policy_output_fn(_mlp(4, 2).float(), "continuous")
+    with pytest.raises(ValueError, match="x must be"):
+        integrated_gradients(fn, torch.zeros(0, 4), torch.zeros(4))
+    with pytest.raises(ValueError, match="floating-point"):
+        integrated_gradients(fn, torch.zeros(2, 4, dtype=torch.long), torch.zeros(4))
+
+
 def test_bad_baseline_shape():
     fn = policy_output_fn(_mlp(4, 2).float(), "continuous")
     with pytest.raises(ValueError, match="baseline"):
