@@ -138,6 +138,14 @@ def test_cli_rejects_bad_arguments(tmp_path, monkeypatch, capsys):
     assert "--samples must be >= 3" in capsys.readouterr().err
 
 
+def test_cli_refuses_scripted_and_missing_checkpoints(tmp_path, capsys):
+    assert cli.main(_args(tmp_path, checkpoint="scripted")) == 2
+    assert "scripted controller has no network" in capsys.readouterr().err
+    assert cli.main(_args(tmp_path, checkpoint=str(tmp_path / "missing.pt"))) == 2
+    assert "error" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_dispatcher_knows_explain():
     from mazone.cli import build_parser
 
