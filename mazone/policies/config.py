@@ -60,7 +60,7 @@ class TrainConfig:
     gamma: float = _f(0.998, "discount per step (the highway paper: 0.998)", range=(0.0, 1.0))
     lam: float = _f(0.95, "GAE lambda", range=(0.0, 1.0))
     value_loss_coef: float = _f(1.0, "value loss weight", range=(0.0, 100.0))
-    entropy_coef: float = _f(0.005, "entropy bonus weight", range=(0.0, 1.0))
+    entropy_coef: float = _f(0.01, "entropy bonus weight", range=(0.0, 1.0))
     max_grad_norm: float = _f(1.0, "gradient norm clip", range=(1e-3, 100.0))
     init_std: float = _f(0.6, "initial action std of the Gaussian head (continuous actions)", range=(1e-3, 10.0))
     # network
@@ -152,14 +152,23 @@ class TrainConfig:
         return str(self.env.get("action_type", "continuous"))
 
 
+TRAINING_REWARD = {"progress": 1.0, "arrived": 1.0, "collision": -10.0, "off_road": -2.0, "comfort": -0.02}
+"""Reward weights of the default training configs: the engine's ``"default"`` preset with the
+collision weight raised from -2 to -10. With -2, PPO settled on fast driving with ~30 % collisions
+(mostly learned car against learned car inside the intersection) and its exploration collapsed
+before it found the careful policy; the events, not the reward, are what ``mazone eval`` scores."""
+
+
 def default_config(scenario: str) -> TrainConfig:
     """Per-scenario PPO defaults, tuned on the 2-core reference CPU (see docs/training.md)."""
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
+    env: dict[str, Any] = {"reward": dict(TRAINING_REWARD)}
     if scenario == "highway":
-        env = {"action_type": "meta"} if "meta" in _engine_action_types() else {}
-        return TrainConfig(scenario="highway", num_worlds=128, entropy_coef=0.01, env=env)
-    return TrainConfig(scenario="intersection")
+        if "meta" in _engine_action_types():
+            env["action_type"] = "meta"
+        return TrainConfig(scenario="highway", num_worlds=128, iterations=200, env=env)
+    return TrainConfig(scenario="intersection", iterations=300, env=env)
 
 
 def _engine_action_types() -> tuple[str, ...]:
