@@ -10,16 +10,22 @@ input*). The rules, all on normalized observations (declared range [-1, 1]):
   :func:`mazone.explain.stats.normalize_attributions`) stays below ``share_tol`` on *every* one of
   them. A blocked gradient gives exactly 0; an unimportant but connected feature still gets a
   share of order 1e-4 or more.
-- **mis-normalized input** (:func:`misnormalized_inputs`), two signatures:
+- **mis-normalized input** (:func:`misnormalized_inputs`), by signature:
   ``outside``: more than ``outside_frac`` of the samples lie outside [-1, 1] by more than
-  ``range_tol`` (an unclipped wrong normalization, the paper's (-2, 0));
-  ``pinned``: more than ``pinned_frac`` of the samples sit exactly on one bound while the others
-  take more than 10 distinct values (a wrong normalization hidden by clipping: a continuous
-  quantity piles up at the clip); ``mismatch`` (when the env reports raw values independently):
-  more than ``outside_frac`` of the samples differ by more than ``range_tol`` from the declared
-  normalization ``clip(2 (raw - low) / (high - low) - 1, -1, 1)`` of their raw value. Binary flags
-  are exempt from ``pinned``. Neighbour-slot features are judged on occupied slots only
-  (``neighbor_ids >= 0``).
+  ``range_tol`` (an unclipped wrong normalization, the paper's (-2, 0)).
+  When the env reports raw values (``raw_observation()``, measured independently of the
+  normalization): ``mismatch``: more than ``outside_frac`` of the samples differ by more than
+  ``range_tol`` from the declared normalization ``clip(2 (raw - low) / (high - low) - 1, -1, 1)``
+  of their raw value (a wrong normalization formula, even when clipped); ``raw_outside``: more
+  than ``clipped_frac`` of the raw values fall outside the declared raw range (the range is
+  declared too narrow and clipping hides the feature's values).
+  Without raw values: ``pinned``: more than ``pinned_frac`` of the samples sit exactly on one
+  bound while the others take more than 10 distinct values (a wrong normalization hidden by
+  clipping piles a continuous quantity up at the clip). This heuristic also fires for a feature
+  whose natural limit is its declared bound (the cosine of an aligned heading is exactly 1), so
+  it is only used when the env reports no raw values.
+  Binary flags are exempt from ``pinned``; neighbour-slot features are judged on occupied slots
+  only (``neighbor_ids >= 0``).
 - **expectations** (:class:`Expectation`, :data:`DEFAULT_EXPECTATIONS`): declarative statements
   over feature-name patterns (``fnmatch``) and action groups, each evaluated to pass / fail /
   skipped with its statistic (:func:`evaluate_expectations`).
@@ -102,6 +108,7 @@ def misnormalized_inputs(
     range_tol: float = 1e-3,
     outside_frac: float = 1e-3,
     pinned_frac: float = 0.2,
+    clipped_frac: float = 0.05,
     raw: np.ndarray | None = None,
     feature_low: np.ndarray | None = None,
     feature_high: np.ndarray | None = None,
@@ -115,7 +122,10 @@ def misnormalized_inputs(
         neighbor_ids: [N, K] vehicle ids (-1 = empty slot).
         range_tol: how far outside [-1, 1] a value must be to count as outside.
         outside_frac: fraction of outside samples that flags a feature.
-        pinned_frac: fraction of samples on one bound that flags a continuous feature.
+        pinned_frac: fraction of samples on one bound that flags a continuous feature (only
+            without ``raw``).
+        clipped_frac: fraction of raw values outside the declared raw range that flags a
+            feature (only with ``raw``).
         raw: [N, F] raw values measured by the env (enables ``mismatch``).
         feature_low: [F] declared raw lower bounds (with ``raw``).
         feature_high: [F] declared raw upper bounds (with ``raw``).
@@ -126,12 +136,13 @@ def misnormalized_inputs(
 
     """
     valid = _occupied(obs, observation_layout, neighbor_ids)
-    expected = None
+    expected = raw_pos = None
     if raw is not None:
         if feature_low is None or feature_high is None:
             raise ValueError("raw needs feature_low and feature_high")
         low, high = np.asarray(feature_low, float), np.asarray(feature_high, float)
-        expected = np.clip(2.0 * (raw - low) / (high - low) - 1.0, -1.0, 1.0)
+        raw_pos = 2.0 * (raw - low) / (high - low) - 1.0  # declared normalization, unclipped
+        expected = np.clip(raw_pos, -1.0, 1.0)
     findings: list[dict[str, object]] = []
     ranges: list[dict[str, object]] = []
     for i, name in enumerate(feature_names):
@@ -152,13 +163,17 @@ def misnormalized_inputs(
         ranges.append(summary)
         if outside > outside_frac:
             findings.append({**summary, "index": i, "kind": "outside", "fraction": outside})
-        if pinned > pinned_frac and np.unique(inner).size > 10:
-            findings.append({**summary, "index": i, "kind": "pinned", "fraction": pinned})
-        if expected is not None:
-            off = float(np.mean(np.abs(v - expected[valid[:, i], i]) > range_tol))
-            summary["mismatch_fraction"] = off
-            if off > outside_frac:
-                findings.append({**summary, "index": i, "kind": "mismatch", "fraction": off})
+        if expected is None:
+            if pinned > pinned_frac and np.unique(inner).size > 10:
+                findings.append({**summary, "index": i, "kind": "pinned", "fraction": pinned})
+            continue
+        off = float(np.mean(np.abs(v - expected[valid[:, i], i]) > range_tol))
+        clipped = float(np.mean(np.abs(raw_pos[valid[:, i], i]) > 1.0 + range_tol))
+        summary.update({"mismatch_fraction": off, "raw_outside_fraction": clipped})
+        if off > outside_frac:
+            findings.append({**summary, "index": i, "kind": "mismatch", "fraction": off})
+        if clipped > clipped_frac:
+            findings.append({**summary, "index": i, "kind": "raw_outside", "fraction": clipped})
     return findings, ranges
 
 

@@ -61,7 +61,31 @@ def test_misnormalized_input_with_env_raw_values_is_a_mismatch():
     lateral = NAMES.index("ego_lateral")
     stats = _stats(MisnormalizingEnv(lateral, True, with_raw=True), ToyPolicy())
     found = {(m["feature"], m["kind"]) for m in stats["misnormalized_inputs"]}
-    assert found == {("ego_lateral", "pinned"), ("ego_lateral", "mismatch")}
+    assert found == {("ego_lateral", "mismatch")}
+
+
+def test_raw_range_declared_too_narrow_is_flagged():
+    rng = np.random.default_rng(1)
+    raw = np.stack([rng.uniform(-8, 8, 500), rng.uniform(0, 40, 500)], 1)
+    low, high = np.array([-4.0, 0.0]), np.array([4.0, 40.0])  # lateral declared (-4, 4)
+    obs = np.clip(2 * (raw - low) / (high - low) - 1, -1, 1)
+    found, ranges = misnormalized_inputs(obs, ["lat", "speed"], raw=raw, feature_low=low,
+                                         feature_high=high)
+    assert [(f["feature"], f["kind"]) for f in found] == [("lat", "raw_outside")]
+    assert found[0]["fraction"] == pytest.approx(0.5, abs=0.06)
+    assert ranges[1]["mismatch_fraction"] == 0.0 and ranges[1]["raw_outside_fraction"] == 0.0
+
+
+def test_natural_bound_is_not_flagged_with_raw_values():
+    # cos of an aligned heading sits exactly on its declared bound: legitimate with raw values
+    rng = np.random.default_rng(2)
+    raw = np.where(rng.random(400) < 0.8, 1.0, np.cos(rng.uniform(0, 0.5, 400)))[:, None]
+    low, high = np.array([-1.0]), np.array([1.0])
+    found, _ = misnormalized_inputs(raw.copy(), ["cos_h"], raw=raw, feature_low=low,
+                                    feature_high=high)
+    assert found == []
+    found, _ = misnormalized_inputs(raw.copy(), ["cos_h"])  # the raw-less heuristic fires
+    assert [f["kind"] for f in found] == ["pinned"]
 
 
 def test_misnormalized_ignores_empty_slots_and_binary_flags():
