@@ -18,7 +18,7 @@ def test_precedence_defaults_toml_flags(tmp_path):
     path.write_text("learning_rate = 0.01\nnum_worlds = 64\n[env]\ntraffic_density = 0.5\n")
     cfg = config_from_args(_parse("--config", str(path), "--num-worlds", "32", "--env", "dt=0.05"))
     assert cfg.learning_rate == 0.01 and cfg.num_worlds == 32
-    assert cfg.env == {"traffic_density": 0.5, "dt": 0.05}
+    assert cfg.env == {**default_config("intersection").env, "traffic_density": 0.5, "dt": 0.05}
     assert cfg.gamma == default_config("intersection").gamma
     args = _parse("--num-worlds", "8", "--obs-normalization")
     assert sorted(explicit_flags(args)) == ["num_worlds", "obs_normalization"]
@@ -26,7 +26,8 @@ def test_precedence_defaults_toml_flags(tmp_path):
 
 
 def test_toml_round_trip(tmp_path):
-    cfg = TrainConfig(num_worlds=16, env={"action_type": "meta", "traffic_density": 0.4})
+    base = default_config("intersection")
+    cfg = base.replace(num_worlds=16, env={**base.env, "action_type": "meta", "traffic_density": 0.4})
     path = tmp_path / "c.toml"
     path.write_text(config_to_toml(cfg))
     assert config_from_args(_parse("--config", str(path))) == cfg
