@@ -61,6 +61,8 @@ class IDMParams:
     """Horizon of the constant-velocity collision check [s] (mazone)."""
     emergency_margin: float = 1.0
     """Lateral margin of the collision check [m] (mazone)."""
+    emergency_min_speed: float = 2.0
+    """Speed at least assumed for the car itself in the collision check [m/s] (mazone)."""
 
 
 def not_zero(x: torch.Tensor, eps: float = 1e-2) -> torch.Tensor:
@@ -133,9 +135,8 @@ def find_neighbors(st: VehicleState, k: int) -> Neighbors:
     k = max(1, min(k, v_n - 1))
     dx = st.x.unsqueeze(1) - st.x.unsqueeze(2)
     dy = st.y.unsqueeze(1) - st.y.unsqueeze(2)
-    d2 = dx * dx + dy * dy
     eye = torch.eye(v_n, dtype=torch.bool, device=st.x.device)
-    d2 = d2.masked_fill(~st.alive.unsqueeze(1) | eye, float("inf"))
+    d2 = (dx * dx + dy * dy).masked_fill(~st.alive.unsqueeze(1) | eye, float("inf"))
     dist, idx = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
     return Neighbors(idx=idx, valid=torch.isfinite(dist) & st.alive.unsqueeze(2))
 
@@ -306,17 +307,20 @@ def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tens
     within :attr:`IDMParams.emergency_horizon` at constant velocities."""
     c, s = torch.cos(st.heading), torch.sin(st.heading)
     vx, vy = st.speed * c, st.speed * s
+    # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
+    # into a car standing in its path.
+    v_self = st.speed.clamp(min=p.emergency_min_speed)
     px = nb.take(st.x) - st.x.unsqueeze(2)
     py = nb.take(st.y) - st.y.unsqueeze(2)
-    rvx = nb.take(vx) - vx.unsqueeze(2)
-    rvy = nb.take(vy) - vy.unsqueeze(2)
+    rvx = nb.take(vx) - (v_self * c).unsqueeze(2)
+    rvy = nb.take(vy) - (v_self * s).unsqueeze(2)
     dot = px * rvx + py * rvy
     t = (-dot / (rvx * rvx + rvy * rvy).clamp(min=1e-6)).clamp(0.0, p.emergency_horizon)
     dx, dy = px + rvx * t, py + rvy * t
     reach = (nb.take(st.width) + st.width.unsqueeze(2)) / 2 + p.emergency_margin
     ahead = px * c.unsqueeze(2) + py * s.unsqueeze(2) > 0.5 * st.length.unsqueeze(2)
     threat = (dx * dx + dy * dy < reach * reach) & ahead & (dot < 0) & nb.valid
-    return threat.any(-1) & (st.speed > 0.5)
+    return threat.any(-1)
 
 
 def longitudinal(

@@ -329,50 +329,53 @@ class World:
         return result
 
     # ------------------------------------------------------------------ spawning
-    def _path_s(self, route_q: torch.Tensor) -> torch.Tensor:
-        """Positions ``[W, Q, V]`` of every car along the routes ``route_q [W, Q]``."""
-        return traffic.path_positions(self.state, self.routes, route_q)
-
     def _spawn_scripted(self, rate: float = 1.0) -> None:
+        """Poisson arrivals at every entry (``traffic_density`` per second); an arrival enters when
+        its entry is clear and a scripted slot is free. Only worlds with an arrival are examined."""
         st, routes, sd = self.state, self.routes, self.scenario
         n_s = self.num_slots - self.num_learned
         if n_s == 0 or self.cfg.traffic_density <= 0:
             return
         w_n, e_n = self.num_worlds, sd.entry_routes.shape[0]
-        arrive = self._rand(w_n, e_n) < self.cfg.traffic_density * self.dt * rate
-        if not bool(arrive.any()):
+        u = self._rand(4, w_n, e_n)
+        arrive = u[0] < self.cfg.traffic_density * self.dt * rate
+        wsel = arrive.any(1).nonzero().flatten()
+        if wsel.numel() == 0:
             return
-        pick = (self._rand(w_n, e_n) * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
-        route = sd.entry_routes[torch.arange(e_n, device=self.device).expand(w_n, e_n), pick]
+        arrive, u = arrive[wsel], u[:, wsel]
+        sub = VehicleState(**{k: v[wsel] for k, v in vars(st).items()})
+        pick = (u[1] * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
+        route = sd.entry_routes[torch.arange(e_n, device=self.device).expand_as(pick), pick]
         s0 = routes.spawn_s[route]
-        s_j = self._path_s(route)  # [W, E, V]
-        gap = s_j - s0.unsqueeze(-1)
-        alive = st.alive.unsqueeze(1)
-        v_des_lim = routes.gather(routes.speed_limit, route, routes.point_index(s0))
-        near = alive & ~torch.isnan(gap) & (gap > -12.0) & (gap < 12.0 + 1.5 * v_des_lim.unsqueeze(-1))
+        gap = traffic.path_positions(sub, routes, route) - s0.unsqueeze(-1)  # [A, E, V]
+        alive = sub.alive.unsqueeze(1) & ~torch.isnan(gap)
+        v_lim = routes.gather(routes.speed_limit, route, routes.point_index(s0))
+        near = alive & (gap > -12.0) & (gap < 12.0 + 1.5 * v_lim.unsqueeze(-1))
         arrive &= ~near.any(-1)
-        ahead = torch.where(alive & ~torch.isnan(gap) & (gap > 0), gap, torch.full_like(gap, 1e6))
-        d_lead, j_lead = ahead.min(-1)
-        v_lead = st.speed.gather(1, j_lead)
+        d_lead, j_lead = torch.where(alive & (gap > 0), gap, 1e6).min(-1)
+        v_lead = sub.speed.gather(1, j_lead)
         spread = self.cfg.behavior_randomization
-        v0 = 1.0 - 2 * spread * self._rand(w_n, e_n)
-        speed = torch.where(d_lead < 60.0, torch.minimum(v_lead, v0 * v_des_lim), v0 * v_des_lim)
-        tw = TIME_WANTED * (1 + spread * (2 * self._rand(w_n, e_n) - 1))
-        empty = ~st.alive
+        v0 = 1.0 - 2 * spread * u[2]
+        speed = torch.where(d_lead < 60.0, torch.minimum(v_lead, v0 * v_lim), v0 * v_lim)
+        tw = TIME_WANTED * (1 + spread * (2 * u[3] - 1))
+        empty = ~sub.alive
         empty[:, : self.num_learned] = False
         rank = torch.cumsum(empty.long(), 1) - 1
-        n_arr = arrive.sum(1, keepdim=True)
-        order = torch.argsort((~arrive).to(torch.int8), dim=1, stable=True)
-        take = empty & (rank < n_arr)
+        take = empty & (rank < arrive.sum(1, keepdim=True))
         if not bool(take.any()):
             return
-        k = rank.clamp(0, e_n - 1)
-        entry = order.gather(1, k)
+        entry = torch.argsort((~arrive).to(torch.int8), dim=1, stable=True).gather(1, rank.clamp(0, e_n - 1))
 
-        def pick_e(t: torch.Tensor) -> torch.Tensor:
-            return t.gather(1, entry)
+        def full(t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+            out = torch.zeros_like(like)
+            out[wsel] = t.gather(1, entry).to(like.dtype)
+            return out
 
-        self._place(take, pick_e(route), pick_e(s0), pick_e(speed), pick_e(v0), pick_e(tw), None)
+        mask = torch.zeros_like(st.alive)
+        mask[wsel] = take
+        self._place(
+            mask, full(route, st.route), full(s0, st.s), full(speed, st.speed), full(v0, st.v0), full(tw, st.v0), None
+        )
         self.stats["scripted_spawned"] += int(take.sum())
 
     def _place(

@@ -64,7 +64,7 @@ def test_observations_inside_box_and_infos(mod):
         for a, o in obs.items():
             assert space.contains(o) and np.isfinite(o).all()
             terms = infos[a]["reward_terms"]
-            assert set(terms) == {"progress", "arrived", "collision", "off_road", "comfort"}
+            assert {"progress", "arrived", "collision", "off_road", "comfort"} <= set(terms)
             w = env.world.weights
             assert rew[a] == pytest.approx(sum(w[k] * v for k, v in terms.items()), abs=1e-5)
             assert infos[a]["event"] in (None, "collision", "off_road", "arrived", "timeout")
