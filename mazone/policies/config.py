@@ -152,9 +152,10 @@ class TrainConfig:
         return str(self.env.get("action_type", "continuous"))
 
 
-TRAINING_REWARD = {"progress": 1.0, "arrived": 1.0, "collision": -10.0, "off_road": -2.0, "comfort": -0.02}
+TRAINING_REWARD = {"progress": 1.0, "arrived": 1.0, "collision": -10.0, "off_road": -10.0, "comfort": -0.02}
 """Reward weights of the default training configs: the engine's ``"default"`` preset with the
-collision weight raised from -2 to -10. With -2, PPO settled on fast driving with ~30 % collisions
+collision and off-road weights raised from -2 to -10 (both failures cost the same, so leaving the
+road is never a cheaper way out than a crash). With -2, PPO settled on fast driving with ~30 % collisions
 (mostly learned car against learned car inside the intersection) and its exploration collapsed
 before it found the careful policy; the events, not the reward, are what ``mazone eval`` scores."""
 
