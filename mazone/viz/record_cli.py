@@ -14,14 +14,12 @@ time series (speed, actions, action probabilities, every reward term) and, with
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 
 import torch
 
-from mazone.viz.rerun_logger import RerunLogger
-from mazone.viz.rollout import BASELINE_CHOICES, record_rollout
+from mazone.viz.rollout import BASELINE_CHOICES, record_policy
 
 SCENARIOS = ("intersection", "highway")
 """Scenarios ``record`` knows; each maps to ``mazone.envs.<scenario>_v0``."""
@@ -56,7 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mazone.policies.eval import policy_env_config
     from mazone.policies.loader import load_policy
 
     if args.steps < 1:
@@ -64,30 +61,21 @@ def main(args: argparse.Namespace) -> int:
         return 2
     # one world of tiny batches: extra threads cost more than they give
     torch.set_num_threads(1)
-    env_module = importlib.import_module(f"mazone.envs.{args.scenario}_v0")
     try:
         policy = load_policy(args.checkpoint, args.scenario)
-        # the scenario config the policy was trained with (observation layout, action type, ...)
-        env_kwargs = policy_env_config(policy)
-        if args.num_learned is not None:
-            env_kwargs["num_learned"] = args.num_learned
-        env = env_module.parallel_env(**env_kwargs)
-        if args.attributions and policy.is_scripted:
-            raise ValueError("--attributions needs a network policy; 'scripted' has none")
-        with RerunLogger(args.out, application_id=f"mazone_{args.scenario}") as logger:
-            summary = record_rollout(
-                env,
-                policy,
-                logger,
-                args.steps,
-                seed=args.seed,
-                attributions=args.attributions,
-                ig_steps=args.ig_steps,
-                baseline=args.baseline,
-                explain_output=args.explain_output,
-                deterministic=not args.stochastic,
-            )
-        env.close()
+        summary = record_policy(
+            policy,
+            args.scenario,
+            args.out,
+            args.steps,
+            num_learned=args.num_learned,
+            seed=args.seed,
+            attributions=args.attributions,
+            ig_steps=args.ig_steps,
+            baseline=args.baseline,
+            explain_output=args.explain_output,
+            deterministic=not args.stochastic,
+        )
     except ValueError as exc:
         print(f"mazone record: {exc}", file=sys.stderr)
         return 2

@@ -158,6 +158,7 @@ class RerunLogger:
         self._fixed_selection = selected_agent is not None
         self.action_names = tuple(action_names) if action_names is not None else None
         self._blueprint_sent = False
+        self._steps_logged = 0
         self._view_bounds: tuple[float, float, float, float] | None = None
         self._closed = False
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=trail_length)
@@ -182,12 +183,17 @@ class RerunLogger:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        if exc_type is not None and self._steps_logged == 0:
+            self.abort()
+        else:
+            self.close()
 
     def close(self) -> None:
         """Flush, finalise the file and move it to ``path`` (idempotent).
 
-        Also called on leaving a ``with`` block by an exception: the steps logged so far are kept.
+        Also called on leaving a ``with`` block by an exception once steps were logged: the steps
+        logged so far are kept (a crashed training run leaves its recording). An exception before
+        the first :meth:`log_step` calls :meth:`abort` instead.
         """
         if self._closed:
             return
@@ -198,6 +204,15 @@ class RerunLogger:
         if self._tmp_path is not None and self.path is not None:
             self.recording.disconnect()
             os.replace(self._tmp_path, self.path)
+
+    def abort(self) -> None:
+        """Stop without writing ``path`` (the temporary file is deleted; idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._tmp_path is not None:
+            self.recording.disconnect()
+            self._tmp_path.unlink(missing_ok=True)
 
     def _check_open(self) -> None:
         if self._closed:
@@ -309,6 +324,7 @@ class RerunLogger:
         self._check_open()
         frame.validate()
         self._set_step(step)
+        self._steps_logged += 1
         agents = agents or {}
         self._ensure_blueprint(list(agents))
         for name, values in agents.items():

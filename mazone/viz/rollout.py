@@ -13,6 +13,8 @@ and the timeline continues.
 
 from __future__ import annotations
 
+import importlib
+import os
 import time
 from collections import Counter
 from collections.abc import Mapping
@@ -267,6 +269,47 @@ def record_rollout(
         baseline=explainer.baseline_name if explainer is not None else None,
         seconds=time.perf_counter() - start,
     )
+
+
+def record_policy(
+    policy: Any,
+    scenario: str,
+    out: str | os.PathLike[str],
+    steps: int,
+    *,
+    num_learned: int | None = None,
+    env_config: Mapping[str, Any] | None = None,
+    **rollout_kwargs: Any,
+) -> RolloutSummary:
+    """Record ``policy`` driving a fresh ``mazone.envs.<scenario>_v0`` env into the ``.rrd`` ``out``.
+
+    For training loops (one evaluation recording every N iterations) and ``mazone record``.
+
+    Args:
+        policy: a :class:`mazone.policies.loader.Policy`.
+        scenario: ``"intersection"`` or ``"highway"``.
+        out: the ``.rrd`` file (written atomically on return).
+        steps: env steps.
+        num_learned: learned cars (default: the scenario's).
+        env_config: scenario config overrides on top of the config the policy was trained with
+            (``mazone.policies.eval.policy_env_config``).
+        **rollout_kwargs: passed to :func:`record_rollout` (``seed``, ``attributions``, ...).
+    """
+    from mazone.policies.eval import policy_env_config
+
+    try:
+        env_module = importlib.import_module(f"mazone.envs.{scenario}_v0")
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"scenario {scenario!r} has no PettingZoo env ({exc})") from None
+    config = policy_env_config(policy, dict(env_config or {}))
+    if num_learned is not None:
+        config["num_learned"] = num_learned
+    env = env_module.parallel_env(**config)
+    try:
+        with RerunLogger(out, application_id=f"mazone_{scenario}") as logger:
+            return record_rollout(env, policy, logger, steps, **rollout_kwargs)
+    finally:
+        env.close()
 
 
 def _action_names(env: Any, discrete: bool) -> tuple[str, ...]:

@@ -71,6 +71,9 @@ def test_record_scripted_without_attributions(tmp_path, fake_engine, capsys):
     rc = cli.main(["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out), "--attributions"])
     assert rc == 2
     assert "network policy" in capsys.readouterr().err
+    out.unlink()
+    cli.main(["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out), "--attributions"])
+    assert not out.exists()  # a refused command writes nothing
 
 
 def test_record_rejects_bad_steps(tmp_path, fake_engine, capsys):

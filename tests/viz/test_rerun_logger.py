@@ -266,3 +266,17 @@ def test_series_are_flushed_in_columns(tmp_path):
     assert len(rows["/agents/learned_0/reward/total"]) == 7
     with pytest.raises(ValueError, match="series_flush_steps"):
         RerunLogger(None, series_flush_steps=0)
+
+
+def test_exception_before_any_step_leaves_no_file(tmp_path, intersection_drawing):
+    path = tmp_path / "fail.rrd"
+    with pytest.raises(KeyError), RerunLogger(path) as lg:
+        lg.log_road(intersection_drawing)
+        raise KeyError("boom")
+    assert list(tmp_path.iterdir()) == []
+    # after a logged step, a crash keeps what was recorded
+    with pytest.raises(KeyError), RerunLogger(path) as lg:
+        lg.log_step(0, moving_frame(0))
+        raise KeyError("boom")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fail.rrd"]
+    assert len(read_rows(path)["/world/vehicles/learned"]) == 1
