@@ -34,9 +34,16 @@ input*). The rules, all on normalized observations (declared range [-1, 1]):
 from __future__ import annotations
 
 import fnmatch
+import os
+import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Literal
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 import numpy as np
 from scipy import stats
@@ -49,6 +56,7 @@ __all__ = [
     "Expectation",
     "dead_inputs",
     "evaluate_expectations",
+    "load_expectations",
     "misnormalized_inputs",
 ]
 
@@ -264,6 +272,55 @@ continuous action groups of :func:`mazone.explain.collect.continuous_groups` (``
 ``cruise`` / ``accelerate``) or highway-env's meta-action names for discrete policies."""
 
 
+_KINDS = ("group_greater", "correlation")
+
+
+def load_expectations(path: str | os.PathLike) -> tuple[Expectation, ...]:
+    """Read an expectations table from TOML: one ``[[expectation]]`` table per entry.
+
+    Keys are the :class:`Expectation` fields; lists become tuples. Example::
+
+        [[expectation]]
+        name = "front_car_while_braking"
+        description = "the nearest car matters more while braking"
+        kind = "group_greater"
+        features = ["neighbor_0_*"]
+        groups = ["brake"]
+
+    Raises:
+        ValueError: a missing file, an unknown or missing key, or a bad ``kind`` / ``sign``.
+
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"expectations file {str(path)!r} could not be read: {exc}") from None
+    entries = data.get("expectation")
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f"{str(path)!r} must hold one or more [[expectation]] tables")
+    known = {f.name for f in fields(Expectation)}
+    out = []
+    for i, entry in enumerate(entries):
+        unknown = sorted(set(entry) - known)
+        if unknown:
+            raise ValueError(f"expectation {i}: unknown key(s) {unknown}; valid keys: "
+                             f"{sorted(known)}")
+        missing = sorted({"name", "description", "kind", "features"} - set(entry))
+        if missing:
+            raise ValueError(f"expectation {i}: missing key(s) {missing}")
+        if entry["kind"] not in _KINDS:
+            raise ValueError(f"expectation {entry['name']!r}: kind must be one of {_KINDS}, "
+                             f"got {entry['kind']!r}")
+        if entry.get("sign", 1) not in (1, -1):
+            raise ValueError(f"expectation {entry['name']!r}: sign must be 1 or -1")
+        if entry["kind"] == "correlation" and not entry.get("value"):
+            raise ValueError(f"expectation {entry['name']!r}: a correlation needs 'value'")
+        out.append(Expectation(**{k: tuple(v) if isinstance(v, list) else v
+                                  for k, v in entry.items()}))
+    return tuple(out)
+
+
 def _match(patterns: Sequence[str], names: Sequence[str]) -> list[int]:
     return [i for i, n in enumerate(names) if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
 
@@ -333,8 +390,8 @@ def evaluate_expectations(
             row.update({"statistic": rho, "p": p})
             ok = bool(p < alpha and np.sign(rho) == np.sign(e.sign) and abs(rho) >= e.min_abs)
         else:
-            raise ValueError(f"expectation {e.name!r}: kind must be 'group_greater' or "
-                             f"'correlation', got {e.kind!r}")
+            raise ValueError(f"expectation {e.name!r}: kind must be one of {_KINDS}, got "
+                             f"{e.kind!r}")
         row.update({"status": "pass" if ok else "fail", "passed": ok})
         out.append(row)
     return out

@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sample actions instead of the mean / most likely action")
     parser.add_argument("--precision", default="float32", choices=PRECISIONS,
                         help="IG arithmetic (bfloat16: faster, ~1 %% gradient error)")
+    parser.add_argument("--expectations", default=None,
+                        help="TOML file with [[expectation]] tables replacing the default table")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.add_argument("--json", action="store_true",
                         help="print a JSON summary (paths, timings, findings) on stdout")
@@ -58,6 +60,7 @@ def main(args: argparse.Namespace) -> int:
     """Run the analysis and write the report; returns the process exit code."""
     import mazone
     from mazone.explain.analysis import analyze
+    from mazone.explain.checks import DEFAULT_EXPECTATIONS, load_expectations
     from mazone.explain.collect import attribute, rollout
     from mazone.explain.report import write_report
     from mazone.policies.eval import policy_env_config
@@ -65,6 +68,8 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         _validate(args)
+        expectations = (load_expectations(args.expectations) if args.expectations
+                        else DEFAULT_EXPECTATIONS)
         policy = load_policy(args.checkpoint, args.scenario)
         if policy.actor is None:
             raise ValueError("--checkpoint must be a trained policy (a path or 'pretrained'); "
@@ -88,7 +93,7 @@ def main(args: argparse.Namespace) -> int:
                          "seed": args.seed, "every": args.every,
                          "raw_from_env": samples.raw_from_env})
     t2 = time.perf_counter()
-    stats = analyze(samples, seed=args.seed)
+    stats = analyze(samples, expectations=expectations, seed=args.seed)
     timings["statistics_s"] = time.perf_counter() - t2
     stats["summary"].update({k: round(v, 3) for k, v in timings.items()})
     t3 = time.perf_counter()

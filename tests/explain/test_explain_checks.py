@@ -9,6 +9,7 @@ from mazone.explain.checks import (
     Expectation,
     dead_inputs,
     evaluate_expectations,
+    load_expectations,
     misnormalized_inputs,
 )
 from mazone.explain.collect import collect_samples
@@ -163,3 +164,37 @@ def test_expectation_with_min_strength_and_versus():
     assert res["status"] == "pass"
     assert res["mean_elsewhere"] == pytest.approx(
         (shares["neighbor_0_x"] + shares["neighbor_0_vx"])[groups == 1].mean())
+
+
+def test_load_expectations_from_toml(tmp_path):
+    path = tmp_path / "exp.toml"
+    path.write_text(
+        '[[expectation]]\nname = "front"\ndescription = "front car while braking"\n'
+        'kind = "group_greater"\nfeatures = ["neighbor_0_*"]\ngroups = ["brake"]\n\n'
+        '[[expectation]]\nname = "lim"\ndescription = "limit with speed"\nkind = "correlation"\n'
+        'features = ["ego_speed_limit"]\nvalue = "ego_speed"\nsign = -1\nmin_abs = 0.2\n')
+    front, lim = load_expectations(path)
+    assert front == Expectation("front", "front car while braking", "group_greater",
+                                ("neighbor_0_*",), groups=("brake",))
+    assert lim.sign == -1 and lim.min_abs == 0.2 and lim.value == "ego_speed"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('[[expectation]]\nname="a"\ndescription=""\nkind="x"\nfeatures=["f"]\n', "kind must"),
+        ('[[expectation]]\nname="a"\ndescription=""\nkind="correlation"\nfeatures=["f"]\n',
+         "needs 'value'"),
+        ('[[expectation]]\nname="a"\ndescription=""\nkind="group_greater"\nfeatures=["f"]\n'
+         'colour="red"\n', "unknown key"),
+        ('[[expectation]]\nname="a"\nkind="group_greater"\n', "missing key"),
+        ('title = "none"\n', "one or more"),
+    ],
+)
+def test_load_expectations_rejects_bad_tables(tmp_path, text, match):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        load_expectations(path)
+    with pytest.raises(ValueError, match="could not be read"):
+        load_expectations(tmp_path / "missing.toml")

@@ -107,8 +107,12 @@ def test_cli_end_to_end_with_fake_env(tmp_path, monkeypatch, capsys):
     policy.checkpoint = {}
     monkeypatch.setattr(loader, "load_policy", lambda spec, scenario: policy)
     monkeypatch.setattr(mazone, "vector_env", lambda scenario, **kw: FakeVectorEnv())
-    assert cli.main(_args(tmp_path, baseline="zeros")) == 0
+    table = tmp_path / "exp.toml"
+    table.write_text('[[expectation]]\nname = "lat"\ndescription = "lateral while braking"\n'
+                     'kind = "group_greater"\nfeatures = ["ego_lateral"]\ngroups = ["brake"]\n')
+    assert cli.main(_args(tmp_path, baseline="zeros", expectations=table)) == 0
     result = json.loads(capsys.readouterr().out)
+    assert list(result["expectations"]) == ["lat"]
     assert result["samples"] == 60 and "report.html" in result["files"]
     assert (tmp_path / "out" / "stats.json").exists()
     stats = json.loads((tmp_path / "out" / "stats.json").read_text())
