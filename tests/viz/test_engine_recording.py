@@ -9,7 +9,7 @@ from mazone.policies.loader import load_policy
 from mazone.viz.frame import RoadDrawing, VehicleFrame
 from mazone.viz.render import LEARNED_RGB, render_top_down
 from mazone.viz.rerun_logger import RerunLogger
-from mazone.viz.rollout import record_rollout
+from mazone.viz.rollout import record_policy, record_rollout
 
 torch.set_num_threads(1)
 
@@ -63,3 +63,11 @@ def test_attributions_on_the_engine(tmp_path):
     k = cars["LineStrips2D:labels"].index("learned_0")
     learned0 = np.array(cars["LineStrips2D:strips"][k])[:4]
     np.testing.assert_allclose(first[0], learned0.mean(axis=0), atol=1e-3)
+
+
+def test_record_policy_on_the_engine(tmp_path):
+    out = tmp_path / "rec" / "iter_1.rrd"
+    summary = record_policy(load_policy("scripted", "intersection"), "intersection", out, 5, num_learned=3, seed=2)
+    rows = read_rows(out)
+    assert summary.steps == 5 and len(rows["/world/vehicles/learned"]) == 6
+    assert len(rows["/world/vehicles/learned"][0][1]["LineStrips2D:labels"]) == 3
