@@ -136,9 +136,17 @@ class Observer:
         self.look = torch.arange(1, lookahead_points + 1, device=device, dtype=torch.float32) * lookahead_spacing
         self.low = torch.as_tensor(spec.low, device=device)
         self.scale = torch.as_tensor(2.0 / (spec.high - spec.low), device=device)
+        self.empty_neighbor = torch.zeros(len(NEIGHBOR_FEATURES), device=device)
+        self.empty_neighbor[0] = -1.0
 
     def normalize(self, raw: torch.Tensor) -> torch.Tensor:
+        """Raw features ``[..., F]`` -> ``[-1, 1]`` (clipped)."""
         return ((raw - self.low) * self.scale - 1.0).clamp(-1.0, 1.0)
+
+    def normalize_head(self, raw: torch.Tensor) -> torch.Tensor:
+        """Like :meth:`normalize` for the features before the neighbour blocks."""
+        n = raw.shape[-1]
+        return ((raw - self.low[:n]) * self.scale[:n] - 1.0).clamp(-1.0, 1.0)
 
     def neighbors(self, st: VehicleState) -> tuple[torch.Tensor, torch.Tensor]:
         """``(index [W, L, K], valid [W, L, K])`` of the K nearest alive vehicles within the radius."""
@@ -221,17 +229,19 @@ class Observer:
         rel_h = gh - h.unsqueeze(-1)
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
         nb_feats = torch.stack([torch.ones_like(nx), nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned], -1)
-        f_n = nb_feats.shape[-1]
-        raw = torch.cat([ego, route_feats, road, nb_feats.flatten(-2)], -1)
-        obs = self.normalize(raw)
         # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
+        keep = valid.unsqueeze(-1)
+        nb_raw = torch.where(keep, nb_feats, 0.0).flatten(-2)
         nb_start = self.spec.layout["neighbor_0"].start
-        empty = ~valid
-        nb_obs = obs[..., nb_start:].view(*obs.shape[:-1], self.k, f_n)
-        nb_raw = raw[..., nb_start:].view(*raw.shape[:-1], self.k, f_n)
-        nb_obs.masked_fill_(empty.unsqueeze(-1), 0.0)
-        nb_obs[..., 0].masked_fill_(empty, -1.0)
-        nb_raw.masked_fill_(empty.unsqueeze(-1), 0.0)
+        nb_obs = (
+            (nb_feats - self.low[nb_start : nb_start + nb_feats.shape[-1]])
+            * self.scale[nb_start : nb_start + nb_feats.shape[-1]]
+            - 1.0
+        ).clamp(-1.0, 1.0)
+        nb_obs = torch.where(keep, nb_obs, self.empty_neighbor).flatten(-2)
+        head_raw = torch.cat([ego, route_feats, road], -1)
+        raw = torch.cat([head_raw, nb_raw], -1)
+        obs = torch.cat([self.normalize_head(head_raw), nb_obs], -1)
         vid = st.vid.gather(1, idx.flatten(1)).view_as(idx)
         ids = torch.where(valid, vid, torch.full_like(vid, -1))
         # Privileged information for a centralised critic.
