@@ -16,6 +16,8 @@
 - ``mutual_information``: MI [nats] of the action (the group label for discrete policies, the
   explained action mean for continuous ones) with every raw feature value and every analysis
   feature's share (the paper's Table 3), sorted high to low.
+- ``objects``: per neighbour slot (slot 0 = nearest), how often it holds a car and the mean share
+  of its features when it does (which cars the policy attends to).
 - ``dead_inputs``, ``misnormalized_inputs``, ``observed_ranges``, ``expectations``:
   :mod:`mazone.explain.checks`.
 """
@@ -135,6 +137,16 @@ def analyze(
     checks = evaluate_expectations(expectations, share_map, value_map, groups, group_names,
                                    alpha=alpha)
 
+    objects = []
+    for k, sl in enumerate(neighbor_slots(samples.observation_layout)):
+        occupied = samples.neighbor_ids[:, k] >= 0
+        slot_share = full_shares[:, sl].sum(axis=1)
+        objects.append({
+            "slot": f"neighbor_{k}",
+            "occupied_fraction": float(occupied.mean()),
+            "mean_share_when_occupied": float(slot_share[occupied].mean()) if occupied.any()
+            else None,
+        })
     abs_delta = np.abs(samples.delta)
     return {
         "summary": {
@@ -160,6 +172,7 @@ def analyze(
             for i, n in enumerate(names)
         ],
         "feature_names": list(samples.feature_names),
+        "objects": objects,
         "dead_inputs": dead,
         "misnormalized_inputs": misnorm,
         "observed_ranges": ranges,

@@ -329,6 +329,8 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
                   for f, a in stats["welch_anova"].items()]
     gh_rows = [[_e(f), _e(p["a"]), _e(p["b"]), _fmt(p["mean_diff"]), _fmt(p["p"])]
                for f, pairs in stats["games_howell"].items() for p in pairs if p["significant"]]
+    object_rows = [[_e(o["slot"]), _fmt(o["occupied_fraction"]),
+                    _fmt(o["mean_share_when_occupied"])] for o in stats["objects"]]
     mi_rows = [[_e(r["name"]), _e(r["kind"]), _fmt(r["mi"])]
                for r in stats["mutual_information"][:20]]
     images = "".join(
@@ -341,6 +343,8 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
 {_checks_html(stats)}
 <h2>Summary</h2>{summary}
 <h2>Figures</h2>{images}
+<h2>Neighbour slots (slot 0 = nearest)</h2>
+{_table(["slot", "occupied", "mean share when occupied"], object_rows)}
 <h2>One-sided t-tests (H0: mu = {s["mu0"]}, H1: mu &gt; {s["mu0"]}, alpha {s["alpha"]})</h2>
 <p>Mean share [95 % CI] and p per action group; bold = significant.</p>
 <div class="scroll">{_table(["feature", "mean share"] + t_groups, t_rows)}</div>

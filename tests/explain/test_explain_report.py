@@ -60,6 +60,9 @@ def test_stats_json_correlation_shapes(blocked_samples):
     assert set(block["groups"]) == {"all", "brake", "cruise", "accelerate"}
     all_r = block["groups"]["all"]["r"]
     assert len(all_r) == len(block["rows"]) and len(all_r[0]) == len(block["cols"])
+    assert [o["slot"] for o in stats["objects"]] == ["neighbor_0", "neighbor_1"]
+    occupied = blocked_samples.neighbor_ids[:, 0] >= 0
+    assert stats["objects"][0]["occupied_fraction"] == pytest.approx(occupied.mean())
     assert list(stats["t_tests"]) == ["all", "brake", "cruise", "accelerate"]
     assert stats["t_tests"]["all"]["ego_speed"]["n"] == len(blocked_samples)
     assert sum(stats["t_tests"][g]["ego_speed"]["n"] for g in ("brake", "cruise", "accelerate")) \
