@@ -1,0 +1,66 @@
+"""Scripted traffic drives like competent drivers: no collisions, no gridlock, MOBIL lane changes.
+
+The 1,000-simulated-minute figures are measured by ``scripts``-style runs reported in the issue
+notes; here a smaller batch (tens of simulated minutes) keeps CI fast.
+"""
+
+import pytest
+import torch
+
+from mazone.core.world import World
+from mazone.scenarios.config import make_config
+
+
+def _run(cfg, worlds, steps, seed=0):
+    w = World(cfg, num_worlds=worlds, seed=seed)
+    w.reset(seed=seed, warmup_s=0.0)
+    collisions = 0
+    for _ in range(steps):
+        w.step(torch.zeros(worlds, 0), torch.zeros(worlds, 0))
+        collisions += int(w.hit.sum())
+        w.state.validate()
+    return w, collisions
+
+
+@pytest.mark.parametrize("right_of_way", ["priority_road", "right_hand"])
+def test_intersection_traffic_has_no_collisions_or_gridlock(right_of_way):
+    cfg = make_config("intersection", num_learned=0, traffic_density=0.15, right_of_way=right_of_way)
+    w, collisions = _run(cfg, worlds=48, steps=700)  # 56 simulated minutes
+    st = w.stats
+    assert collisions == 0
+    assert st["scripted_exited"] > 500
+    assert st["scripted_exited_60s"] / st["scripted_exited"] >= 0.95
+    assert (w.state.speed[w.state.alive] > 0.5).float().mean() > 0.3  # traffic moves
+
+
+def test_highway_traffic_changes_lanes_without_collisions():
+    cfg = make_config("highway", num_learned=0, traffic_density=0.6)
+    w, collisions = _run(cfg, worlds=24, steps=600)
+    assert collisions == 0
+    assert w.stats["lane_changes"] > 20
+    assert w.stats["scripted_exited"] > 100
+
+
+def test_yield_to_a_car_with_priority():
+    """A car on the minor road holds at its stop line while a main-road car crosses."""
+    cfg = make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0)
+    w = World(cfg, num_worlds=1, seed=0)
+    w.reset(seed=0, warmup_s=0.0)
+    # route 1: south straight (vertical, priority 1); route 4: west straight (horizontal, priority 3)
+    mask = torch.tensor([[True, True]])
+    w._place(mask, torch.tensor([[1, 4]]), torch.tensor([[85.0, 80.0]]), torch.tensor([[8.0, 9.0]]),
+             torch.ones(1, 2), torch.full((1, 2), 1.5), None)
+    w._refresh_control()
+    min_gap, entered, yielded = 1e9, {}, False
+    for t in range(300):
+        w.step(torch.zeros(1, 0), torch.zeros(1, 0))
+        st = w.state
+        yielded |= bool(w.must_yield[0, 0])
+        for k in range(2):
+            if st.alive[0, k] and st.s[0, k] > 100.0:
+                entered.setdefault(k, t)
+        if st.alive.all():
+            min_gap = min(min_gap, float(torch.hypot(st.x[0, 0] - st.x[0, 1], st.y[0, 0] - st.y[0, 1])))
+    assert w.stats["scripted_exited"] == 2
+    assert yielded and entered[1] < entered[0]  # the main-road car went first
+    assert min_gap > 4.0
