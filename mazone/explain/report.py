@@ -114,7 +114,8 @@ def _boxplots(shares: np.ndarray, names: list[str], samples: Samples, top: list[
 
 
 def _mean_ci(stats: dict, names: list[str], samples: Samples, top: list[int]) -> bytes:
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(top) * len(samples.group_names)), 3.6))
+    width_in = min(18.0, max(6.0, 0.25 * len(top) * len(samples.group_names)))
+    fig, ax = plt.subplots(figsize=(width_in, 3.6))
     groups = [g for g in samples.group_names if stats["t_tests"][g][names[0]]["n"] >= 2]
     width = 0.8 / max(1, len(groups))
     for k, g in enumerate(groups):
