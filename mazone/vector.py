@@ -14,7 +14,8 @@ import gymnasium
 import numpy as np
 import torch
 
-from mazone.core.world import ACCEL_RANGE, EVENT_NAMES, STEER_RANGE, World
+from mazone.core.variant import Variant
+from mazone.core.world import EVENT_NAMES, World
 from mazone.scenarios.config import ScenarioConfig, load_toml, make_config
 
 
@@ -28,15 +29,8 @@ def resolve_config(scenario: str | ScenarioConfig, **config: Any) -> ScenarioCon
     return make_config(scenario, **config)
 
 
-def check_actions(actions: torch.Tensor, rows: int, dim: int) -> None:
-    """Raise ``ValueError`` for an action tensor of the wrong shape or with NaN/inf entries."""
-    if not isinstance(actions, torch.Tensor):
-        raise ValueError(f"actions must be a torch.Tensor of shape ({rows}, {dim}), got {type(actions).__name__}")
-    if tuple(actions.shape) != (rows, dim):
-        raise ValueError(f"actions must have shape ({rows}, {dim}), got {tuple(actions.shape)}")
-    if not bool(torch.isfinite(actions).all()):
-        bad = (~torch.isfinite(actions)).any(-1).nonzero().flatten()[:5].tolist()
-        raise ValueError(f"actions contain NaN or inf (rows {bad}...)")
+def _clone(x: Any) -> Any:
+    return {k: v.clone() for k, v in x.items()} if isinstance(x, dict) else x.clone()
 
 
 class VectorEnv:
@@ -66,40 +60,63 @@ class VectorEnv:
             raise ValueError("num_learned must be >= 0")
         self.scenario = self.config.scenario
         self.world = World(self.config, num_worlds, device, seed=0 if seed is None else seed)
+        self.variant = Variant(self.world)
         self._seed = seed
         self.device = self.world.device
         self.num_worlds = num_worlds
         self.num_learned = self.config.num_learned
         self.num_envs = num_worlds * self.num_learned
-        spec = self.world.spec
+        obs_set = self.variant.obs_set
+        spec = obs_set.spec
+        self.observation_kind = obs_set.kind
+        """``"vector"`` (obs ``[N, F]``), ``"image"`` (``[N, C, H, W]``) or ``"dict"`` (``{"vector", "bev"}``)."""
         self.feature_names = spec.names
-        self.critic_feature_names = spec.critic_names
+        self.critic_feature_names = spec.critic_names if obs_set.kind == "vector" else self.world.spec.critic_names
         self.observation_layout = dict(spec.layout)
         self.feature_low = spec.low.copy()
         self.feature_high = spec.high.copy()
-        self.obs_dim = spec.size
-        self.critic_obs_dim = len(spec.critic_names)
+        self.obs_dim = spec.size if obs_set.kind != "image" else int(np.prod(obs_set.image_shape))
+        self.critic_obs_dim = len(self.critic_feature_names)
+        adapter = self.variant.actions
         self.action_type = self.config.action_type
-        self.action_dim = 2
-        self.num_actions = None
+        self.action_dim = adapter.action_dim
+        self.num_actions = adapter.num_actions
+        self.action_names = self.variant.action_names
         self.max_steps = self.config.max_steps
         self.dt = self.config.dt
         self.reward_weights = dict(self.world.weights)
-        self.single_observation_space = gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
-        self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.reward_term_names = self.variant.term_names
+        vec = gymnasium.spaces.Box(-1.0, 1.0, (spec.size,), np.float32)
+        if obs_set.kind == "vector":
+            self.single_observation_space: gymnasium.Space = vec
+        else:
+            assert obs_set.image_shape is not None
+            img = gymnasium.spaces.Box(0.0, 1.0, obs_set.image_shape, np.float32)
+            both = gymnasium.spaces.Dict(vector=vec, bev=img)
+            self.single_observation_space = img if obs_set.kind == "image" else both
+        self.single_action_space = adapter.space
         self.final_observation = final_observation
         self._ready = False
         self._raw: torch.Tensor | None = None
 
     # ----------------------------------------------------------------- helpers
-    def _flat(self, x: torch.Tensor) -> torch.Tensor:
+    def _flat(self, x: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: self._flat(v) for k, v in x.items()}
         return x.reshape(self.num_envs, *x.shape[2:])
 
-    def _observe(self) -> tuple[torch.Tensor, torch.Tensor]:
-        obs, raw, critic, ids = self.world.observe()
+    def _observe(self) -> tuple[Any, torch.Tensor]:
+        obs, raw, critic, ids = self.variant.observe()
         self._raw, self._ids = raw, ids
-        self._critic = torch.cat([obs, critic], -1)
+        self._critic = critic
         return self._flat(obs), self._flat(self._critic)
+
+    def action_mask(self) -> torch.Tensor | None:
+        """Allowed actions ``[N, num_actions]`` (bool) in the current state, or ``None`` when the
+        action type has no mask (only ``maneuver`` has one)."""
+        self._require_reset()
+        mask = self.variant.action_mask()
+        return None if mask is None else self._flat(mask)
 
     # ----------------------------------------------------------------- API
     def reset(self, seed: int | None = None) -> torch.Tensor:
@@ -108,6 +125,7 @@ class VectorEnv:
             seed = self._seed
             self._seed = None
         self.world.reset(seed=seed)
+        self.variant.reset()
         self._ready = True
         obs, _ = self._observe()
         return obs
@@ -138,8 +156,11 @@ class VectorEnv:
         return self._flat(self.world.state.vid[:, : self.num_learned]).clone()
 
     def scripted_actions(self) -> torch.Tensor:
-        """The scripted controller's actions for every row ``[N, 2]`` (the ``scripted`` baseline)."""
+        """The scripted controller's actions for every row ``[N, 2]`` (the ``scripted`` baseline;
+        ``action_type="continuous"`` only)."""
         self._require_reset()
+        if self.action_type != "continuous":
+            raise ValueError(f"scripted_actions() needs action_type='continuous' (this env has {self.action_type!r})")
         return self._flat(self.world.scripted_learned_actions())
 
     def baseline_observation(self, kind: str = "empty_road") -> torch.Tensor:
@@ -150,6 +171,13 @@ class VectorEnv:
             return torch.zeros(self.obs_dim, device=self.device)
         if kind != "empty_road":
             raise ValueError(f"baseline kind must be 'empty_road' or 'zeros' (got {kind!r})")
+        if self.config.observation == "highway_paper":
+            return self.variant.obs_set.baseline()  # type: ignore[attr-defined]
+        if self.config.observation != "default":
+            raise ValueError(
+                f"the 'empty_road' baseline exists for observation 'default' and 'highway_paper' "
+                f"(this env has {self.config.observation!r}); use 'zeros'"
+            )
         raw = np.zeros(self.obs_dim, dtype=np.float32)
         names = list(self.feature_names)
         limit = float(self.world.routes.speed_limit.max())
@@ -180,36 +208,40 @@ class VectorEnv:
         """Advance every world by ``dt``.
 
         Args:
-            actions: ``[N, 2]`` continuous actions ``[acceleration, steering]`` in ``[-1, 1]``
-                (values outside are clipped, as highway-env's ``ContinuousAction`` does; a wrong
-                shape or NaN/inf raises ``ValueError``). Never modified.
+            actions: ``[N, action_dim]`` float for continuous action types (``continuous``:
+                ``[acceleration, steering]`` in ``[-1, 1]``; values outside the space are clipped,
+                as highway-env's ``ContinuousAction`` does), or ``[N]`` / ``[N, 1]`` integer indices
+                for discrete ones (see :mod:`mazone.core.actions`). A wrong shape, an index out of
+                range or NaN/inf raises ``ValueError``. Never modified.
 
         Returns:
             ``(obs [N, F], reward [N], terminated [N], truncated [N], info)``; see
-            ``docs/engine_api.md`` for ``info``.
+            ``docs/engine_api.md`` for ``info``. ``info["kpis"]``: dict name -> Tensor[N] of the
+            behaviour KPIs (:mod:`mazone.core.kpi`) of the car that drove each row this step
+            (complete for the finished rows); ``info["action_mask"]``: BoolTensor[N, n] of the
+            actions allowed for the rows' current cars (``maneuver``), else ``None``.
         """
         self._require_reset()
-        check_actions(actions, self.num_envs, self.action_dim)
-        a = actions.to(self.device, torch.float32).clamp(-1.0, 1.0).view(self.num_worlds, self.num_learned, 2)
-        accel = a[..., 0] * ACCEL_RANGE[1]
-        steer = a[..., 1] * STEER_RANGE[1]
-        res = self.world.step(accel, steer)
+        a = self.variant.actions.check_batch(actions, self.num_envs)
+        a = a.view(self.num_worlds, self.num_learned, *a.shape[1:])
+        res = self.variant.step(a)
         done = res.terminated | res.truncated
         any_done = bool(done.any())
         final = None
         if any_done and self.final_observation:
-            final = self.world.observe()[0]
+            final = self.variant.observe()[0]
         if any_done:
             self.world.spawn_learned(done)
         obs, critic = self._observe()
         info = {
             "reward_terms": {k: self._flat(v) for k, v in res.terms.items()},
             "event": self._flat(res.event),
-            "final_observation": self._flat(final) if final is not None else obs.clone(),
+            "final_observation": self._flat(final) if final is not None else _clone(obs),
             "critic_obs": critic,
             "speed": self._flat(res.speed),
             "episode_length": self._flat(res.episode_length),
-            "action_mask": None,
+            "action_mask": self.action_mask(),
+            "kpis": {k: self._flat(v) for k, v in self.variant.last_kpis.items()},
         }
         return obs, self._flat(res.reward), self._flat(res.terminated), self._flat(res.truncated), info
 

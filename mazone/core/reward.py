@@ -12,6 +12,13 @@ Default terms:
 - ``collision``: 1 on the step the car collides.
 - ``off_road``: 1 on the step the car leaves the road.
 - ``comfort``: ``(accel / 5)^2 + (jerk / 50)^2`` [-] with accel [m/s^2] and jerk [m/s^3].
+
+Seed-paper terms (:data:`EXTRA_TERMS`, computed by :mod:`mazone.core.reward_terms` only when their
+weight is non-zero; all are >= 0 so that the weight's sign says reward or penalty, as in the
+highway paper): see that module for each definition. Presets: ``default``; ``carintersect``
+(CarIntersect: +0.5 per checkpoint, +2 at the finish, -1 off track or crash; use ``max_steps=500``);
+``acc_paper`` (highway paper Eq. 2); ``maneuver_paper`` (Eq. 3); ``carla_exp1`` .. ``carla_exp5``
+(CARLA paper Tables I-V, scaled as documented in :mod:`mazone.core.reward_terms`).
 """
 
 from __future__ import annotations
@@ -21,11 +28,58 @@ from typing import Any
 
 import torch
 
-TERMS = ("progress", "arrived", "collision", "off_road", "comfort")
-"""Names of the reward terms the engine computes."""
+BASE_TERMS = ("progress", "arrived", "collision", "off_road", "comfort")
+"""Terms the world computes on every step."""
+EXTRA_TERMS = (
+    "alive",
+    "checkpoint",
+    "speed_ex",
+    "speed_ex_cube",
+    "acc_sq",
+    "neg_acc_sq",
+    "jerk_abs",
+    "rss_violation",
+    "terminal",
+    "maneuver_change",
+    "right_lane_available",
+    "overtaken_right",
+    "overtaking",
+    "speed_low_in_lane",
+    "speed_high_in_lane",
+    "speed_high",
+    "closer_small",
+    "closer_large",
+)
+"""Terms of the seed papers' rewards (:mod:`mazone.core.reward_terms`)."""
+TERMS = BASE_TERMS + EXTRA_TERMS
+"""Names of every reward term."""
 
 PRESETS: dict[str, dict[str, float]] = {
     "default": {"progress": 1.0, "arrived": 1.0, "collision": -2.0, "off_road": -2.0, "comfort": -0.02},
+    "carintersect": {"checkpoint": 0.5, "arrived": 2.0, "off_road": -1.0, "collision": -1.0},
+    "acc_paper": {"speed_ex": 0.07, "acc_sq": -0.02, "jerk_abs": -0.0001, "rss_violation": -0.2, "terminal": -10.0},
+    "maneuver_paper": {
+        "speed_ex_cube": 0.03,
+        "neg_acc_sq": -0.0005,
+        "maneuver_change": -0.0001,
+        "collision": -1.0,
+        "right_lane_available": -0.03,
+        "overtaken_right": -0.01,
+        "overtaking": 0.07,
+    },
+    "carla_exp1": {"collision": -1000.0, "off_road": -1000.0},
+    "carla_exp2": {"collision": -1000.0, "off_road": -1000.0, "alive": 1.0},
+    "carla_exp3": {"collision": -1000.0, "off_road": -1000.0, "speed_high": 1.0},
+    "carla_exp4": {"collision": -1000.0, "off_road": -1000.0, "speed_low_in_lane": 10.0, "speed_high_in_lane": 20.0},
+    "carla_exp5": {
+        "collision": -1000.0,
+        "off_road": -1000.0,
+        "speed_low_in_lane": 10.0,
+        "speed_high_in_lane": 20.0,
+        "arrived": 500.0,
+        "closer_small": 5.0,
+        "closer_large": 10.0,
+    },
 }
 """Preset name -> weights."""
 
@@ -35,7 +89,8 @@ def validate_reward_spec(spec: Any) -> None:
     if isinstance(spec, str):
         if spec not in PRESETS:
             raise ValueError(
-                f"config key 'reward' = {spec!r} is not a preset; choose one of {sorted(PRESETS)} or give a dict of weights"
+                f"config key 'reward' = {spec!r} is not a preset; choose one of {sorted(PRESETS)} "
+                "or give a dict of weights"
             )
         return
     if not isinstance(spec, dict):

@@ -16,7 +16,8 @@ import numpy as np
 import torch
 from pettingzoo import ParallelEnv
 
-from mazone.core.world import ACCEL_RANGE, EVENT_NAMES, STEER_RANGE, World
+from mazone.core.variant import Variant
+from mazone.core.world import EVENT_NAMES, World
 from mazone.vector import resolve_config
 
 
@@ -40,7 +41,8 @@ class DrivingParallelEnv(ParallelEnv):
         self.config = resolve_config(scenario, num_learned=num_learned, **config)
         self.render_mode = render_mode
         self.world = World(self.config, 1, "cpu", seed=0)
-        spec = self.world.spec
+        self.variant = Variant(self.world)
+        spec = self.variant.obs_set.spec
         self.feature_names = spec.names
         self.observation_layout = dict(spec.layout)
         self.feature_low, self.feature_high = spec.low.copy(), spec.high.copy()
@@ -50,8 +52,21 @@ class DrivingParallelEnv(ParallelEnv):
         n_l = self.config.num_learned
         self._max_cars = n_l * (self.config.max_steps + 1) if self.config.respawn else n_l
         self.possible_agents = [f"learned_{i}" for i in range(self._max_cars)]
-        self._obs_space = gymnasium.spaces.Box(-1.0, 1.0, (spec.size,), np.float32)
-        self._act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        obs_set = self.variant.obs_set
+        vec = gymnasium.spaces.Box(-1.0, 1.0, (spec.size,), np.float32)
+        space: gymnasium.Space = vec
+        if obs_set.kind != "vector":
+            assert obs_set.image_shape is not None
+            img = gymnasium.spaces.Box(0.0, 1.0, obs_set.image_shape, np.float32)
+            space = img if obs_set.kind == "image" else gymnasium.spaces.Dict(vector=vec, bev=img)
+        adapter = self.variant.actions
+        if self.variant.masked:
+            assert adapter.num_actions is not None
+            mask_space = gymnasium.spaces.Box(0, 1, (adapter.num_actions,), np.int8)
+            space = gymnasium.spaces.Dict(observation=space, action_mask=mask_space)
+        self._obs_space = space
+        self._act_space = adapter.space
+        self.action_names = self.variant.action_names
         self.agents: list[str] = []
         self._slot_agent: list[str | None] = [None] * n_l
         self._next_name = 0
@@ -59,10 +74,10 @@ class DrivingParallelEnv(ParallelEnv):
         self._renderer: Any = None
 
     # ---------------------------------------------------------------- spaces
-    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+    def observation_space(self, agent: str) -> gymnasium.Space:
         return self._obs_space
 
-    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+    def action_space(self, agent: str) -> gymnasium.Space:
         return self._act_space
 
     # ---------------------------------------------------------------- helpers
@@ -73,13 +88,29 @@ class DrivingParallelEnv(ParallelEnv):
             self._slot_agent[s] = name
             self.agents.append(name)
 
-    def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        obs, _, _, ids = self.world.observe()
-        o = obs[0].numpy()
+    def _rows(self) -> tuple[Any, torch.Tensor]:
+        """``(row -> observation of slot row, neighbor_ids [1, L, K])`` for the current state."""
+        obs, _, _, ids = self.variant.observe()
+        mask = self.variant.action_mask()
+        m = mask[0].numpy().astype(np.int8) if mask is not None else None
+
+        def one(x: Any, s: int) -> Any:
+            if isinstance(x, dict):
+                return {k: one(v, s) for k, v in x.items()}
+            return x[0, s].numpy().astype(np.float32, copy=True)
+
+        def row(s: int) -> Any:
+            o = one(obs, s)
+            return {"observation": o, "action_mask": m[s].copy()} if m is not None else o
+
+        return row, ids
+
+    def _observe(self) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+        row, ids = self._rows()
         out, infos = {}, {}
         for s, name in enumerate(self._slot_agent):
             if name is not None and name in self.agents:
-                out[name] = o[s].astype(np.float32, copy=True)
+                out[name] = row(s)
                 infos[name] = {"neighbor_ids": ids[0, s].tolist(), "vehicle_id": int(self.world.state.vid[0, s])}
         return out, infos
 
@@ -95,6 +126,7 @@ class DrivingParallelEnv(ParallelEnv):
             self._act_space.seed(seed)
             self.world.gen.manual_seed(int(seed))
         self.world.reset()
+        self.variant.reset()
         self.agents = []
         self._slot_agent = [None] * self.config.num_learned
         self._next_name = 0
@@ -102,10 +134,11 @@ class DrivingParallelEnv(ParallelEnv):
         self._name_slots(list(range(self.config.num_learned)))
         obs, infos = self._observe()
         for name in infos:
-            infos[name].update({"reward_terms": {k: 0.0 for k in self.world.weights}, "event": None, "speed": 0.0})
+            zero_terms = dict.fromkeys(self.variant.term_names, 0.0)
+            infos[name].update({"reward_terms": zero_terms, "event": None, "speed": 0.0})
         return obs, infos
 
-    def _check(self, actions: dict[str, Any]) -> np.ndarray:
+    def _check(self, actions: dict[str, Any]) -> torch.Tensor:
         n_l = self.config.num_learned
         live = set(self.agents)
         unknown = [a for a in actions if a not in live]
@@ -114,24 +147,25 @@ class DrivingParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for alive agents {missing}")
-        arr = np.zeros((n_l, 2), dtype=np.float32)
+        adapter = self.variant.actions
+        if adapter.discrete:
+            arr = np.zeros(n_l, dtype=np.int64)
+        else:
+            arr = np.zeros((n_l, adapter.action_dim), dtype=np.float32)
         for s, name in enumerate(self._slot_agent):
             if name in live:
-                a = np.asarray(actions[name], dtype=np.float64)
-                if a.shape != (2,):
-                    raise ValueError(f"action of {name} must have shape (2,), got {a.shape}")
-                if not np.isfinite(a).all():
-                    raise ValueError(f"action of {name} contains NaN or inf: {a.tolist()}")
-                arr[s] = np.clip(a, -1.0, 1.0)
-        return arr
+                a = adapter.check_single(actions[name], name)
+                arr[s] = a[0] if adapter.discrete else a
+        return torch.as_tensor(arr)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             if actions:
                 raise ValueError(f"actions given for agents that are not alive: {sorted(actions)} (no agent is alive)")
             return {}, {}, {}, {}, {}
-        arr = torch.as_tensor(self._check(actions))
-        res = self.world.step((arr[:, 0] * ACCEL_RANGE[1]).unsqueeze(0), (arr[:, 1] * STEER_RANGE[1]).unsqueeze(0))
+        arr = self._check(actions)
+        res = self.variant.step(arr.unsqueeze(0))
+        kpis = self.variant.last_kpis
         self._t += 1
         rewards, terms, truncs, infos = {}, {}, {}, {}
         env_over = self.config.respawn and self._t >= self.config.max_steps
@@ -156,12 +190,14 @@ class DrivingParallelEnv(ParallelEnv):
             }
             if term or trunc:
                 finished.append(s)
+                infos[name]["kpis"] = {
+                    k: (bool(v[0, s]) if v.dtype == torch.bool else float(v[0, s])) for k, v in kpis.items()
+                }
         # Observe before any respawn: finished cars' slots still hold their last state.
-        obs_t, _, _, ids = self.world.observe()
-        o = obs_t[0].numpy()
+        row, ids = self._rows()
         obs = {}
         for name, s in stepped.items():
-            obs[name] = o[s].astype(np.float32, copy=True)
+            obs[name] = row(s)
             infos[name]["neighbor_ids"] = ids[0, s].tolist()
         done_names = {self._slot_agent[s] for s in finished}
         self.agents = [a for a in self.agents if a not in done_names]
@@ -181,7 +217,7 @@ class DrivingParallelEnv(ParallelEnv):
                 rewards[name], terms[name], truncs[name] = 0.0, False, False
                 infos[name] = {
                     **new_infos[name],
-                    "reward_terms": {k: 0.0 for k in self.world.weights},
+                    "reward_terms": dict.fromkeys(self.variant.term_names, 0.0),
                     "event": None,
                     "speed": float(self.world.state.speed[0, s]),
                 }
@@ -189,7 +225,12 @@ class DrivingParallelEnv(ParallelEnv):
 
     # ---------------------------------------------------------------- extras
     def scripted_actions(self) -> dict[str, np.ndarray]:
-        """The scripted controller's action for every alive agent (the ``scripted`` baseline)."""
+        """The scripted controller's action for every alive agent (the ``scripted`` baseline;
+        ``action_type="continuous"`` only)."""
+        if self.config.action_type != "continuous":
+            raise ValueError(
+                f"scripted_actions() needs action_type='continuous' (this env has {self.config.action_type!r})"
+            )
         a = self.world.scripted_learned_actions()[0].numpy()
         return {n: a[s].astype(np.float32) for s, n in enumerate(self._slot_agent) if n in self.agents}
 

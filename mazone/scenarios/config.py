@@ -19,9 +19,39 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-ACTION_TYPES = ("continuous",)
-OBSERVATIONS = ("default",)
-REWARD_PRESETS = ("default",)
+ACTION_TYPES = ("continuous", "steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "maneuver")
+"""``action_type`` choices (see :mod:`mazone.core.actions`)."""
+OBSERVATIONS = ("default", "carintersect", "highway_paper", "bev", "vector+bev")
+"""``observation`` choices (see :mod:`mazone.core.observation_sets`)."""
+REWARD_PRESETS = (
+    "default",
+    "carintersect",
+    "acc_paper",
+    "maneuver_paper",
+    "carla_exp1",
+    "carla_exp2",
+    "carla_exp3",
+    "carla_exp4",
+    "carla_exp5",
+)
+"""``reward`` preset names (see :mod:`mazone.core.reward`)."""
+CARINTERSECT_FEATURES = (
+    "hull_position",
+    "hull_angle",
+    "car_speed",
+    "wheels_positions",
+    "track_sensor",
+    "road_sensor",
+    "finish_sensor",
+    "cross_road_sensor",
+    "collide_sensor",
+    "checkpoint_sensor",
+    "car_radar_1",
+    "car_radar_2",
+    "car_radar_3",
+    "time",
+)
+"""Feature groups of the ``carintersect`` observation (see :mod:`mazone.core.observation_sets`)."""
 
 
 def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None = None) -> Any:  # noqa: A002
@@ -63,8 +93,21 @@ class ScenarioConfig:
         "intersection rule: 'priority_road' (lane priorities) or 'right_hand' (priority to the right)",
         choices=("priority_road", "right_hand"),
     )
+    carintersect_features: tuple = _f(
+        tuple(g for g in CARINTERSECT_FEATURES if g not in ("car_radar_1", "car_radar_2")),
+        "feature groups of the 'carintersect' observation, in order",
+    )
+    bev_size: int = _f(84, "side of the 'bev' raster [px]", range=(16, 256))
+    bev_resolution: float = _f(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))
 
     def __post_init__(self) -> None:
+        feats = tuple(self.carintersect_features) if isinstance(self.carintersect_features, (list, tuple)) else ()
+        if not feats or any(f not in CARINTERSECT_FEATURES for f in feats) or len(set(feats)) != len(feats):
+            raise ValueError(
+                f"config key 'carintersect_features' = {self.carintersect_features!r} is not valid; use a non-empty "
+                f"list of distinct names from {list(CARINTERSECT_FEATURES)}"
+            )
+        object.__setattr__(self, "carintersect_features", feats)
         for fld in fields(self):
             value = getattr(self, fld.name)
             rng = fld.metadata.get("range")
@@ -215,8 +258,9 @@ def load_toml(path: str | Path) -> tuple[str, ScenarioConfig]:
         raise ValueError(f"scenario file {path}: key 'scenario' = {scenario!r}; valid values: {sorted(CONFIGS)}")
     values = dict(data.pop("config", {}))
     values.update(data)
-    if "routes" in values:
-        values["routes"] = tuple(values["routes"])
+    for key in ("routes", "carintersect_features"):
+        if key in values and isinstance(values[key], list):
+            values[key] = tuple(values[key])
     return scenario, CONFIGS[scenario].from_dict(values, source=str(path))
 
 

@@ -1,0 +1,83 @@
+"""One world's configured variant: its action type, observation set, reward terms and KPIs.
+
+The front-ends (:class:`mazone.vector.VectorEnv`, :class:`mazone.envs.driving.DrivingParallelEnv`)
+step the world through :meth:`Variant.step` and observe it through :meth:`Variant.observe`, so
+that every ``action_type`` / ``observation`` / ``reward`` combination works in both.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from mazone.core import reward as reward_mod
+from mazone.core import reward_terms
+from mazone.core.actions import ACTION_NAMES, make_adapter
+from mazone.core.kpi import KpiTracker
+from mazone.core.observation_sets import make_observation_set
+
+
+class Variant:
+    """Adapters of ``world.cfg``'s variant keys around one :class:`mazone.core.world.World`.
+
+    Attributes:
+        actions: the :class:`mazone.core.actions.ActionAdapter` of ``action_type``.
+        obs_set: the observation set of ``observation`` (:mod:`mazone.core.observation_sets`).
+        term_names: the reward terms reported (the engine's plus every weighted seed-paper term).
+        kpis: the :class:`mazone.core.kpi.KpiTracker`.
+    """
+
+    def __init__(self, world: Any) -> None:
+        self.world = world
+        cfg = world.cfg
+        self.actions = make_adapter(cfg.action_type, world)
+        self.action_names = ACTION_NAMES[cfg.action_type]
+        self.weights = dict(world.weights)
+        self.extra = tuple(t for t in reward_mod.EXTRA_TERMS if self.weights.get(t, 0.0) != 0.0)
+        self.term_names = reward_mod.BASE_TERMS + self.extra
+        self._need_rss = "overtaking" in self.extra
+        self.kpis = KpiTracker(world)
+        self.obs_set = make_observation_set(cfg, world, self.actions)
+        self.last_kpis: dict[str, torch.Tensor] = {}
+
+    @property
+    def masked(self) -> bool:
+        """The action type comes with an action mask."""
+        return self.actions.name == "maneuver"
+
+    def reset(self) -> None:
+        """Forget every car (after ``world.reset``)."""
+        self.actions.reset()
+        self.kpis.reset()
+        self.obs_set.reset()
+
+    def step(self, actions: torch.Tensor) -> Any:
+        """Step the world with ``actions`` (``[W, L, dim]`` float or ``[W, L]`` long, validated).
+
+        Returns the world's :class:`mazone.core.world.StepResult` with the seed-paper terms added
+        and the reward recombined; :attr:`last_kpis` holds the KPIs of the cars of this step.
+        """
+        w = self.world
+        self.kpis.sync()
+        accel, steer = self.actions.command(actions)
+        before = reward_terms.snapshot(w, self._need_rss)
+        res = w.step(accel, steer)
+        if self.extra:
+            res.terms.update(reward_terms.extra_terms(w, before, self.extra, self.actions.changed))
+            res.reward = reward_mod.combine(res.terms, self.weights)
+        self.kpis.update(before.heading, before.alive)
+        self.last_kpis = self.kpis.values()
+        self.obs_set.after_step()
+        return res
+
+    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(obs, raw, critic_extra, neighbor_ids)`` of the learned slots (see the observation set)."""
+        return self.obs_set.observe()
+
+    def action_mask(self) -> torch.Tensor | None:
+        """``[W, L, n]`` allowed actions, or ``None``."""
+        return self.actions.action_mask()
+
+
+__all__ = ["Variant"]
