@@ -437,6 +437,25 @@ class HighwayPaperSet(VectorSet):
             markers.append(line * has[m].unsqueeze(-1))
         return torch.cat([ego, obj.flatten(-2), torch.cat(markers, -1)], -1)
 
+    def baseline(self) -> torch.Tensor:
+        """The paper's "empty road" attribution baseline ``[F]``: the middle lane of a three-lane road
+        with no other vehicles, the ego at the speed limit with zero acceleration, both lane changes
+        safe, previous action 0."""
+        names = list(self.spec.names)
+        raw = torch.zeros(len(names), device=self.device)
+        limit = float(self.world.routes.speed_limit.max())
+        raw[names.index("ego_vel_s")] = limit
+        raw[names.index("ego_vel_s_limit_exec")] = 1.0
+        raw[names.index("ego_safe_left")] = 1.0
+        raw[names.index("ego_safe_right")] = 1.0
+        lane_w = float(self.world.routes.width.max())
+        for m, off in enumerate((-1.5, -0.5, 0.5, 1.5)):
+            raw[names.index(f"marker_{m}_type")] = 1.0 if m in (1, 2) else 2.0
+            raw[names.index(f"marker_{m}_range")] = MARKER_RANGE
+            raw[names.index(f"marker_{m}_lateral")] = off * lane_w
+        obs, _ = self._post(self.normalize(raw).unsqueeze(0), raw.unsqueeze(0))
+        return obs[0]
+
     def _post(self, obs: torch.Tensor, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         # Absent objects / markers: all zeros, presence (type) at its "none" value -1.
         f_o = len(self.obj_feats)

@@ -148,7 +148,8 @@ def side_safety(
     False where there is no lane on that side. A change is safe when (1) the future leader and
     follower in the target lane keep the RSS longitudinal distance and (2) no neighbour on that side
     is dangerous by RSS (both longitudinal and lateral distances violated, the ego moving sideways at
-    :attr:`RSSParams.lane_change_speed`).
+    :attr:`RSSParams.lane_change_speed`), and no car in the target lane violates the longitudinal
+    distance.
     """
     n_l = num_learned
     if lane_neighbors is None:
@@ -180,6 +181,10 @@ def side_safety(
         lat_unsafe = gap_lat < safe_lateral_distance(torch.full_like(gap_lat, p.lane_change_speed), toward_j, p)
         on_side = (lat * sign) > 0.5
         danger = (nb.valid & on_side & lon_unsafe & lat_unsafe).any(-1)
+        # Every car in the target lane (or leaving it) counts, not only the nearest two.
+        c_q = cand.unsqueeze(2)
+        in_target = (nb.take(st.route) == c_q) | (nb.take(st.prev_route) == c_q)
+        danger |= (nb.valid & in_target & lon_unsafe & exists.unsqueeze(2)).any(-1)
         gaps = lane_gaps(st, routes, cand, nb, n_l)
         out.append(exists & ~danger & gaps.safe(v_i, p))
     return out[0], out[1]
