@@ -9,7 +9,7 @@ Parameters follow highway-env (``IDMVehicle``, ``ControlledVehicle``) unless not
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -122,11 +122,22 @@ class Neighbors:
 
     idx: torch.Tensor
     valid: torch.Tensor
+    _cache: dict = field(default_factory=dict, repr=False)
 
     def take(self, x: torch.Tensor) -> torch.Tensor:
-        """Gather a per-slot ``[W, V]`` tensor at the neighbours: ``[W, V, K]``."""
+        """Gather a per-slot ``[W, V]`` tensor at the neighbours: ``[W, V, K]``.
+
+        Gathers of the same tensor are cached: a ``Neighbors`` lives for one control step, during
+        which the state is not modified.
+        """
+        key = id(x)
+        hit = self._cache.get(key)
+        if hit is not None and hit[0] is x:
+            return hit[1]
         w_n, v_n, k = self.idx.shape
-        return x.gather(1, self.idx.reshape(w_n, v_n * k)).reshape(w_n, v_n, k)
+        out = x.gather(1, self.idx.reshape(w_n, v_n * k)).reshape(w_n, v_n, k)
+        self._cache[key] = (x, out)
+        return out
 
 
 def find_neighbors(st: VehicleState, k: int) -> Neighbors:
@@ -171,11 +182,11 @@ def path_positions(
         lane, local, lane_p, local_p, changing = (nb.take(t) for t in parts)
     else:
         lane, local, lane_p, local_p, changing = (t.unsqueeze(1) for t in parts)
-    off = routes.lane_offset.reshape(-1)
+    off = routes.lane_offset
     base = route_q.unsqueeze(2) * routes.lane_offset.shape[1]
-    s_q = off[base + lane.clamp(min=0)] + local
+    s_q = torch.take(off, base + lane.clamp(min=0)) + local
     s_q = torch.where(lane >= 0, s_q, float("nan"))
-    s_p = off[base + lane_p.clamp(min=0)] + local_p
+    s_p = torch.take(off, base + lane_p.clamp(min=0)) + local_p
     use_p = changing & (lane_p >= 0) & torch.isnan(s_q)
     s_q = torch.where(use_p, s_p, s_q)
     # A car that took another branch from the same lane is still in the way until the branches part.
@@ -259,11 +270,11 @@ def right_of_way(
     ri = st.route.unsqueeze(2)
     lin = ri * r_n + rj
     lin_t = rj * r_n + ri
-    exists = conf.exists.reshape(-1)[lin] & nb.valid
-    s_in_i = conf.s_in.reshape(-1)[lin]
-    s_out_i = conf.s_out.reshape(-1)[lin]
-    s_in_j = conf.s_in.reshape(-1)[lin_t]
-    s_out_j = conf.s_out.reshape(-1)[lin_t]
+    exists = torch.take(conf.exists, lin) & nb.valid
+    s_in_i = torch.take(conf.s_in, lin)
+    s_out_i = torch.take(conf.s_out, lin)
+    s_in_j = torch.take(conf.s_in, lin_t)
+    s_out_j = torch.take(conf.s_out, lin_t)
     half = st.length / 2
     stop = routes.stop_s[st.route]
     cap = routes.gather(routes.speed_limit, st.route, routes.point_index(st.s))
@@ -291,8 +302,8 @@ def right_of_way(
     w_i, w_j = st.wait.unsqueeze(2), nb.take(st.wait)
     earlier_j = (w_j > w_i + 1e-3) | (((w_j - w_i).abs() <= 1e-3) & (nb.take(st.vid) < st.vid.unsqueeze(2)))
     both_wait = waiting.unsqueeze(2) & nb.take(waiting)
-    tab = conf.b_has_priority.reshape(-1)[lin]
-    tie = conf.tie.reshape(-1)[lin]
+    tab = torch.take(conf.b_has_priority, lin)
+    tie = torch.take(conf.tie, lin)
     j_prior = torch.where(tie | both_wait, earlier_j, tab) | nb.take(committed)
     must_yield = (exists & pending & overlap & j_prior).any(-1) & deciding
     occupied = (s_j + half_j > s_in_j - 0.5) & (s_j - half_j < s_out_j + 0.5)
@@ -318,7 +329,7 @@ def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tens
     t = (-dot / (rvx * rvx + rvy * rvy).clamp(min=1e-6)).clamp(0.0, p.emergency_horizon)
     dx, dy = px + rvx * t, py + rvy * t
     reach = (nb.take(st.width) + st.width.unsqueeze(2)) / 2 + p.emergency_margin
-    ahead = px * c.unsqueeze(2) + py * s.unsqueeze(2) > 0.5 * st.length.unsqueeze(2)
+    ahead = px * c.unsqueeze(2) + py * s.unsqueeze(2) > 0.0
     threat = (dx * dx + dy * dy < reach * reach) & ahead & (dot < 0) & nb.valid
     return threat.any(-1)
 

@@ -53,9 +53,14 @@ class StepResult:
 
 def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:
     """Compile the road and routes of ``cfg``'s scenario."""
-    from mazone.scenarios import highway, intersection
+    from mazone.scenarios import highway, intersection, merge, roundabout
 
-    builders = {"intersection": intersection.build, "highway": highway.build}
+    builders = {
+        "intersection": intersection.build,
+        "highway": highway.build,
+        "roundabout": roundabout.build,
+        "merge": merge.build,
+    }
     return builders[cfg.scenario](cfg)  # type: ignore[arg-type]
 
 
@@ -222,7 +227,9 @@ class World:
         self._project()
         if self.scenario.lane_neighbors is not None:
             self._lane_changes()
-        valid = self.nb.valid & st.alive.unsqueeze(2) & self.nb.take(st.alive)
+        idx = self.nb.idx
+        alive_j = st.alive.gather(1, idx.flatten(1)).view_as(idx)  # fresh: spawns happened since
+        valid = self.nb.valid & st.alive.unsqueeze(2) & alive_j
         self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, self.nb.idx, valid)
         return self.hit
 
@@ -250,7 +257,9 @@ class World:
         active = (~st.learned) & st.alive & (st.lc_timer >= p.lane_change_delay) & (st.prev_route == st.route)
         active &= st.s > routes.spawn_s[st.route] + 40.0
         if bool(active.any()):
-            choice = traffic.mobil(st, routes, nb, p, self.nb, active)
+            # The state moved since the neighbour lists were made: gather afresh (no cache).
+            cand = traffic.Neighbors(idx=self.nb.idx, valid=self.nb.valid)
+            choice = traffic.mobil(st, routes, nb, p, cand, active)
             changed = choice != st.route
             self.stats["lane_changes"] += int(changed.sum())
             st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
