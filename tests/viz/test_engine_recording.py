@@ -71,3 +71,22 @@ def test_record_policy_on_the_engine(tmp_path):
     rows = read_rows(out)
     assert summary.steps == 5 and len(rows["/world/vehicles/learned"]) == 6
     assert len(rows["/world/vehicles/learned"][0][1]["LineStrips2D:labels"]) == 3
+
+
+def test_masked_discrete_policy_on_the_highway(tmp_path):
+    from mazone.envs import highway_v0
+
+    env = highway_v0.parallel_env(num_learned=2, action_type="maneuver")
+    names = env.unwrapped.action_names
+    policy = FakePolicy(obs_dim=len(env.unwrapped.feature_names), discrete=True, n_outputs=len(names))
+    path = tmp_path / "hw.rrd"
+    with RerunLogger(path) as lg:
+        summary = record_rollout(env, policy, lg, 4, seed=0, attributions=True, ig_steps=8)
+    rows = read_rows(path)
+    assert summary.attributions >= 8
+    probs = np.array(
+        [[rows[f"/agents/learned_0/action_prob/{n}"][t][1]["Scalars:scalars"][0] for n in names] for t in range(4)]
+    )
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)
+    decision = rows["/attribution/decision"][0][1]["TextLog:text"][0]
+    assert any(f": {n} (p=" in decision for n in names)

@@ -151,11 +151,11 @@ class FakePolicy:
     is_scripted = False
     checkpoint: dict = {}
 
-    def __init__(self, obs_dim=9, discrete=False, seed=0):
+    def __init__(self, obs_dim=9, discrete=False, seed=0, n_outputs=None):
         torch.manual_seed(seed)
         self.discrete = discrete
         self.action_type = "meta" if discrete else "continuous"
-        self.actor = torch.nn.Sequential(torch.nn.Linear(obs_dim, 3 if discrete else 2), torch.nn.Tanh())
+        self.actor = torch.nn.Sequential(torch.nn.Linear(obs_dim, n_outputs or (3 if discrete else 2)), torch.nn.Tanh())
 
     def act(self, obs, deterministic=True, env=None):
         if self.is_scripted:
@@ -166,7 +166,7 @@ class FakePolicy:
             with torch.no_grad():
                 y = self.actor(torch.as_tensor(x)[None])[0]
             if self.discrete:
-                y = y.masked_fill(~torch.as_tensor(o["action_mask"]), -1e9)
+                y = y.masked_fill(~torch.as_tensor(o["action_mask"]).bool(), -1e9)
                 out[a] = int(y.argmax())
             else:
                 out[a] = y.numpy()
