@@ -159,3 +159,17 @@ def test_train_cli_and_resume_flags(tmp_path, capsys):
     assert cli_main(["train", "--out", str(out), "--resume", "--num-worlds", "4"]) == 2
     assert "only --iterations" in capsys.readouterr().err
     assert cli_main(["train", "--out", str(out), "--resume", "--iterations", "2"]) == 0
+
+
+def test_meta_actions_train_and_evaluate_through_both_backends(tmp_path):
+    cfg = TrainConfig(**{**TINY, "env": {"max_steps": 30, "action_type": "meta"}}, scenario="highway", iterations=1)
+    runner = train(cfg, tmp_path, log=lambda line: None)
+    assert runner.env.discrete and runner.env.num_actions == 5
+    policy = load_policy(str(tmp_path / "policy.pt"), "highway")
+    assert policy.discrete and policy.action_type == "meta"
+    obs = runner.env.get_observations()
+    actions = policy.act(obs["policy"], action_mask=obs["action_mask"])
+    assert actions.dtype == torch.long and actions.shape == (8,)
+    for run in (evaluate, evaluate_vector):
+        result = run(policy, "highway", episodes=2, seed=0, num_learned=2)
+        assert result["episodes"] == 2
