@@ -84,8 +84,9 @@ class VectorEnv:
         self.action_names = self.variant.action_names
         self.max_steps = self.config.max_steps
         self.dt = self.config.dt
-        self.reward_weights = dict(self.world.weights)
         self.reward_term_names = self.variant.term_names
+        """Terms in ``info["reward_terms"]``: the engine's five plus every weighted seed-paper term."""
+        self.reward_weights = {k: self.world.weights[k] for k in self.reward_term_names}
         vec = gymnasium.spaces.Box(-1.0, 1.0, (spec.size,), np.float32)
         if obs_set.kind == "vector":
             self.single_observation_space: gymnasium.Space = vec

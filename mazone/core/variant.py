@@ -7,6 +7,7 @@ that every ``action_type`` / ``observation`` / ``reward`` combination works in b
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -16,6 +17,7 @@ from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation_sets import make_observation_set
+from mazone.scenarios.roundabout import RingYield
 
 
 class Variant:
@@ -31,6 +33,9 @@ class Variant:
     def __init__(self, world: Any) -> None:
         self.world = world
         cfg = world.cfg
+        if cfg.traffic_params:
+            world.params = replace(world.params, **{k: float(v) for k, v in cfg.traffic_params.items()})
+            world.ctl = world.scripted_control()
         self.actions = make_adapter(cfg.action_type, world)
         self.action_names = ACTION_NAMES[cfg.action_type]
         self.weights = dict(world.weights)
@@ -40,6 +45,10 @@ class Variant:
         self.kpis = KpiTracker(world)
         self.obs_set = make_observation_set(cfg, world, self.actions)
         self.last_kpis: dict[str, torch.Tensor] = {}
+        self.ring = RingYield(world) if world.scenario.name == "roundabout" else None
+        """The roundabout's entry gap acceptance (applied to the world's commands every step)."""
+        if self.ring is not None:
+            self.ring.apply()
 
     @property
     def masked(self) -> bool:
@@ -48,6 +57,8 @@ class Variant:
 
     def reset(self) -> None:
         """Forget every car (after ``world.reset``)."""
+        if self.ring is not None:
+            self.ring.apply()
         self.actions.reset()
         self.kpis.reset()
         self.obs_set.reset()
@@ -66,6 +77,8 @@ class Variant:
         if self.extra:
             res.terms.update(reward_terms.extra_terms(w, before, self.extra, self.actions.changed))
             res.reward = reward_mod.combine(res.terms, self.weights)
+        if self.ring is not None:
+            self.ring.apply()
         self.kpis.update(before.heading, before.alive)
         self.last_kpis = self.kpis.values()
         self.obs_set.after_step()

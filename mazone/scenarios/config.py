@@ -97,6 +97,11 @@ class ScenarioConfig:
         tuple(g for g in CARINTERSECT_FEATURES if g not in ("car_radar_1", "car_radar_2")),
         "feature groups of the 'carintersect' observation, in order",
     )
+    traffic_params: dict = _f(
+        {},
+        "overrides of the scripted cars' IDM / MOBIL / lane-control constants, name -> value "
+        "(fields of mazone.core.traffic.IDMParams, e.g. politeness, comfort_acc_max, distance_wanted)",
+    )
     bev_size: int = _f(84, "side of the 'bev' raster [px]", range=(16, 256))
     bev_resolution: float = _f(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))
 
@@ -108,6 +113,7 @@ class ScenarioConfig:
                 f"list of distinct names from {list(CARINTERSECT_FEATURES)}"
             )
         object.__setattr__(self, "carintersect_features", feats)
+        _check_traffic_params(self.traffic_params)
         for fld in fields(self):
             value = getattr(self, fld.name)
             rng = fld.metadata.get("range")
@@ -179,6 +185,26 @@ class ScenarioConfig:
         return out
 
 
+def _check_traffic_params(value: Any) -> None:
+    from dataclasses import fields as dc_fields
+
+    from mazone.core.traffic import IDMParams
+
+    valid = sorted(f.name for f in dc_fields(IDMParams))
+    if not isinstance(value, dict):
+        raise ValueError(f"config key 'traffic_params' must be a table of name -> number; valid names: {valid}")
+    unknown = sorted(set(value) - set(valid))
+    if unknown:
+        raise ValueError(f"config key 'traffic_params' has unknown name(s) {unknown}; valid names: {valid}")
+    for k, v in value.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise ValueError(f"config key 'traffic_params.{k}' must be a finite number (got {v!r})")
+        negative = k == "comfort_acc_min"
+        if (float(v) >= 0) if negative else (float(v) < 0):
+            rule = "< 0" if negative else ">= 0"
+            raise ValueError(f"config key 'traffic_params.{k}' = {v!r} is out of range; valid range is {rule}")
+
+
 def _check_reward(value: Any) -> None:
     from mazone.core.reward import validate_reward_spec
 
@@ -229,9 +255,44 @@ class HighwayConfig(ScenarioConfig):
             )
 
 
+@dataclass(frozen=True)
+class RoundaboutConfig(ScenarioConfig):
+    """highway-env's roundabout (``RoundaboutEnv``): ring of radius 24 m, four 170 m access roads."""
+
+    scenario: ClassVar[str] = "roundabout"
+    num_scripted: int = _f(16, "scripted-traffic vehicle slots per world", range=(0, 256))
+    traffic_density: float = _f(0.05, "scripted arrivals per entry and second [veh/s]", range=(0.0, 2.0))
+    routes: tuple = _f(("right", "straight", "left", "u_turn"), "exits learned cars take (route kinds)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        routes = tuple(self.routes) if isinstance(self.routes, (list, tuple)) else ()
+        valid = ("right", "straight", "left", "u_turn")
+        if not routes or any(r not in valid for r in routes) or len(set(routes)) != len(routes):
+            raise ValueError(
+                f"config key 'routes' = {self.routes!r} is not valid; use a non-empty subset of {list(valid)}"
+            )
+        object.__setattr__(self, "routes", routes)
+
+
+@dataclass(frozen=True)
+class MergeConfig(ScenarioConfig):
+    """highway-env's merge (``MergeEnv``): a two-lane highway and an on-ramp joining from the right."""
+
+    scenario: ClassVar[str] = "merge"
+    num_scripted: int = _f(24, "scripted-traffic vehicle slots per world", range=(0, 256))
+    traffic_density: float = _f(
+        0.3, "scripted arrivals per lane (and on the ramp) and second [veh/s]", range=(0.0, 2.0)
+    )
+    speed_limit: float = _f(30.0, "speed limit [m/s]", range=(5.0, 50.0))
+    max_steps: int = _f(300, "steps after which a learned car's episode is truncated", range=(1, 100_000))
+
+
 CONFIGS: dict[str, type[ScenarioConfig]] = {
     "intersection": IntersectionConfig,
     "highway": HighwayConfig,
+    "roundabout": RoundaboutConfig,
+    "merge": MergeConfig,
 }
 
 
@@ -242,8 +303,17 @@ def make_config(scenario: str, **values: Any) -> ScenarioConfig:
     return CONFIGS[scenario].from_dict(values)
 
 
+TOML_SECTIONS = ("config", "traffic", "agents", "variant")
+"""Tables of a scenario file whose keys are config keys (grouping only); ``[traffic.params]`` is
+``traffic_params``."""
+
+
 def load_toml(path: str | Path) -> tuple[str, ScenarioConfig]:
-    """Read a TOML scenario file: a ``scenario = "..."`` key plus config keys (top level or ``[config]``)."""
+    """Read a TOML scenario file: a ``scenario = "..."`` key plus config keys, at the top level or in
+    the tables of :data:`TOML_SECTIONS` (e.g. ``[traffic]`` ``num_scripted``, ``traffic_density``,
+    ``behavior_randomization``, ``[traffic.params]`` IDM / MOBIL constants; ``[agents]``
+    ``num_learned``, ``routes``; ``[variant]`` ``action_type``, ``observation``, ``reward``).
+    Errors name the file, the key and the valid values."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -256,8 +326,21 @@ def load_toml(path: str | Path) -> tuple[str, ScenarioConfig]:
         raise ValueError(f"scenario file {path} has no 'scenario' key; valid values: {sorted(CONFIGS)}")
     if scenario not in CONFIGS:
         raise ValueError(f"scenario file {path}: key 'scenario' = {scenario!r}; valid values: {sorted(CONFIGS)}")
-    values = dict(data.pop("config", {}))
-    values.update(data)
+    values: dict[str, Any] = {}
+    for section in TOML_SECTIONS:
+        table = data.pop(section, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"scenario file {path}: '{section}' must be a table of config keys")
+        if section == "traffic" and "params" in table:
+            values["traffic_params"] = table.pop("params")
+        for k, v in table.items():
+            if k in values:
+                raise ValueError(f"scenario file {path}: key '{k}' is given twice")
+            values[k] = v
+    for k, v in data.items():
+        if k in values:
+            raise ValueError(f"scenario file {path}: key '{k}' is given twice")
+        values[k] = v
     for key in ("routes", "carintersect_features"):
         if key in values and isinstance(values[key], list):
             values[key] = tuple(values[key])
@@ -268,6 +351,8 @@ __all__ = [
     "CONFIGS",
     "HighwayConfig",
     "IntersectionConfig",
+    "MergeConfig",
+    "RoundaboutConfig",
     "ScenarioConfig",
     "load_toml",
     "make_config",

@@ -1,0 +1,25 @@
+"""``roundabout_v0``: learned cars drive through highway-env's roundabout among scripted traffic.
+
+| | |
+|---|---|
+| Agents | ``learned_<n>`` (a fresh name for every car that enters) |
+| Action space | by ``action_type`` (default ``Box(-1, 1, (2,))``: [acceleration, steering]; :mod:`mazone.core.actions`) |
+| Observation space | by ``observation`` (default ``Box(-1, 1, (F,))``); see :mod:`mazone.core.observation_sets` |
+| Reward | named terms in ``infos[agent]["reward_terms"]`` (``reward`` preset or weights) |
+
+Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array") and every key of
+:class:`mazone.scenarios.config.RoundaboutConfig` (``routes``: the exits learned cars take,
+"right", "straight", "left", "u_turn"; ``traffic_density``, ``max_steps``, ...).
+
+The road is highway-env's ``RoundaboutEnv`` network (ring radius 24 m, 170 m access roads) plus a
+short connector at each entry and exit (:mod:`mazone.scenarios.roundabout`). Cars entering the ring
+yield to circulating ones; a learned car arrives 25 m into its exit road.
+
+Version history: v0 — first release.
+"""
+
+from mazone.envs._factory import make_functions
+
+raw_env, parallel_env, env = make_functions("roundabout")
+
+__all__ = ["env", "parallel_env", "raw_env"]
