@@ -3,14 +3,15 @@
 :func:`analyze` returns the content of ``stats.json`` (JSON-safe: NaN becomes ``null``):
 
 - ``summary``: sample count, explained output, baseline, IG steps, convergence delta, group sizes.
-- ``features``: the analysis features with their mean share. Neighbour slots are summed per
-  characteristic parameter (``neighbors_x`` = sum over slots of ``neighbor_k_x``), as the paper
-  sums objects and road markers; every other feature is its own analysis feature.
+- ``features``: the analysis features with their mean share. Slot families are summed per
+  characteristic parameter (``neighbors_x`` = sum over slots of ``neighbor_k_x``; ``objects_*``,
+  ``markers_*`` likewise), as the paper sums objects and road markers; every other feature is its
+  own analysis feature.
 - ``t_tests`` (per action group, and ``"all"``: the overall distribution, as the paper tests
   its continuous agent), ``welch_anova`` (features significant in some t-test), ``games_howell``
   (features with a significant Welch ANOVA): :mod:`mazone.explain.stats` on the shares.
 - ``pearson`` / ``spearman``: ``attribution_vs_feature``: share of every analysis feature against
-  the raw value of every non-neighbour feature (the paper's Tables 4, 5), per action group and over
+  the raw value of every feature outside the slots (the ego's; the paper's Tables 4, 5), per action group and over
   all samples (``"all"``); ``attribution_vs_output``: share against every policy output (action
   probabilities, or action means) over all samples. Each as ``{rows, cols, groups: {g: {r, p}}}``.
 - ``mutual_information``: MI [nats] of the action (the group label for discrete policies, the
@@ -28,7 +29,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mazone.explain.attribution import aggregate_slots, neighbor_slots
+from mazone.explain.attribution import aggregate_slots, neighbor_slots, slot_families
 from mazone.explain.checks import (
     DEFAULT_EXPECTATIONS,
     Expectation,
@@ -58,10 +59,11 @@ def analysis_features(samples: Samples) -> tuple[np.ndarray, list[str], list[lis
 
 
 def value_features(samples: Samples) -> list[int]:
-    """Indices of the features whose raw values the correlations use (non-neighbour features)."""
+    """Indices of the features whose raw values the correlations use (those outside slots)."""
     in_slot = np.zeros(len(samples.feature_names), dtype=bool)
-    for sl in neighbor_slots(samples.observation_layout):
-        in_slot[sl] = True
+    for slots in slot_families(samples.observation_layout).values():
+        for sl in slots:
+            in_slot[sl] = True
     return [i for i in range(len(samples.feature_names)) if not in_slot[i]]
 
 

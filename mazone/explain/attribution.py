@@ -8,10 +8,15 @@ Baselines (:func:`resolve_baseline`), all in normalized observation units ([-1, 
 - ``"zeros"``: the all-zero observation (the *middle* of every feature's raw range, not raw 0).
 - a tensor [F] or a callable returning one (user-supplied).
 
-Per-object attribution (:func:`object_attributions`): the attribution of a neighbor slot is the sum
+Slots: layout keys ``<family>_0 .. <family>_{K-1}`` of equal width form a slot family
+(:func:`slot_families`): the vehicles (``neighbor_k`` in mazone's default observation,
+``object_k`` in the ``highway_paper`` one) and e.g. the road markers (``marker_k``).
+
+Per-object attribution (:func:`object_attributions`): the attribution of a vehicle slot is the sum
 of its features' attributions; ``neighbor_ids`` maps the slot to the vehicle it held (-1 = empty).
-:func:`aggregate_slots` sums each characteristic neighbor parameter (e.g. the longitudinal gap)
-over all slots, as the paper does for objects and road markers before its statistics.
+:func:`aggregate_slots` sums each characteristic parameter of every slot family (e.g. the
+longitudinal gap over all vehicle slots) into one feature, as the paper does for objects and road
+markers before its statistics.
 """
 
 from __future__ import annotations
@@ -29,11 +34,15 @@ __all__ = [
     "neighbor_slots",
     "object_attributions",
     "resolve_baseline",
+    "slot_families",
 ]
 
 BASELINES: tuple[str, ...] = ("empty_road", "zeros")
 
-_NEIGHBOR_KEY = re.compile(r"^neighbor_(\d+)$")
+_SLOT_KEY = re.compile(r"^(?P<family>[A-Za-z_]+?)_(?P<index>\d+)$")
+
+VEHICLE_FAMILIES: tuple[str, ...] = ("neighbor", "object")
+"""Slot families that hold other vehicles (in ``neighbor_ids`` order), by preference."""
 
 
 def resolve_baseline(
@@ -77,18 +86,39 @@ def resolve_baseline(
     return value
 
 
+def slot_families(observation_layout: Mapping[str, slice]) -> dict[str, list[slice]]:
+    """Slot families of the layout: family -> slices of ``<family>_0 .. <family>_{K-1}``.
+
+    Raises:
+        ValueError: a family's indices are not 0..K-1 or its slots differ in width / are empty.
+
+    """
+    found: dict[str, dict[int, slice]] = {}
+    for key, sl in observation_layout.items():
+        m = _SLOT_KEY.match(key)
+        if m:
+            found.setdefault(m.group("family"), {})[int(m.group("index"))] = sl
+    families: dict[str, list[slice]] = {}
+    for family, by_index in found.items():
+        if sorted(by_index) != list(range(len(by_index))):
+            raise ValueError(f"observation_layout slots must be {family}_0..{family}_K-1, got "
+                             f"{sorted(by_index)}")
+        slots = [by_index[k] for k in range(len(by_index))]
+        widths = {sl.stop - sl.start for sl in slots}
+        if len(widths) > 1 or 0 in widths:
+            raise ValueError(f"observation_layout {family} slots must have equal non-zero "
+                             f"widths, got {sorted(widths)}")
+        families[family] = slots
+    return families
+
+
 def neighbor_slots(observation_layout: Mapping[str, slice]) -> list[slice]:
-    """The slices of ``"neighbor_0"`` .. ``"neighbor_{K-1}"``, in slot order (validated)."""
-    found = {int(m.group(1)): sl for key, sl in observation_layout.items()
-             if (m := _NEIGHBOR_KEY.match(key))}
-    if sorted(found) != list(range(len(found))):
-        raise ValueError(f"observation_layout neighbor slots must be neighbor_0..neighbor_K-1, "
-                         f"got {sorted(found)}")
-    slots = [found[k] for k in range(len(found))]
-    widths = {sl.stop - sl.start for sl in slots}
-    if len(widths) > 1:
-        raise ValueError(f"observation_layout neighbor slots must have equal widths, got {widths}")
-    return slots
+    """The vehicle slots (``neighbor_k``, else ``object_k``) in slot order; [] if there are none."""
+    families = slot_families(observation_layout)
+    for family in VEHICLE_FAMILIES:
+        if family in families:
+            return families[family]
+    return []
 
 
 def object_attributions(
@@ -122,17 +152,17 @@ def object_attributions(
 def aggregate_slots(
     values: np.ndarray, feature_names: Sequence[str], observation_layout: Mapping[str, slice]
 ) -> tuple[np.ndarray, list[str], list[list[int]]]:
-    """Sum the j-th feature of every neighbor slot into one column (other features unchanged).
+    """Sum the j-th feature of every slot of a family into one column (other features unchanged).
 
-    The aggregated column is named after slot 0's feature with ``neighbor_0`` replaced by
-    ``neighbors`` (e.g. ``neighbor_0_dx`` -> ``neighbors_dx``), or ``neighbors_<j>`` when the names
-    do not carry the slot token. Columns keep the observation order (the aggregate sits where slot
-    0 was).
+    The aggregated column is named after slot 0's feature with ``<family>_0`` replaced by
+    ``<family>s`` (e.g. ``neighbor_0_x`` -> ``neighbors_x``, ``marker_0_type`` ->
+    ``markers_type``), or ``<family>s_<j>`` when the names do not carry the slot token. Columns
+    keep the observation order (the aggregate sits where slot 0 was).
 
     Args:
         values: [N, F] per-feature values (e.g. normalized attributions).
         feature_names: F names.
-        observation_layout: name -> slice (neighbor slots as in :func:`neighbor_slots`).
+        observation_layout: name -> slice (slot families as in :func:`slot_families`).
 
     Returns:
         ``(aggregated [N, F'], names [F'], members)``: ``members[j]`` lists the indices of the
@@ -142,24 +172,23 @@ def aggregate_slots(
     if values.shape[1] != len(feature_names):
         raise ValueError(f"values has {values.shape[1]} columns but feature_names has "
                          f"{len(feature_names)}")
-    slots = neighbor_slots(observation_layout)
-    if not slots:
-        return values, list(feature_names), [[i] for i in range(len(feature_names))]
-    if slots[0].stop <= slots[0].start:
-        raise ValueError("observation_layout neighbor slots must not be empty")
-    in_slot = np.zeros(len(feature_names), dtype=bool)
-    for sl in slots:
-        in_slot[sl] = True
+    owner: dict[int, tuple[str, int, list[slice]]] = {}  # feature -> (family, j, slots)
+    for family, slots in slot_families(observation_layout).items():
+        for sl in slots:
+            for i in range(sl.start, sl.stop):
+                owner[i] = (family, i - sl.start, slots)
     members: list[list[int]] = []
     names: list[str] = []
     for i, name in enumerate(feature_names):
-        if not in_slot[i]:
+        if i not in owner:
             members.append([i])
             names.append(name)
-        elif slots[0].start <= i < slots[0].stop:
-            j = i - slots[0].start
-            members.append([sl.start + j for sl in slots])
-            merged = name.replace("neighbor_0", "neighbors")
-            names.append(merged if merged != name else f"neighbors_{j}")
+            continue
+        family, j, slots = owner[i]
+        if i != slots[0].start + j:
+            continue  # summed into slot 0's column
+        members.append([sl.start + j for sl in slots])
+        merged = name.replace(f"{family}_0", f"{family}s")
+        names.append(merged if merged != name else f"{family}s_{j}")
     columns = [values[:, m].sum(axis=1) for m in members]
     return np.stack(columns, axis=1), names, members

@@ -202,7 +202,8 @@ class Expectation:
         groups: action groups the statement is about; absent groups are ignored, and the
             expectation is skipped if none is present (``group_greater``).
         versus: the compared groups (empty: every other group).
-        value: feature name whose raw value the share should follow (``correlation``).
+        value: feature name whose raw value the share should follow (``correlation``), or a
+            tuple of alternative names (the first one the env has is used).
         sign: expected sign of the correlation (+1 or -1).
         min_abs: smallest |rho| that passes.
 
@@ -214,25 +215,29 @@ class Expectation:
     features: tuple[str, ...]
     groups: tuple[str, ...] = ()
     versus: tuple[str, ...] = ()
-    value: str = ""
+    value: str | tuple[str, ...] = ()
     sign: int = 1
     min_abs: float = 0.0
 
 
+_SPEED = ("ego_speed", "ego_vel_s")
+_POSITIONS = ("neighbors_x", "neighbors_y", "objects_pos_s", "objects_pos_d")
+_BRAKING = ("brake", "SLOWER")
+
 DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
     Expectation(
         name="nearest_car_while_braking",
-        description="the nearest car (neighbour slot 0) matters more while braking",
+        description="the nearest car (vehicle slot 0) matters more while braking",
         kind="group_greater",
-        features=("neighbor_0_*",),
-        groups=("brake", "SLOWER"),
+        features=("neighbor_0_*", "object_0_*"),
+        groups=_BRAKING,
     ),
     Expectation(
         name="speed_limit_with_speed",
         description="the speed-limit feature matters more as speed grows",
         kind="correlation",
-        features=("ego_speed_limit",),
-        value="ego_speed",
+        features=("ego_speed_limit", "ego_vel_s_limit_exec"),
+        value=_SPEED,
         sign=1,
     ),
     Expectation(
@@ -240,36 +245,39 @@ DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
         description="the other cars' positions matter more as speed grows (the gap must grow "
                     "with speed)",
         kind="correlation",
-        features=("neighbors_x", "neighbors_y"),
-        value="ego_speed",
+        features=_POSITIONS,
+        value=_SPEED,
         sign=1,
     ),
     Expectation(
         name="neighbor_positions_while_braking",
         description="the other cars' positions matter more while braking (the paper's Fig. 5)",
         kind="group_greater",
-        features=("neighbors_x", "neighbors_y"),
-        groups=("brake", "SLOWER"),
+        features=_POSITIONS,
+        groups=_BRAKING,
     ),
     Expectation(
         name="accel_with_speed",
         description="the faster the car drives, the more it attends to its acceleration",
         kind="correlation",
-        features=("ego_accel",),
-        value="ego_speed",
+        features=("ego_accel", "ego_acc_s"),
+        value=_SPEED,
         sign=1,
     ),
     Expectation(
         name="lateral_position_in_lane_changes",
-        description="the lateral position matters more in lane changes",
+        description="the lateral position matters more in lane changes (the paper's Fig. 3)",
         kind="group_greater",
-        features=("ego_lateral",),
-        groups=("LANE_LEFT", "LANE_RIGHT"),
+        features=("ego_lateral", "ego_pos_d"),
+        groups=("LANE_LEFT", "LANE_RIGHT", "lane_change_left", "lane_change_right",
+                "prepare_lane_change_left", "prepare_lane_change_right"),
     ),
 )
-"""The default table, written for mazone's observation names (``core/observation.py``) and the
-continuous action groups of :func:`mazone.explain.collect.continuous_groups` (``brake`` /
-``cruise`` / ``accelerate``) or highway-env's meta-action names for discrete policies."""
+"""The default table, written for mazone's observation names (the ``default`` set of
+``core/observation.py`` and the ``highway_paper`` set) and its action groups: the continuous bands
+of :func:`mazone.explain.collect.continuous_groups` (``brake`` / ``cruise`` / ``accelerate``),
+the ``meta`` action names and the ``maneuver`` names. An entry whose features or groups the env
+lacks is reported as skipped."""
 
 
 _KINDS = ("group_greater", "correlation")
@@ -375,12 +383,15 @@ def evaluate_expectations(
                         "mean_in_groups": float(a.mean()), "mean_elsewhere": float(b.mean())})
             ok = bool(np.isfinite(res.pvalue) and res.pvalue < alpha)
         elif e.kind == "correlation":
-            if e.value not in values:
-                row["reason"] = f"no feature named {e.value!r}"
+            candidates = (e.value,) if isinstance(e.value, str) else tuple(e.value)
+            value = next((v for v in candidates if v in values), None)
+            if value is None:
+                row["reason"] = f"no feature named {list(candidates)}"
                 out.append(row)
                 continue
+            row["value_feature"] = value
             rows = np.isin(groups, present) if e.groups else np.ones(len(share), dtype=bool)
-            x, y = share[rows], values[e.value][rows]
+            x, y = share[rows], values[value][rows]
             if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
                 row["reason"] = "the share or the value is constant on these samples"
                 out.append(row)

@@ -10,8 +10,9 @@ Integrated Gradients against the baseline, and the per-neighbour attributions.
 Explained target: for a discrete policy the probability of the action taken; for a continuous
 policy the mean of action dimension ``action_dim`` (0 = acceleration). Action groups: the taken
 action for discrete policies; for continuous ones the band of the explained mean
-(:func:`continuous_groups`: ``brake`` below ``-threshold``, ``accelerate`` above ``+threshold``,
-``cruise`` between).
+(:func:`continuous_groups`; for the acceleration ``brake`` below ``-threshold``, ``accelerate``
+above ``+threshold``, ``cruise`` between). Discreteness comes from ``policy.discrete`` when the
+policy has it, else from the action type (:func:`mazone.explain.ig.is_discrete_action_type`).
 
 Policy interface (duck-typed; :func:`mazone.policies.loader.load_policy` provides it):
 ``.actor`` (module: obs [N, F] -> action mean [N, A] or logits [N, n]), ``.action_type``
@@ -27,13 +28,14 @@ import torch
 from torch import Tensor
 
 from mazone.explain.attribution import neighbor_slots, object_attributions, resolve_baseline
-from mazone.explain.ig import integrated_gradients, policy_output_fn
+from mazone.explain.ig import integrated_gradients, is_discrete_action_type, policy_output_fn
 
 __all__ = [
     "CONTINUOUS_GROUPS",
     "Samples",
     "attribute",
     "collect_samples",
+    "band_names",
     "continuous_groups",
     "rollout",
 ]
@@ -49,7 +51,8 @@ class Samples:
         feature_names: F names.
         observation_layout: name -> slice of the observation.
         feature_low, feature_high: [F] raw-unit range of each feature.
-        action_type: ``"continuous"`` or the discrete action type.
+        action_type: the engine action type (``"continuous"``, ``"acc"``, ``"meta"``, ...).
+        discrete: whether actions are indices (probabilities explained) or continuous.
         output_names: O names of the policy outputs (actions, or action dimensions).
         explained: what the attributions explain, in words.
         explained_output: the explained output column (continuous: the action dimension), or
@@ -79,6 +82,7 @@ class Samples:
     feature_low: np.ndarray
     feature_high: np.ndarray
     action_type: str
+    discrete: bool
     output_names: tuple[str, ...]
     explained: str
     explained_output: int | None
@@ -102,16 +106,27 @@ class Samples:
     action_mask: np.ndarray | None = None
     meta: dict[str, object] = field(default_factory=dict)
 
-    @property
-    def discrete(self) -> bool:
-        return self.action_type != "continuous"
-
     def __len__(self) -> int:
         return int(self.obs.shape[0])
 
 
+def band_names(output_name: str, threshold: float = 0.1) -> tuple[str, ...]:
+    """Names of the three bands of :func:`continuous_groups` for an explained output.
+
+    :data:`CONTINUOUS_GROUPS` for an acceleration output, else e.g. ``("steering < -0.1",
+    "|steering| <= 0.1", "steering > 0.1")``.
+    """
+    if output_name in ("acceleration", "accel"):
+        return CONTINUOUS_GROUPS
+    return (f"{output_name} < -{threshold:g}", f"|{output_name}| <= {threshold:g}",
+            f"{output_name} > {threshold:g}")
+
+
 def continuous_groups(values: np.ndarray, threshold: float = 0.1) -> np.ndarray:
-    """Group index into :data:`CONTINUOUS_GROUPS` of normalized accelerations [N] in [-1, 1]."""
+    """Band index (0 below ``-threshold``, 2 above ``threshold``, else 1) of values [N] in [-1, 1].
+
+    For the acceleration the bands are :data:`CONTINUOUS_GROUPS` (brake, cruise, accelerate).
+    """
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f"threshold must be in [0, 1), got {threshold}")
     values = np.asarray(values)
@@ -150,8 +165,9 @@ def rollout(
     Returns:
         ``obs [N, F]``, ``raw [N, F]`` (the env's ``raw_observation()`` in physical units, or
         None when the env has none), ``actions``, ``neighbor_ids [N, K]``, ``action_mask``
-        ([N, n] for a discrete env: its mask, all True before the first step reports one; None if
-        continuous), ``row [N]``, ``step [N]`` as numpy arrays, N = ``num_samples``.
+        ([N, n] for a discrete env: its mask (``venv.action_mask()`` after the reset, then
+        ``info["action_mask"]``), all True where the env reports none; None if continuous),
+        ``row [N]``, ``step [N]`` as numpy arrays, N = ``num_samples``.
 
     """
     if not isinstance(num_samples, int) or num_samples < 1:
@@ -168,7 +184,8 @@ def rollout(
     phase = torch.randint(0, every, (num_rows,), generator=gen)
     age = torch.zeros(num_rows, dtype=torch.long)
     obs = venv.reset(seed=seed)
-    mask: Tensor | None = None
+    mask_fn = getattr(venv, "action_mask", None)
+    mask: Tensor | None = mask_fn() if callable(mask_fn) else None
     raw_fn = getattr(venv, "raw_observation", None)
     parts: dict[str, list[np.ndarray]] = {
         k: [] for k in ("obs", "raw", "actions", "neighbor_ids", "mask", "row", "step")}
@@ -257,14 +274,16 @@ def attribute(
     device = params[0].device if params else torch.device("cpu")
     x = torch.from_numpy(obs_np).to(device)
     base = resolve_baseline(baseline, x.shape[1], venv).to(device)
-    fn = policy_output_fn(actor, action_type)
+    policy_discrete = getattr(policy, "discrete", None)
+    discrete = (bool(policy_discrete) if policy_discrete is not None
+                else is_discrete_action_type(action_type))
+    fn = policy_output_fn(actor, discrete=discrete)
     mask_np = data.get("action_mask")
     extra = () if mask_np is None else (
         torch.from_numpy(np.asarray(mask_np, dtype=bool)).to(device),)
     with torch.no_grad():
         outputs = fn(x, *extra).cpu()
     actions = np.asarray(data["actions"])
-    discrete = action_type != "continuous"
     if discrete:
         chosen = torch.as_tensor(actions.reshape(len(actions), -1)[:, 0], dtype=torch.long)
         target: int | Tensor = chosen.to(device)
@@ -279,11 +298,16 @@ def attribute(
         if not 0 <= action_dim < outputs.shape[1]:
             raise ValueError(f"action_dim must be in [0, {outputs.shape[1]}), got {action_dim}")
         target = action_dim
-        output_names = (("accel", "steer") if outputs.shape[1] == 2
-                        else tuple(f"action_{i}" for i in range(outputs.shape[1])))
+        names = getattr(venv, "action_names", None)
+        if names and len(names) == outputs.shape[1]:
+            output_names = tuple(names)
+        elif outputs.shape[1] == 2:
+            output_names = ("accel", "steer")
+        else:
+            output_names = tuple(f"action_{i}" for i in range(outputs.shape[1]))
         target_value = outputs[:, action_dim]
         groups = continuous_groups(target_value.numpy(), group_threshold)
-        group_names = CONTINUOUS_GROUPS
+        group_names = band_names(output_names[action_dim], group_threshold)
         explained = f"mean of action dimension {action_dim} ({output_names[action_dim]})"
     attr, delta = integrated_gradients(fn, x, base, steps=steps, target=target,
                                        batch_size=batch_size, extra_args=extra,
@@ -305,6 +329,7 @@ def attribute(
         feature_low=low,
         feature_high=high,
         action_type=action_type,
+        discrete=discrete,
         output_names=tuple(output_names),
         explained=explained,
         explained_output=None if discrete else action_dim,

@@ -29,13 +29,14 @@ from typing import Literal
 
 import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 __all__ = [
     "INTEGRATION_METHODS",
     "PRECISIONS",
     "integration_points",
     "integrated_gradients",
+    "is_discrete_action_type",
     "policy_output_fn",
 ]
 
@@ -221,15 +222,43 @@ def integrated_gradients(
     return attr_all, delta_all
 
 
-def policy_output_fn(actor: nn.Module, action_type: str) -> Callable[..., Tensor]:
+def is_discrete_action_type(action_type: str) -> bool:
+    """Whether an engine ``action_type`` has discrete actions (``mazone.core.actions.ADAPTERS``).
+
+    ``"continuous"`` and the other box types (``acc``, ``steer_gas_brake``) are continuous; the
+    generic name ``"discrete"`` is discrete.
+    """
+    from mazone.core.actions import ADAPTERS
+
+    if action_type in ADAPTERS:
+        return bool(ADAPTERS[action_type].discrete)
+    if action_type in ("continuous", "discrete"):
+        return action_type == "discrete"
+    raise ValueError(f"action_type must be one of {sorted(ADAPTERS)} or 'discrete', got "
+                     f"{action_type!r}")
+
+
+def policy_output_fn(
+    actor: Callable[[Tensor], Tensor], action_type: str | None = None, discrete: bool | None = None
+) -> Callable[..., Tensor]:
     """The policy output IG explains, as ``fn(obs [M, F], action_mask [M, n] | None) -> [M, O]``.
 
-    ``action_type == "continuous"``: ``actor(obs)`` is the action mean [M, A] (explained per action
-    dimension). Otherwise ``actor(obs)`` are logits [M, n] and the output is the action
+    Continuous policies: ``actor(obs)`` is the action mean [M, A] (explained per action
+    dimension). Discrete policies: ``actor(obs)`` are logits [M, n] and the output is the action
     probabilities, ``softmax`` over the allowed actions (``action_mask`` True = allowed; masked
     actions get probability 0 and no gradient).
+
+    Args:
+        actor: obs [M, F] -> action mean or logits.
+        action_type: the engine action type (decides discreteness when ``discrete`` is None).
+        discrete: whether the policy is discrete (e.g. the loader's ``Policy.discrete``).
+
     """
-    if action_type == "continuous":
+    if discrete is None:
+        if action_type is None:
+            raise ValueError("policy_output_fn needs action_type or discrete")
+        discrete = is_discrete_action_type(action_type)
+    if not discrete:
 
         def action_mean(obs: Tensor, action_mask: Tensor | None = None) -> Tensor:
             return actor(obs)

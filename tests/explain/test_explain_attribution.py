@@ -7,6 +7,7 @@ from mazone.explain.attribution import (
     neighbor_slots,
     object_attributions,
     resolve_baseline,
+    slot_families,
 )
 
 LAYOUT = {"ego": slice(0, 2), "neighbor_0": slice(2, 4), "neighbor_1": slice(4, 6),
@@ -57,6 +58,21 @@ def test_aggregate_slots_names_and_sums():
 def test_neighbor_slots_validation():
     with pytest.raises(ValueError, match="neighbor_0..neighbor_K-1"):
         neighbor_slots({"neighbor_1": slice(0, 2)})
-    with pytest.raises(ValueError, match="equal widths"):
+    with pytest.raises(ValueError, match="equal non-zero widths"):
         neighbor_slots({"neighbor_0": slice(0, 2), "neighbor_1": slice(2, 5)})
     assert neighbor_slots({"ego": slice(0, 3)}) == []
+
+
+def test_highway_paper_layout_objects_and_markers():
+    layout = {"ego": slice(0, 2), "object_0": slice(2, 4), "object_1": slice(4, 6),
+              "marker_0": slice(6, 7), "marker_1": slice(7, 8)}
+    names = ["ego_vel_s", "ego_pos_d", "object_0_pos_s", "object_0_pos_d", "object_1_pos_s",
+             "object_1_pos_d", "marker_0_type", "marker_1_type"]
+    assert slot_families(layout) == {"object": [slice(2, 4), slice(4, 6)],
+                                     "marker": [slice(6, 7), slice(7, 8)]}
+    assert neighbor_slots(layout) == [slice(2, 4), slice(4, 6)]
+    agg, agg_names, members = aggregate_slots(np.arange(8.0)[None, :], names, layout)
+    assert agg_names == ["ego_vel_s", "ego_pos_d", "objects_pos_s", "objects_pos_d",
+                         "markers_type"]
+    assert members[-1] == [6, 7]
+    np.testing.assert_allclose(agg[0], [0, 1, 2 + 4, 3 + 5, 6 + 7])

@@ -104,3 +104,47 @@ def test_bad_arguments():
         rollout(FakeVectorEnv(), ToyPolicy(), 5, every=0)
     with pytest.raises(ValueError, match="threshold"):
         continuous_groups(np.zeros(3), threshold=1.5)
+
+
+class _EngineMLP:
+    def __init__(self, obs_dim, num_out, discrete, action_type):
+        torch.manual_seed(0)
+        self.actor = torch.nn.Sequential(torch.nn.Linear(obs_dim, 32), torch.nn.Tanh(),
+                                         torch.nn.Linear(32, num_out))
+        self.discrete, self.action_type = discrete, action_type
+
+    def act(self, obs, deterministic=True, action_mask=None):
+        with torch.no_grad():
+            out = self.actor(obs)
+        if not self.discrete:
+            return torch.tanh(out)
+        if action_mask is not None:
+            out = out.masked_fill(~action_mask, float("-inf"))
+        return out.argmax(-1)
+
+
+def test_real_engine_maneuver_policy_with_rss_mask():
+    import mazone
+
+    env = mazone.vector_env("highway", num_worlds=4, seed=2, final_observation=False,
+                            action_type="maneuver", observation="highway_paper")
+    policy = _EngineMLP(env.obs_dim, env.num_actions, True, "maneuver")
+    s = collect_samples(env, policy, 80, steps=8, every=5, seed=2, progress=False)
+    assert s.discrete and s.group_names == env.action_names
+    assert s.action_mask is not None and np.all(s.action_mask[np.arange(80), s.groups])
+    assert np.all(s.outputs[~s.action_mask] == 0)
+    assert np.abs(s.delta).max() < 1e-4
+    assert s.slot_attributions.shape == (80, 8)  # object_0..object_7 are the vehicle slots
+    assert np.all(s.slot_attributions[s.neighbor_ids < 0] == 0)
+
+
+def test_real_engine_one_dimensional_continuous_policy():
+    import mazone
+
+    env = mazone.vector_env("highway", num_worlds=4, seed=3, final_observation=False,
+                            action_type="acc", observation="highway_paper")
+    policy = _EngineMLP(env.obs_dim, env.action_dim, False, "acc")
+    s = collect_samples(env, policy, 60, steps=8, every=5, seed=3, progress=False)
+    assert not s.discrete and s.output_names == ("acceleration",)
+    assert s.group_names == ("brake", "cruise", "accelerate")
+    assert np.abs(s.attributions).sum(1).min() > 0  # not a constant softmax over one logit

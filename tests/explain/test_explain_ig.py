@@ -134,3 +134,21 @@ def test_bad_baseline_shape():
     fn = policy_output_fn(_mlp(4, 2).float(), "continuous")
     with pytest.raises(ValueError, match="baseline"):
         integrated_gradients(fn, torch.zeros(5, 4), torch.zeros(3))
+
+
+def test_discreteness_of_action_types():
+    from mazone.explain.ig import is_discrete_action_type
+
+    assert not is_discrete_action_type("continuous")
+    assert not is_discrete_action_type("acc") and not is_discrete_action_type("steer_gas_brake")
+    assert is_discrete_action_type("meta") and is_discrete_action_type("maneuver")
+    assert is_discrete_action_type("discrete")
+    with pytest.raises(ValueError, match="action_type"):
+        is_discrete_action_type("teleport")
+    net = _mlp(3, 1).float()
+    x = torch.randn(4, 3)
+    # a one-dimensional continuous action (acc) is its mean, not a softmax over one logit
+    torch.testing.assert_close(policy_output_fn(net, "acc")(x), net(x))
+    torch.testing.assert_close(policy_output_fn(net, discrete=False)(x), net(x))
+    with pytest.raises(ValueError, match="action_type or discrete"):
+        policy_output_fn(net)
