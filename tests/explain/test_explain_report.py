@@ -113,7 +113,7 @@ def test_cli_end_to_end_with_fake_env(tmp_path, monkeypatch, capsys):
     table = tmp_path / "exp.toml"
     table.write_text('[[expectation]]\nname = "lat"\ndescription = "lateral while braking"\n'
                      'kind = "group_greater"\nfeatures = ["ego_lateral"]\ngroups = ["brake"]\n')
-    assert cli.main(_args(tmp_path, baseline="zeros", expectations=table)) == 0
+    assert cli.main(_args(tmp_path, baseline="zeros", expectations=table, precision="bfloat16")) == 0
     result = json.loads(capsys.readouterr().out)
     assert list(result["expectations"]) == ["lat"]
     assert result["samples"] == 60 and "report.html" in result["files"]
