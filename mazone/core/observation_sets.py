@@ -16,9 +16,9 @@ set, the channels: ``bev_road`` ... with layout ``{"bev": slice(0, 4)}``).
 
 The raster is ego-centred and heading-up: the ego sits :data:`BEV_EGO_ROW` of the way down the
 image, one pixel is ``bev_resolution`` metres, columns grow to the ego's right. The road channel
-is sampled (``grid_sample``) from a static raster of every route's lane area built once per world;
-route, vehicles and ego are stamped by scattering points sampled over the route centreline and
-the car bodies. Everything runs on the world's device.
+is sampled (one affine map per ego, ``grid_sample``) from a static raster of every route's lane
+area built once per world; route, vehicles and ego are stamped by scattering points sampled over
+the route centreline and the car bodies. Everything runs on the world's device.
 """
 
 from __future__ import annotations
@@ -508,16 +508,6 @@ class StaticRoad:
         flat = self.grid.view(-1)[(py.clamp(0, self.h - 1) * self.w + px.clamp(0, self.w - 1))]
         return torch.where(ok, flat, 0.0)
 
-    def sample(self, gx: torch.Tensor, gy: torch.Tensor) -> torch.Tensor:
-        """Bilinear samples at world points ``gx, gy [N, H, W]`` -> ``[N, H, W]``."""
-        nx = 2 * (gx - self.x0) / (self.w * self.res) - 1
-        ny = 2 * (gy - self.y0) / (self.h * self.res) - 1
-        grid = torch.stack([nx, ny], -1)
-        img = self.grid.expand(gx.shape[0], -1, -1, -1)
-        return torch.nn.functional.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[
-            :, 0
-        ]
-
 
 class BevRaster:
     """The ego-centred top-down raster ``[W, L, 4, H, W]`` (channels :data:`BEV_CHANNELS`)."""
@@ -537,64 +527,78 @@ class BevRaster:
         behind = (size - self.ego_row) * resolution
         ahead = self.ego_row * resolution
         self.route_s = torch.arange(-behind, ahead, resolution / 2, device=dev)
-        u = torch.linspace(-0.5, 0.5, 11, device=dev)
-        bu, bv = torch.meshgrid(u, torch.linspace(-0.5, 0.5, 5, device=dev), indexing="ij")
+        # Body sample points at cell centres of a grid finer than half a pixel of a 6 m x 2.5 m car.
+        n_u = min(64, math.ceil(6.0 / (0.5 * resolution)))
+        n_v = min(32, math.ceil(2.5 / (0.5 * resolution)))
+        u = (torch.arange(n_u, device=dev, dtype=torch.float32) + 0.5) / n_u - 0.5
+        v = (torch.arange(n_v, device=dev, dtype=torch.float32) + 0.5) / n_v - 0.5
+        bu, bv = torch.meshgrid(u, v, indexing="ij")
         self.body_u, self.body_v = bu.flatten(), bv.flatten()
         self.shape = (len(BEV_CHANNELS), size, size)
+        self._u = (2 * torch.arange(size, device=dev, dtype=torch.float32) + 1) / size - 1
 
-    def _stamp(self, n: int, fwd: torch.Tensor, right: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """Scatter ego-frame points ``[N, P]`` [m] into ``[N, H, W]`` images."""
+    def _stamp(self, out: torch.Tensor, fwd: torch.Tensor, right: torch.Tensor, valid: torch.Tensor) -> None:
+        """Mark ego-frame points ``[N, P]`` [m] in ``out [N, H * W]`` (a channel of the raster)."""
         col = (right / self.res + self.size / 2).floor().long()
         row = (self.ego_row - fwd / self.res).floor().long()
         ok = valid & (col >= 0) & (col < self.size) & (row >= 0) & (row < self.size)
-        hw = self.size * self.size
-        flat = torch.where(ok, row * self.size + col, hw)
-        img = torch.zeros(n, hw + 1, device=fwd.device)
-        img.scatter_(1, flat, 1.0)
-        return img[:, :hw].view(n, self.size, self.size)
+        flat = (row * self.size + col).clamp(0, self.size * self.size - 1)
+        # amax: points off the raster write 0 and never clear a marked pixel.
+        out.scatter_reduce_(1, flat, ok.to(out.dtype), reduce="amax")
 
     def render(self) -> torch.Tensor:
         w = self.world
         st, routes, n_l = w.state, w.routes, self.n_l
         n_w = st.x.shape[0]
         n = n_w * n_l
+        size, hw = self.size, self.size * self.size
         x, y, h = (getattr(st, k)[:, :n_l].reshape(n) for k in ("x", "y", "heading"))
-        c, s = torch.cos(h).view(n, 1, 1), torch.sin(h).view(n, 1, 1)
-        gx = x.view(n, 1, 1) + self.fwd * c - self.right * s
-        gy = y.view(n, 1, 1) + self.fwd * s + self.right * c
-        road = self.road.sample(gx, gy)
+        c, s = torch.cos(h), torch.sin(h)
+        out = torch.empty(n, len(BEV_CHANNELS), size, size, device=x.device)
+        out[:, 1:].zero_()  # channel 0 is written whole by the road sampling
+        # Road: one affine map from raster to static-road normalised coordinates per ego.
+        road = self.road
+        kx, ky = 2.0 / (road.w * road.res), 2.0 / (road.h * road.res)
+        half = size / 2 * self.res
+        f0 = (self.ego_row - size / 2) * self.res
+        # Pixel centres in normalised raster coordinates (align_corners=False), u along a row, v down.
+        u = self._u.view(1, 1, size)
+        v = self._u.view(1, size, 1)
+        grid = torch.empty(n, size, size, 2, device=x.device)
+        a = (kx * (x - road.x0 + f0 * c) - 1).view(n, 1, 1) - (kx * half * c).view(n, 1, 1) * v
+        torch.add(a, -(kx * half * s).view(n, 1, 1) * u, out=grid[..., 0])
+        b = (ky * (y - road.y0 + f0 * s) - 1).view(n, 1, 1) - (ky * half * s).view(n, 1, 1) * v
+        torch.add(b, (ky * half * c).view(n, 1, 1) * u, out=grid[..., 1])
+        img = road.grid.expand(n, -1, -1, -1)
+        out[:, 0] = torch.nn.functional.grid_sample(img, grid, mode="bilinear", align_corners=False)[:, 0]
+        chan = out.view(n, len(BEV_CHANNELS), hw)
         # Route centreline of each ego, from behind the raster to its top.
         route = st.route[:, :n_l].reshape(n, 1).expand(n, self.route_s.numel())
         s_r = (st.s[:, :n_l].reshape(n, 1) + self.route_s).clamp(min=0.0)
-        end = routes.length[route]
         pts, _ = routes.sample(route, s_r)
         dx, dy = pts[..., 0] - x.view(n, 1), pts[..., 1] - y.view(n, 1)
         cf, sf = c.view(n, 1), s.view(n, 1)
-        route_img = self._stamp(n, dx * cf + dy * sf, -dx * sf + dy * cf, s_r <= end)
+        self._stamp(chan[:, 1], dx * cf + dy * sf, -dx * sf + dy * cf, s_r <= routes.length[route])
         # Other vehicles (the observation's nearest neighbours) and the ego, as filled bodies.
         idx, valid = w.observer.neighbors(st)
         k = idx.shape[-1]
 
-        def body(xs: torch.Tensor, ys: torch.Tensor, hs: torch.Tensor, ls: torch.Tensor, ws: torch.Tensor) -> tuple:
-            bx = xs.unsqueeze(-1) + ls.unsqueeze(-1) * self.body_u * torch.cos(hs).unsqueeze(-1)
-            bx = bx - ws.unsqueeze(-1) * self.body_v * torch.sin(hs).unsqueeze(-1)
-            by = ys.unsqueeze(-1) + ls.unsqueeze(-1) * self.body_u * torch.sin(hs).unsqueeze(-1)
-            by = by + ws.unsqueeze(-1) * self.body_v * torch.cos(hs).unsqueeze(-1)
-            return bx, by
-
         def take(name: str) -> torch.Tensor:
-            return getattr(st, name).gather(1, idx.flatten(1)).view(n, k)
+            return getattr(st, name).gather(1, idx.flatten(1)).view(n, k, 1)
 
-        bx, by = body(take("x"), take("y"), take("heading"), take("length"), take("width"))  # [N, K, B]
-        dx, dy = bx - x.view(n, 1, 1), by - y.view(n, 1, 1)
-        cf3, sf3 = c.view(n, 1, 1), s.view(n, 1, 1)
-        vmask = valid.reshape(n, k, 1).expand_as(dx)
-        veh = self._stamp(n, (dx * cf3 + dy * sf3).flatten(1), (-dx * sf3 + dy * cf3).flatten(1), vmask.flatten(1))
-        el, ew = st.length[:, :n_l].reshape(n), st.width[:, :n_l].reshape(n)
-        ex, ey = body(torch.zeros_like(x), torch.zeros_like(x), torch.zeros_like(x), el, ew)
-        ego = self._stamp(n, ex, ey, torch.ones_like(ex, dtype=torch.bool))
-        img = torch.stack([road, route_img, veh, ego], 1)
-        return img.view(n_w, n_l, *self.shape)
+        hj = take("heading") - h.view(n, 1, 1)  # bodies drawn directly in the ego frame
+        dx, dy = take("x") - x.view(n, 1, 1), take("y") - y.view(n, 1, 1)
+        ox = dx * c.view(n, 1, 1) + dy * s.view(n, 1, 1)
+        oy = -dx * s.view(n, 1, 1) + dy * c.view(n, 1, 1)
+        lu, wv = take("length") * self.body_u, take("width") * self.body_v
+        bf = ox + lu * torch.cos(hj) - wv * torch.sin(hj)
+        br = oy + lu * torch.sin(hj) + wv * torch.cos(hj)
+        vmask = valid.reshape(n, k, 1).expand_as(bf)
+        self._stamp(chan[:, 2], bf.reshape(n, -1), br.reshape(n, -1), vmask.reshape(n, -1))
+        el, ew = st.length[:, :n_l].reshape(n, 1), st.width[:, :n_l].reshape(n, 1)
+        ef, er = el * self.body_u, ew * self.body_v
+        self._stamp(chan[:, 3], ef, er, torch.ones_like(ef, dtype=torch.bool))
+        return out.view(n_w, n_l, *self.shape)
 
 
 class BevSet(ObservationSet):
