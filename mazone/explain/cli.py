@@ -44,13 +44,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="IG arithmetic (bfloat16: faster, ~1 %% gradient error)")
     parser.add_argument("--expectations", default=None,
                         help="TOML file with [[expectation]] tables replacing the default table")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (default 1: the batched ops here are small, and "
+                             "extra threads cost more than they give on a busy machine)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.add_argument("--json", action="store_true",
                         help="print a JSON summary (paths, timings, findings) on stdout")
 
 
 def _validate(args: argparse.Namespace) -> None:
-    for name, low in (("samples", 3), ("steps", 1), ("num_worlds", 1), ("every", 1)):
+    for name, low in (("samples", 3), ("steps", 1), ("num_worlds", 1), ("every", 1), ("threads", 1)):
         value = getattr(args, name)
         if value < low:
             raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
@@ -58,6 +61,8 @@ def _validate(args: argparse.Namespace) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run the analysis and write the report; returns the process exit code."""
+    import torch
+
     import mazone
     from mazone.explain.analysis import analyze
     from mazone.explain.checks import DEFAULT_EXPECTATIONS, load_expectations
@@ -68,6 +73,7 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         _validate(args)
+        torch.set_num_threads(args.threads)
         expectations = (load_expectations(args.expectations) if args.expectations
                         else DEFAULT_EXPECTATIONS)
         policy = load_policy(args.checkpoint, args.scenario)
