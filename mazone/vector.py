@@ -33,6 +33,46 @@ def _clone(x: Any) -> Any:
     return {k: v.clone() for k, v in x.items()} if isinstance(x, dict) else x.clone()
 
 
+def baseline_observation(world: World, variant: Variant, kind: str = "empty_road") -> torch.Tensor:
+    """Attribution baseline ``[F]`` of an observation set.
+
+    ``"empty_road"`` is the highway paper's: the ego at the speed limit, centred on its lane, with
+    zero acceleration and steering, a straight route ahead, no other vehicles and nothing to yield
+    to (for the ``default`` and ``highway_paper`` sets); ``"zeros"`` is all zeros.
+    """
+    cfg, spec = world.cfg, variant.obs_set.spec
+    if kind == "zeros":
+        return torch.zeros(spec.size, device=world.device)
+    if kind != "empty_road":
+        raise ValueError(f"baseline kind must be 'empty_road' or 'zeros' (got {kind!r})")
+    if cfg.observation == "highway_paper":
+        return variant.obs_set.baseline()  # type: ignore[attr-defined]
+    if cfg.observation != "default":
+        raise ValueError(
+            f"the 'empty_road' baseline exists for observation 'default' and 'highway_paper' "
+            f"(this env has {cfg.observation!r}); use 'zeros'"
+        )
+    raw = np.zeros(spec.size, dtype=np.float32)
+    names = list(spec.names)
+    limit = float(world.routes.speed_limit.max())
+    raw[names.index("ego_speed")] = limit
+    raw[names.index("ego_speed_limit")] = limit
+    raw[names.index("ego_heading_err_cos")] = 1.0
+    raw[names.index("ego_dist_to_goal")] = 100.0
+    raw[names.index("road_dist_to_stop_line")] = 100.0
+    k = 1
+    while f"route_{k}_x" in names:
+        raw[names.index(f"route_{k}_x")] = k * cfg.lookahead_spacing
+        k += 1
+    raw[names.index("route_straight")] = 1.0
+    obs = world.observer.normalize(torch.as_tensor(raw, device=world.device))
+    for j in range(cfg.num_neighbors):
+        sl = spec.layout[f"neighbor_{j}"]
+        obs[sl] = 0.0
+        obs[sl.start] = -1.0
+    return obs
+
+
 class VectorEnv:
     """``num_worlds`` worlds stepped as one batch; see the module docstring.
 
@@ -165,39 +205,8 @@ class VectorEnv:
         return self._flat(self.world.scripted_learned_actions())
 
     def baseline_observation(self, kind: str = "empty_road") -> torch.Tensor:
-        """Attribution baseline ``[F]``: ``"empty_road"`` (the highway paper's: ego at the speed limit,
-        centred on its lane, zero acceleration and steering, no other vehicles, nothing to yield to)
-        or ``"zeros"``."""
-        if kind == "zeros":
-            return torch.zeros(self.obs_dim, device=self.device)
-        if kind != "empty_road":
-            raise ValueError(f"baseline kind must be 'empty_road' or 'zeros' (got {kind!r})")
-        if self.config.observation == "highway_paper":
-            return self.variant.obs_set.baseline()  # type: ignore[attr-defined]
-        if self.config.observation != "default":
-            raise ValueError(
-                f"the 'empty_road' baseline exists for observation 'default' and 'highway_paper' "
-                f"(this env has {self.config.observation!r}); use 'zeros'"
-            )
-        raw = np.zeros(self.obs_dim, dtype=np.float32)
-        names = list(self.feature_names)
-        limit = float(self.world.routes.speed_limit.max())
-        raw[names.index("ego_speed")] = limit
-        raw[names.index("ego_speed_limit")] = limit
-        raw[names.index("ego_heading_err_cos")] = 1.0
-        raw[names.index("ego_dist_to_goal")] = 100.0
-        raw[names.index("road_dist_to_stop_line")] = 100.0
-        spacing, k = self.config.lookahead_spacing, 1
-        while f"route_{k}_x" in names:
-            raw[names.index(f"route_{k}_x")] = k * spacing
-            k += 1
-        raw[names.index("route_straight")] = 1.0
-        obs = self.world.observer.normalize(torch.as_tensor(raw, device=self.device))
-        for j in range(self.config.num_neighbors):
-            sl = self.observation_layout[f"neighbor_{j}"]
-            obs[sl] = 0.0
-            obs[sl.start] = -1.0
-        return obs
+        """Attribution baseline ``[F]``; see :func:`baseline_observation`."""
+        return baseline_observation(self.world, self.variant, kind)
 
     def _require_reset(self) -> None:
         if not self._ready:

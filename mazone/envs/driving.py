@@ -71,7 +71,7 @@ class DrivingParallelEnv(ParallelEnv):
         self._slot_agent: list[str | None] = [None] * n_l
         self._next_name = 0
         self._t = 0
-        self._renderer: Any = None
+        self._drawing: Any = None
 
     # ---------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> gymnasium.Space:
@@ -234,11 +234,20 @@ class DrivingParallelEnv(ParallelEnv):
         a = self.world.scripted_learned_actions()[0].numpy()
         return {n: a[s].astype(np.float32) for s, n in enumerate(self._slot_agent) if n in self.agents}
 
-    def road_drawing(self) -> Any:
-        """The static road as a :class:`mazone.viz.frame.RoadDrawing`."""
-        from mazone.viz.frame import road_drawing_from_network
+    def baseline_observation(self, kind: str = "empty_road") -> torch.Tensor:
+        """Attribution baseline ``[F]`` (see :func:`mazone.vector.baseline_observation`)."""
+        from mazone.vector import baseline_observation
 
-        return road_drawing_from_network(self.world.scenario.network)
+        return baseline_observation(self.world, self.variant, kind)
+
+    def road_drawing(self) -> Any:
+        """The static road as a :class:`mazone.viz.frame.RoadDrawing` (built once, cached)."""
+        if self._drawing is None:
+            from mazone.viz.frame import road_drawing_from_network
+
+            area = self.world.scenario.junction_area
+            self._drawing = road_drawing_from_network(self.world.scenario.network, intersection_area=area)
+        return self._drawing
 
     def vehicle_frame(self) -> Any:
         """The vehicles now, as a :class:`mazone.viz.frame.VehicleFrame`."""
@@ -255,16 +264,32 @@ class DrivingParallelEnv(ParallelEnv):
             length=st.length[0][m].numpy().astype(np.float64),
             width=st.width[0][m].numpy().astype(np.float64),
             learned=st.learned[0][m].numpy().astype(bool),
+            route=self._learned_routes(),
         )
+
+    def _learned_routes(self) -> dict[int, np.ndarray]:
+        """Vehicle id -> the centreline ahead of each learned car, up to its goal."""
+        st, routes = self.world.state, self.world.routes
+        out = {}
+        for slot in range(self.config.num_learned):  # a few learned cars, for drawing only
+            if bool(st.alive[0, slot]):
+                r = int(st.route[0, slot])
+                a = int(routes.point_index(st.s[0, slot]))
+                b = int(routes.point_index(st.goal_s[0, slot]))
+                out[int(st.vid[0, slot])] = routes.points[r, a : b + 1 : 4].numpy().astype(np.float64)
+        return out
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
         from mazone.viz.render import render_top_down
 
-        if self._renderer is None:
-            self._renderer = self.road_drawing()
-        return render_top_down(self._renderer, self.vehicle_frame())
+        frame = self.vehicle_frame()
+        if self.config.scenario == "highway":
+            from mazone.viz.render import follow_center
+
+            return render_top_down(self.road_drawing(), frame, center=follow_center(frame), pixels_per_meter=5.0)
+        return render_top_down(self.road_drawing(), frame)
 
     def close(self) -> None:
-        self._renderer = None
+        self._drawing = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from highway_env.road.road import RoadNetwork
 
@@ -44,6 +45,8 @@ class ScenarioDef:
     off_road_lateral: float
     speed_scale: float
     extent: tuple[float, float, float, float]
+    junction_area: np.ndarray | None = None
+    """``[Q, 2]`` polygon [m] of the junction surface, for drawing (``None``: no junction)."""
 
     def to(self, device: torch.device | str) -> ScenarioDef:
         def mv(x: object) -> object:
@@ -65,6 +68,7 @@ class ScenarioDef:
             off_road_lateral=self.off_road_lateral,
             speed_scale=self.speed_scale,
             extent=self.extent,
+            junction_area=self.junction_area,
         )
 
 

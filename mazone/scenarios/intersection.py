@@ -24,6 +24,9 @@ TURNS = {"right": -1, "straight": 2, "left": 1}
 
 _CACHE: dict[tuple, ScenarioDef] = {}
 
+JUNCTION_HALF_WIDTH = 11.0
+"""Half width of the junction square [m]: highway-env's ``outer_distance`` (turn radius 9 m + 2 m)."""
+
 
 def make_network() -> RoadNetwork:
     """highway-env's intersection road network, built by ``IntersectionEnv._make_road``."""
@@ -84,6 +87,7 @@ def build(cfg: IntersectionConfig) -> ScenarioDef:
         off_road_lateral=4.0,
         speed_scale=15.0,
         extent=(-115.0, 115.0, -115.0, 115.0),
+        junction_area=JUNCTION_HALF_WIDTH * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]),
     )
     _CACHE[key] = sd
     return sd
