@@ -128,6 +128,8 @@ class World:
         e = self.scenario.entry_routes
         self._entry_count = (e >= 0).sum(1)
         self._learned_count = (self.scenario.learned_routes >= 0).sum(1)
+        self._tick = 0
+        self._lc_phase = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
         self.ctl = self.scripted_control()
 
     # ------------------------------------------------------------------ random helpers
@@ -142,6 +144,8 @@ class World:
         self.state = VehicleState.empty(self.num_worlds, self.num_slots, self.num_learned, self.device)
         self.next_vid.zero_()
         self.must_yield.zero_()
+        self._tick = 0
+        self._lc_phase = (self._rand(self.num_worlds) * 1e6).long()
         self._refresh_control()
         for _ in range(int(round(warmup_s / self.dt))):
             self._advance(None)
@@ -203,6 +207,7 @@ class World:
     def _advance(self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
         """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]``."""
         st, routes, dt = self.state, self.routes, self.dt
+        self._tick += 1
         accel, steer = self.ctl.accel, self.ctl.steer
         if learned_cmd is not None and self.num_learned:
             la, ls = learned_cmd
@@ -254,12 +259,19 @@ class World:
         st.prev_route.copy_(torch.where(done, st.route, st.prev_route))
         # No lane changes in the entry zone, where cars spawned this step are not yet in the
         # neighbour lists.
-        active = (~st.learned) & st.alive & (st.lc_timer >= p.lane_change_delay) & (st.prev_route == st.route)
-        active &= st.s > routes.spawn_s[st.route] + 40.0
-        if bool(active.any()):
+        active = (~st.learned) & st.alive & (st.lc_timer >= p.lane_change_delay - self.dt / 2)
+        active &= (st.prev_route == st.route) & (st.s > routes.spawn_s[st.route] + 40.0)
+        # Each world decides once per lane-change delay, worlds in turn (a random phase each), so
+        # that one step only runs MOBIL on a fraction of the worlds.
+        period = max(1, int(round(p.lane_change_delay / self.dt)))
+        active &= ((self._tick + self._lc_phase) % period == 0).unsqueeze(1)
+        wsel = active.any(1).nonzero().flatten()
+        if wsel.numel():
+            sub = VehicleState(**{k: v[wsel] for k, v in vars(st).items()})
             # The state moved since the neighbour lists were made: gather afresh (no cache).
-            cand = traffic.Neighbors(idx=self.nb.idx, valid=self.nb.valid)
-            choice = traffic.mobil(st, routes, nb, p, cand, active)
+            cand = traffic.Neighbors(idx=self.nb.idx[wsel], valid=self.nb.valid[wsel])
+            choice = st.route.clone()
+            choice[wsel] = traffic.mobil(sub, routes, nb, p, cand, active[wsel])
             changed = choice != st.route
             self.stats["lane_changes"] += int(changed.sum())
             st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
