@@ -27,9 +27,11 @@ from typing import Any
 import gymnasium
 from pettingzoo import ParallelEnv
 
+from mazone.scenarios.config import CONFIGS
+
 __all__ = ["SingleAgentEnv", "single_agent"]
 
-MAZONE_SCENARIOS = ("intersection", "highway")
+MAZONE_SCENARIOS = tuple(CONFIGS)
 HIGHWAY_ENV_PREFIX = "highway_env:"
 
 

@@ -19,9 +19,10 @@ import sys
 
 import torch
 
+from mazone.scenarios.config import CONFIGS
 from mazone.viz.rollout import BASELINE_CHOICES, record_policy
 
-SCENARIOS = ("intersection", "highway")
+SCENARIOS = tuple(CONFIGS)
 """Scenarios ``record`` knows; each maps to ``mazone.envs.<scenario>_v0``."""
 
 
