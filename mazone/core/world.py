@@ -471,15 +471,22 @@ class World:
         sub.alive[torch.arange(len(w_idx), device=self.device), l_idx] = False
         s_j = traffic.path_positions(sub, routes, route)  # [P, M, V]
         gap = s_j - s0.unsqueeze(-1)
-        v_j = sub.speed.unsqueeze(1)
+        # A car behind needs room to brake from its speed down to the new car's (which enters at
+        # 0.7 of the speed limit, or its leader's speed).
+        v_new = 0.7 * routes.gather(routes.speed_limit, route, routes.point_index(s0)).unsqueeze(-1)
+        closing = (sub.speed.unsqueeze(1) - v_new).clamp(min=0.0)
         alive = sub.alive.unsqueeze(1)
-        blocked = alive & ~torch.isnan(gap) & (gap > -(12.0 + 1.5 * v_j)) & (gap < 14.0)
+        on_path = alive & ~torch.isnan(gap)
+        blocked = on_path & (gap > -(12.0 + 1.5 * closing)) & (gap < 14.0)
         pos, _ = routes.sample(route, s0)
         dx = sub.x.unsqueeze(1) - pos[..., 0:1]
         dy = sub.y.unsqueeze(1) - pos[..., 1:2]
-        blocked |= alive & (dx * dx + dy * dy < 10.0**2)
+        dist2 = torch.where(alive, dx * dx + dy * dy, float("inf"))
+        blocked |= dist2 < 10.0**2
         clear = ~blocked.any(-1) & c_ok
-        first = torch.where(clear.any(1), clear.float().argmax(1), torch.zeros_like(rank))
+        # When no candidate is clear, take the one whose nearest car is farthest away.
+        room = torch.where(c_ok, dist2.amin(-1), -1.0)
+        first = torch.where(clear.any(1), clear.float().argmax(1), room.argmax(1))
         self.stats["spawn_conflicts"] += int((~clear.any(1)).sum())
         sel = first.unsqueeze(1)
         route_p, s0_p = route.gather(1, sel).squeeze(1), s0.gather(1, sel).squeeze(1)
