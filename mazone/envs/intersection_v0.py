@@ -3,8 +3,8 @@
 | | |
 |---|---|
 | Agents | ``learned_<n>`` (a fresh name for every car that enters) |
-| Action space | ``Box(-1, 1, (2,))``: [acceleration, steering], mapped to [-5, 5] m/s^2 and [-pi/4, pi/4] rad (highway-env ``ContinuousAction``) |
-| Observation space | ``Box(-1, 1, (F,))``: ego, route lookahead, road sensors, K nearest vehicles (``env.feature_names``, ``env.observation_layout``) |
+| Action space | ``Box(-1, 1, (2,))`` (default): [acceleration, steering] -> [-5, 5] m/s^2, [-pi/4, pi/4] rad |
+| Observation space | ``Box(-1, 1, (F,))`` (default): ego, route lookahead, road sensors, K nearest vehicles |
 | Reward | named terms in ``infos[agent]["reward_terms"]``: progress, arrived, collision, off_road, comfort |
 
 Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array") and every key of

@@ -15,10 +15,10 @@ def _clip(subject, clipper):
         if not inp:
             break
 
-        def inside(p):
+        def inside(p, a=a, b=b):
             return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) >= 0
 
-        def cross(p, q):
+        def cross(p, q, a=a, b=b):
             r = np.array(q) - np.array(p)
             s = np.array(b) - np.array(a)
             t = ((a[0] - p[0]) * s[1] - (a[1] - p[1]) * s[0]) / (r[0] * s[1] - r[1] * s[0])

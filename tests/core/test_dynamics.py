@@ -24,7 +24,7 @@ def test_matches_highway_env_vehicle_step(dtype, tol, seed):
     for _ in range(steps):
         acc = rng.uniform(-5, 5, n)
         steer = rng.uniform(-np.pi / 4, np.pi / 4, n)
-        for c, a, s in zip(cars, acc, steer):
+        for c, a, s in zip(cars, acc, steer, strict=True):
             c.act({"acceleration": a, "steering": s})
             c.step(dt)
         a_t = clip_acceleration(v, torch.tensor(acc, dtype=dtype))

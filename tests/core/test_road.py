@@ -17,7 +17,7 @@ def test_route_lengths_and_kinds(sd):
     r = sd.routes
     net = sd.network
     for k, spec in enumerate(r.specs):
-        assert float(r.length[k]) == pytest.approx(sum(net.get_lane(l).length for l in spec.lanes), abs=1e-3)
+        assert float(r.length[k]) == pytest.approx(sum(net.get_lane(k).length for k in spec.lanes), abs=1e-3)
     assert sorted(r.kind.tolist()) == [0] * 4 + [1] * 4 + [2] * 4  # straight, right, left per entry
 
 
@@ -27,11 +27,11 @@ def test_projection_matches_highway_env_local_coordinates(sd):
     rng = np.random.default_rng(0)
     for route in range(r.num_routes):
         spec = r.specs[route]
-        starts = np.cumsum([0] + [net.get_lane(l).length for l in spec.lanes])
+        starts = np.cumsum([0] + [net.get_lane(k).length for k in spec.lanes])
         s_true = rng.uniform(1, float(r.length[route]) - 1, 64)
         lat_true = rng.uniform(-1.5, 1.5, 64)
         pos = []
-        for s, lat in zip(s_true, lat_true):
+        for s, lat in zip(s_true, lat_true, strict=True):
             j = int(np.searchsorted(starts, s, side="right") - 1)
             pos.append(net.get_lane(spec.lanes[j]).position(s - starts[j], lat))
         pos = torch.tensor(np.array(pos), dtype=torch.float32)
