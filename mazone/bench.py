@@ -88,8 +88,8 @@ def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
     return {"num_worlds": num_worlds, "peak_rss_growth_mib": _rss_mb() - before, "peak_rss_mib": _rss_mb()}
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    torch.set_num_threads(1)
+def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
+    torch.set_num_threads(threads)
     worlds = [64, 256, 1024] if not quick else [16, 64]
     steps = 30 if not quick else 10
     out: dict[str, Any] = {"torch_threads": torch.get_num_threads(), "vector_env": []}
@@ -125,10 +125,13 @@ def run(quick: bool = False) -> dict[str, Any]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run, not for reporting)")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
 
 
 def main(args: argparse.Namespace) -> int:
-    res = run(quick=args.quick)
+    if args.threads < 1:
+        raise SystemExit(f"--threads must be >= 1 (got {args.threads})")
+    res = run(quick=args.quick, threads=args.threads)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
