@@ -1,0 +1,26 @@
+"""The pretrained policies shipped in mazone/assets load safely and drive their scenario's env."""
+
+import pytest
+import torch
+
+import mazone
+from mazone.policies.checkpoint import read_checkpoint
+from mazone.policies.loader import load_policy, pretrained_path
+
+torch.set_num_threads(1)
+
+
+@pytest.mark.parametrize(("scenario", "action_type"), [("intersection", "continuous"), ("highway", "meta")])
+def test_pretrained_policy_loads_and_acts(scenario, action_type):
+    path = pretrained_path(scenario)
+    assert path.is_file() and path.stat().st_size < 1_000_000
+    data = read_checkpoint(path, scenario=scenario)
+    assert data["kind"] == "policy" and "optimizer_state_dict" not in data
+    policy = load_policy("pretrained", scenario)
+    assert policy.action_type == action_type
+    venv = mazone.vector_env(scenario, num_worlds=2, num_learned=2, **policy.checkpoint["train_config"]["env"])
+    obs = venv.reset(seed=0)
+    mask = venv.action_mask() if policy.discrete else None
+    actions = policy.act(obs, action_mask=mask)
+    venv.step(actions)
+    assert policy.actor(obs).shape == (4, 5 if policy.discrete else 2)
