@@ -31,9 +31,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from mazone.core.world import EVENT_NAMES
 from mazone.policies.loader import Policy, load_policy
-
-EVENTS = ("arrived", "collision", "off_road", "timeout")
 
 
 def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any]) -> Any:
@@ -206,7 +205,6 @@ def evaluate_vector(
             done = (terminated | truncated) & active
             event = torch.where(done, info["event"], event)
             finished |= done
-    names = ("none", "collision", "off_road", "arrived", "timeout")
     dt = float(venv.dt)
     records = []
     for row in evaluated.nonzero().flatten().tolist()[:episodes]:
@@ -216,7 +214,7 @@ def evaluate_vector(
                 "env_episode": row // num_learned,
                 "seed": seed,
                 "agent": f"row_{row}",
-                "event": names[int(event[row])],
+                "event": EVENT_NAMES[int(event[row])],
                 "steps": n,
                 "return": float(returns[row]),
                 "reward_terms": {k: float(v[row]) for k, v in term_sums.items()},

@@ -26,8 +26,6 @@ from tensordict import TensorDict
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.networks import ACTION_MASK_GROUP
 
-SPECIAL_SPECS = ("scripted", "pretrained")
-
 
 def pretrained_path(scenario: str) -> Path:
     """The checkpoint shipped for ``scenario``: ``mazone/assets/pretrained_<scenario>.pt``."""

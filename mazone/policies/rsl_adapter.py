@@ -32,10 +32,8 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from mazone.core.world import EVENT_NAMES
 from mazone.policies.networks import ACTION_MASK_GROUP
-
-EVENT_NAMES = ("none", "collision", "off_road", "arrived", "timeout")
-"""Event codes of ``info["event"]`` (mirrors ``mazone.core.events.EVENT_NAMES``)."""
 
 OUTCOME_KEYS = {
     "arrived": "Episode/success_rate",
