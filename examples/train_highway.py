@@ -30,8 +30,11 @@ cfg = default_config("highway").replace(
 )
 runner = train(cfg, args.out)  # writes checkpoints, history.json, tensorboard logs, policy.pt
 
+# The trained policy is evaluated with its own env config (meta actions); the scripted baseline
+# drives with continuous commands, so its env keeps the default action type.
 policy = load_policy(f"{args.out}/policy.pt", "highway")
 scripted = load_policy("scripted", "highway")
-for name, p in (("trained", policy), ("scripted", scripted)):
-    result = evaluate(p, "highway", episodes=200, seed=0, env_config=cfg.env)
+baseline_env = {k: v for k, v in cfg.env.items() if k != "action_type"}
+for name, p, env_config in (("trained", policy, cfg.env), ("scripted", scripted, baseline_env)):
+    result = evaluate(p, "highway", episodes=200, seed=0, env_config=env_config)
     print(name, {k: round(v, 3) for k, v in result.items() if isinstance(v, float)})
