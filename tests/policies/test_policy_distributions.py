@@ -92,9 +92,7 @@ def test_kl_matches_torch_and_is_finite_with_masks():
     old = d.params
     d.update(new_logits, mask=mask)
     kl = d.kl_divergence(old, d.params)
-    torch.testing.assert_close(
-        kl, kl_divergence(_reference(logits, mask), _reference(new_logits, mask))
-    )
+    torch.testing.assert_close(kl, kl_divergence(_reference(logits, mask), _reference(new_logits, mask)))
     assert torch.isfinite(kl).all() and (kl >= -1e-6).all()
     d.update(logits, mask=mask)
     assert torch.all(d.kl_divergence(d.params, d.params).abs() < 1e-6)

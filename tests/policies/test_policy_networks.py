@@ -121,9 +121,7 @@ def test_categorical_head_respects_mask_group():
     # near-uniform initial policy over the allowed actions
     model(obs, stochastic_output=True)
     assert torch.allclose(model.distribution.probs[1::2, 1], torch.ones(128), atol=1e-6)
-    assert torch.allclose(
-        model.distribution.probs[::2, [1, 3]], torch.full((128, 2), 0.5), atol=0.05
-    )
+    assert torch.allclose(model.distribution.probs[::2, [1, 3]], torch.full((128, 2), 0.5), atol=0.05)
 
 
 def test_mlp_model_heads():

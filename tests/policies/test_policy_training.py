@@ -94,17 +94,13 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, discrete):
 
 
 def test_opponent_pool_rows_are_not_trained_on(tmp_path):
-    runner, _ = _runner(
-        tmp_path, opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1
-    )
+    runner, _ = _runner(tmp_path, opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1)
     assert runner.env.num_envs == 12 and runner.alg.storage.num_envs == 12
     runner.learn(3)
     assert runner.pool.current in {"model_000000.pt", "model_000002.pt"}
     assert runner.pool.recent == ["model_000000.pt", "model_000002.pt", "model_000003.pt"]
     assert runner.env.opponent is not None
-    resumed, _ = _runner(
-        tmp_path / "r", opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1
-    )
+    resumed, _ = _runner(tmp_path / "r", opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1)
     resumed.pool.run_dir = tmp_path
     resumed.load(tmp_path / "model_000002.pt")
     assert resumed.pool.recent == ["model_000000.pt", "model_000002.pt"]
