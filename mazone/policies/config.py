@@ -82,6 +82,12 @@ class TrainConfig:
     pool_size: int = _f(8, "pool: most recent checkpoints the snapshots are sampled from", range=(1, 10_000))
     opponent_resample_interval: int = _f(5, "pool: iterations between snapshot draws", range=(1, 1_000_000))
     opponent_checkpoints: tuple = _f((), "pool: extra checkpoint files always in the pool")
+    # visual debugging
+    record_every: int = _f(
+        0, "write a Rerun recording of one evaluation episode to OUT/recordings every N iterations (0: off)",
+        range=(0, 1_000_000),
+    )
+    record_steps: int = _f(200, "env steps of each --record-every recording", range=(1, 100_000))
 
     def __post_init__(self) -> None:
         for fld in fields(self):

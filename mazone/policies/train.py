@@ -278,8 +278,33 @@ class SelfPlayRunner(OnPolicyRunner):
                 if self.iteration % cfg.save_interval == 0 or self.iteration == end:
                     self._save_snapshot()
                 self.save(self.out_dir / LAST)
+                if cfg.record_every and self.iteration % cfg.record_every == 0:
+                    self.record_episode(self.out_dir / "recordings" / f"iter_{self.iteration}.rrd")
         if self.writer is not None:
             self.writer.flush()
+
+    def record_episode(self, out: str | Path) -> Path:
+        """Record one evaluation episode of the current policy (deterministic actions) with Rerun.
+
+        The recording (``mazone.viz.rollout.record_policy``: road, cars, events, per-agent series)
+        is written atomically to ``out``; the policy goes through an inference checkpoint, exactly
+        what ``mazone record`` would load.
+        """
+        from mazone.policies.loader import load_policy
+        from mazone.viz.rollout import record_policy
+
+        cfg = self.train_config
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.stem}.policy.pt")
+        self.export_policy(tmp)
+        try:
+            policy = load_policy(str(tmp), cfg.scenario)
+            summary = record_policy(policy, cfg.scenario, out, cfg.record_steps, seed=cfg.seed + self.iteration)
+        finally:
+            tmp.unlink(missing_ok=True)
+        self.log_fn(f"recorded {out} ({summary.steps} steps)")
+        return out
 
     def save(self, path: str | Path, infos: dict | None = None) -> None:
         """Write the full training state to ``path`` atomically."""
