@@ -84,7 +84,8 @@ class TrainConfig:
     opponent_checkpoints: tuple = _f((), "pool: extra checkpoint files always in the pool")
     # visual debugging
     record_every: int = _f(
-        0, "write a Rerun recording of one evaluation episode to OUT/recordings every N iterations (0: off)",
+        0,
+        "write a Rerun recording of one evaluation episode to OUT/recordings every N iterations (0: off)",
         range=(0, 1_000_000),
     )
     record_steps: int = _f(200, "env steps of each --record-every recording", range=(1, 100_000))
@@ -175,7 +176,7 @@ def default_config(scenario: str) -> TrainConfig:
         if "meta" in _engine_action_types():
             env["action_type"] = "meta"
         return TrainConfig(scenario="highway", num_worlds=128, iterations=200, env=env)
-    return TrainConfig(scenario="intersection", iterations=300, env=env)
+    return TrainConfig(scenario="intersection", iterations=250, obs_normalization=True, entropy_coef=0.005, env=env)
 
 
 def _engine_action_types() -> tuple[str, ...]:
