@@ -31,23 +31,9 @@ import torch
 
 from mazone.core import rss
 from mazone.core.observation import ObservationSpec
+from mazone.scenarios.config import CARINTERSECT_FEATURES
 
-CARINTERSECT_GROUPS = (
-    "hull_position",
-    "hull_angle",
-    "car_speed",
-    "wheels_positions",
-    "track_sensor",
-    "road_sensor",
-    "finish_sensor",
-    "cross_road_sensor",
-    "collide_sensor",
-    "checkpoint_sensor",
-    "car_radar_1",
-    "car_radar_2",
-    "car_radar_3",
-    "time",
-)
+CARINTERSECT_GROUPS = CARINTERSECT_FEATURES
 """Selectable CarIntersect feature groups (``carintersect_features``)."""
 CARINTERSECT_DEFAULT = (
     "hull_position",
