@@ -48,7 +48,7 @@ else:  # pragma: no cover - Python 3.10
 import numpy as np
 from scipy import stats
 
-from mazone.explain.attribution import neighbor_slots
+from mazone.explain.attribution import VEHICLE_FAMILIES, neighbor_slots, slot_families
 from mazone.explain.stats import ALPHA
 
 __all__ = [
@@ -99,12 +99,24 @@ def dead_inputs(
 
 def _occupied(obs: np.ndarray, layout: Mapping[str, slice] | None,
               neighbor_ids: np.ndarray | None) -> np.ndarray:
-    """[N, F] mask of the entries that carry a measurement (empty neighbour slots do not)."""
+    """[N, F] mask of the entries that carry a measurement.
+
+    Empty neighbour slots do not (``neighbor_ids < 0``), nor the slots of other families (e.g. the
+    ``highway_paper`` set's ``marker_k``) whose first feature, the presence / type, sits at its
+    documented "none" value -1: their other features are zeros by convention, not measurements.
+    """
     valid = np.ones(obs.shape, dtype=bool)
-    if layout is None or neighbor_ids is None:
+    if layout is None:
         return valid
-    for k, sl in enumerate(neighbor_slots(layout)):
-        valid[:, sl] = (neighbor_ids[:, k] >= 0)[:, None]
+    vehicles = neighbor_slots(layout)
+    if neighbor_ids is not None:
+        for k, sl in enumerate(vehicles):
+            valid[:, sl] = (neighbor_ids[:, k] >= 0)[:, None]
+    for family, slots in slot_families(layout).items():
+        if family in VEHICLE_FAMILIES:
+            continue
+        for sl in slots:
+            valid[:, sl] = (obs[:, sl.start] > -1.0 + 1e-6)[:, None]
     return valid
 
 

@@ -198,3 +198,27 @@ def test_load_expectations_rejects_bad_tables(tmp_path, text, match):
         load_expectations(path)
     with pytest.raises(ValueError, match="could not be read"):
         load_expectations(tmp_path / "missing.toml")
+
+
+def test_absent_slots_of_other_families_are_not_judged():
+    """An absent ``marker_k`` (type at -1, other features zero by convention) is not mis-normalized."""
+    from mazone.explain.checks import misnormalized_inputs
+
+    rng = np.random.default_rng(0)
+    n = 400
+    present = rng.uniform(size=n) < 0.5
+    kind = np.where(present, rng.choice([0.0, 1.0], n), -1.0)  # normalized type: -1 none
+    rng_raw = np.where(present, rng.uniform(10, 75, n), 0.0)  # raw range [0, 75] m
+    rng_norm = np.where(present, 2 * rng_raw / 75 - 1, 0.0)  # absent: 0 by convention
+    obs = np.stack([kind, rng_norm], 1)
+    raw = np.stack([np.where(present, kind, 0.0), rng_raw], 1)
+    names = ["marker_0_type", "marker_0_range"]
+    layout = {"marker_0": slice(0, 2)}
+    found, _ = misnormalized_inputs(
+        obs, names, layout, raw=raw, feature_low=np.array([-1.0, 0.0]), feature_high=np.array([1.0, 75.0])
+    )
+    assert not found
+    found_without_layout, _ = misnormalized_inputs(
+        obs, names, None, raw=raw, feature_low=np.array([-1.0, 0.0]), feature_high=np.array([1.0, 75.0])
+    )
+    assert any(f["feature"] == "marker_0_range" for f in found_without_layout)
