@@ -11,6 +11,7 @@ zeros after normalisation, except ``presence`` which is -1.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,22 @@ class ObservationSpec:
         return len(self.names)
 
 
+Feature = tuple[str, float, float]
+"""A feature: ``(name, raw low, raw high)``."""
+
+
+def feature_table() -> tuple[list[Feature], dict[str, slice], Callable[[str, list[Feature]], None]]:
+    """An empty feature list, its layout, and ``group(name, items)`` appending a named block to both."""
+    feats: list[Feature] = []
+    layout: dict[str, slice] = {}
+
+    def group(name: str, items: list[Feature]) -> None:
+        layout[name] = slice(len(feats), len(feats) + len(items))
+        feats.extend(items)
+
+    return feats, layout, group
+
+
 def make_spec(
     num_neighbors: int,
     lookahead_points: int,
@@ -48,12 +65,7 @@ def make_spec(
     off_road_lateral: float,
 ) -> ObservationSpec:
     """Build the feature list with raw ranges for a scenario."""
-    feats: list[tuple[str, float, float]] = []
-    layout: dict[str, slice] = {}
-
-    def group(name: str, items: list[tuple[str, float, float]]) -> None:
-        layout[name] = slice(len(feats), len(feats) + len(items))
-        feats.extend(items)
+    feats, layout, group = feature_table()
 
     group(
         "ego",

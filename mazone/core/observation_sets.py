@@ -30,25 +30,13 @@ import numpy as np
 import torch
 
 from mazone.core import rss
-from mazone.core.observation import ObservationSpec
+from mazone.core.observation import ObservationSpec, feature_table
 from mazone.scenarios.config import CARINTERSECT_FEATURES
 
 CARINTERSECT_GROUPS = CARINTERSECT_FEATURES
 """Selectable CarIntersect feature groups (``carintersect_features``)."""
-CARINTERSECT_DEFAULT = (
-    "hull_position",
-    "hull_angle",
-    "car_speed",
-    "wheels_positions",
-    "track_sensor",
-    "road_sensor",
-    "finish_sensor",
-    "cross_road_sensor",
-    "collide_sensor",
-    "checkpoint_sensor",
-    "car_radar_3",
-    "time",
-)
+CARINTERSECT_DEFAULT = tuple(g for g in CARINTERSECT_FEATURES if g not in ("car_radar_1", "car_radar_2"))
+"""Groups of the ``carintersect`` set when ``carintersect_features`` is not given (one radar)."""
 FINISH_DISTANCE = 5.0
 """``finish_sensor``: a car point closer than this to the goal along the route [m]."""
 RADAR_RANGE = 60.0
@@ -298,12 +286,7 @@ class HighwayPaperSet(VectorSet):
         n_act = actions.num_actions
         last = (0.0, float(n_act - 1)) if n_act else (-1.0, 1.0)
         lat = sd.off_road_lateral
-        feats: list[tuple[str, float, float]] = []
-        layout: dict[str, slice] = {}
-
-        def group(name: str, items: list[tuple[str, float, float]]) -> None:
-            layout[name] = slice(len(feats), len(feats) + len(items))
-            feats.extend(items)
+        feats, layout, group = feature_table()
 
         group(
             "ego",
