@@ -19,6 +19,7 @@ import torch
 
 from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
+from mazone.core.traffic import smallest
 
 NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
 """Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
@@ -171,7 +172,7 @@ class Observer:
         ok = st.alive.unsqueeze(1) & ~eye & (d2 < self.radius**2)
         d2 = torch.where(ok, d2, torch.full_like(d2, float("inf")))
         k = min(self.k, d2.shape[-1])
-        dist, idx = torch.topk(d2, k, dim=-1, largest=False, sorted=True)
+        dist, idx = smallest(d2, k, sorted=True)
         valid = torch.isfinite(dist)
         if k < self.k:
             pad = self.k - k

@@ -26,6 +26,12 @@ ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 """Turn classification of a route, from its total heading change."""
 
 
+def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``torch.take(table, index)`` (``table`` read as flat) through ``index_select``, which is
+    about 3x faster on CPU for the engine's ``[W, V, K]`` lookups; same values."""
+    return table.reshape(-1).index_select(0, index.reshape(-1)).view(index.shape)
+
+
 def wrap_to_pi(x: torch.Tensor) -> torch.Tensor:
     """Wrap angles [rad] to ``[-pi, pi)``."""
     return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
@@ -132,17 +138,17 @@ class RouteSet:
 
     def gather(self, table: torch.Tensor, route: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """Gather ``table[route, idx]`` for a per-route table ``[R, P]`` (any batch shape)."""
-        return torch.take(table, route * self.num_points + idx)
+        return take(table, route * self.num_points + idx)
 
     def sample(self, route: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Centreline position ``[..., 2]`` [m] and heading ``[...]`` [rad] at arc length ``s``."""
         idx = torch.clamp((s / self.ds).floor().long(), 0, self.num_points - 2)
         t = (s / self.ds - idx.to(s.dtype)).clamp(0.0, 1.0)
         lin = route * self.num_points + idx
-        x = torch.take(self.points_x, lin) + torch.take(self.seg_x, lin) * t
-        y = torch.take(self.points_y, lin) + torch.take(self.seg_y, lin) * t
-        h0 = torch.take(self.heading, lin)
-        heading = h0 + wrap_to_pi(torch.take(self.heading, lin + 1) - h0) * t
+        x = take(self.points_x, lin) + take(self.seg_x, lin) * t
+        y = take(self.points_y, lin) + take(self.seg_y, lin) * t
+        h0 = take(self.heading, lin)
+        heading = h0 + wrap_to_pi(take(self.heading, lin + 1) - h0) * t
         return torch.stack([x, y], -1), heading
 
     def project(
@@ -172,10 +178,10 @@ class RouteSet:
         offs = torch.arange(-back, ahead + 1, device=pos.device)
         idx = torch.clamp(base.unsqueeze(-1) + offs, 0, self.num_points - 1)
         lin = route.unsqueeze(-1) * self.num_points + idx
-        sx, sy = torch.take(self.seg_x, lin), torch.take(self.seg_y, lin)
-        dx = pos[..., 0:1] - torch.take(self.points_x, lin)
-        dy = pos[..., 1:2] - torch.take(self.points_y, lin)
-        inv = torch.take(self.seg_inv_len2, lin)
+        sx, sy = take(self.seg_x, lin), take(self.seg_y, lin)
+        dx = pos[..., 0:1] - take(self.points_x, lin)
+        dy = pos[..., 1:2] - take(self.points_y, lin)
+        inv = take(self.seg_inv_len2, lin)
         t = ((dx * sx + dy * sy) * inv).clamp(0.0, 1.0)
         ex, ey = dx - sx * t, dy - sy * t
         best = (ex * ex + ey * ey).argmin(-1, keepdim=True)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 
 from mazone.core.state import VehicleState
-from mazone.core.traffic import INF, Neighbors, lane_coordinates, leaders, path_positions, pick
+from mazone.core.traffic import INF, Neighbors, lane_coordinates, leaders, path_positions, pick, smallest
 
 NEIGHBORS = 10
 """Nearest vehicles considered per learned car."""
@@ -90,7 +90,7 @@ def learned_neighbors(st: VehicleState, num_learned: int, k: int = NEIGHBORS) ->
     eye[:, ar, ar] = True
     d2 = d2.masked_fill(~st.alive.unsqueeze(1) | eye, float("inf"))
     k = max(1, min(k, d2.shape[-1]))
-    dist, idx = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
+    dist, idx = smallest(d2, k)
     return Neighbors(idx=idx, valid=torch.isfinite(dist) & st.alive[:, :n_l].unsqueeze(2))
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from mazone.core.road import ConflictTable, RouteSet, wrap_to_pi
+from mazone.core.road import ConflictTable, RouteSet, take, wrap_to_pi
 from mazone.core.state import VehicleState
 
 INF = 1e6
@@ -116,40 +116,98 @@ class Neighbors:
     """The ``K`` nearest other cars of every slot: the only pairs the controllers look at.
 
     Attributes:
-        idx: ``[W, V, K]`` slot index of each neighbour.
-        valid: ``[W, V, K]`` the neighbour exists (alive, not the car itself) and the car is alive.
+        idx: ``[W, Q, K]`` slot index of each neighbour of the ``Q`` rows (``[K, W, Q]`` when
+            ``k_first``).
+        valid: same shape, the neighbour exists (alive, not the car itself) and the car is alive.
+        k_first: the neighbour dimension comes first. Pair tensors ``[K, W, Q]`` broadcast the
+            per-row ``[W, Q]`` tensors along the outer dimension, which CPU kernels vectorize
+            (about 3x faster per op than broadcasting along an inner ``K`` of 10).
     """
 
     idx: torch.Tensor
     valid: torch.Tensor
+    k_first: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
+    _flat: torch.Tensor | None = field(default=None, repr=False)
+
+    @property
+    def dim(self) -> int:
+        """The neighbour dimension (for reductions over the neighbours)."""
+        return 0 if self.k_first else -1
+
+    def row(self, x: torch.Tensor) -> torch.Tensor:
+        """A per-row ``[W, Q]`` tensor, broadcastable against the pair tensors."""
+        return x.unsqueeze(0) if self.k_first else x.unsqueeze(-1)
+
+    def gather(self, x: torch.Tensor) -> torch.Tensor:
+        """Gather a per-slot ``[W, V]`` tensor at the neighbours (uncached)."""
+        if self.k_first:
+            if self._flat is None or self._flat[0] != x.shape[1]:
+                k, w_n, q_n = self.idx.shape
+                base = torch.arange(w_n, device=self.idx.device).view(1, w_n, 1) * x.shape[1]
+                self._flat = (x.shape[1], (self.idx + base).reshape(-1))
+            return x.reshape(-1).index_select(0, self._flat[1]).view(self.idx.shape)
+        w_n, v_n, k = self.idx.shape
+        return x.gather(1, self.idx.reshape(w_n, v_n * k)).reshape(w_n, v_n, k)
 
     def take(self, x: torch.Tensor) -> torch.Tensor:
-        """Gather a per-slot ``[W, V]`` tensor at the neighbours: ``[W, V, K]``.
+        """Gather a per-slot ``[W, V]`` tensor at the neighbours: the pair layout (``[W, Q, K]``
+        or ``[K, W, Q]``).
 
         Gathers of the same tensor are cached: a ``Neighbors`` lives for one control step, during
         which the state is not modified.
         """
+        if torch.compiler.is_compiling():  # the compiler merges repeated gathers itself
+            return self.gather(x)
         key = id(x)
         hit = self._cache.get(key)
         if hit is not None and hit[0] is x:
             return hit[1]
-        w_n, v_n, k = self.idx.shape
-        out = x.gather(1, self.idx.reshape(w_n, v_n * k)).reshape(w_n, v_n, k)
+        out = self.gather(x)
         self._cache[key] = (x, out)
         return out
 
+    def select(self, wsel: torch.Tensor) -> Neighbors:
+        """The lists of the worlds ``wsel`` (a fresh, uncached ``Neighbors``)."""
+        if self.k_first:
+            return Neighbors(idx=self.idx[:, wsel], valid=self.valid[:, wsel], k_first=True)
+        return Neighbors(idx=self.idx[wsel], valid=self.valid[wsel])
 
-def find_neighbors(st: VehicleState, k: int) -> Neighbors:
-    """The ``k`` nearest alive cars of every slot (by centre distance)."""
+    def last(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(idx, valid)`` in the ``[W, Q, K]`` layout (views)."""
+        if self.k_first:
+            return self.idx.permute(1, 2, 0), self.valid.permute(1, 2, 0)
+        return self.idx, self.valid
+
+
+def smallest(d2: torch.Tensor, k: int, sorted: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.topk(d2, k, dim=-1, largest=False)`` for non-negative ``d2`` (``inf`` allowed).
+
+    Selects on the float32 bit patterns as int32 (same order for non-negative floats), which
+    ``topk`` does about 1.5x faster on CPU; the values come back as float32.
+    """
+    if d2.dtype != torch.float32:
+        return torch.topk(d2, k, dim=-1, largest=False, sorted=sorted)
+    bits, idx = torch.topk(d2.contiguous().view(torch.int32), k, dim=-1, largest=False, sorted=sorted)
+    return bits.view(torch.float32), idx
+
+
+def find_neighbors(st: VehicleState, k: int, k_first: bool = False) -> Neighbors:
+    """The ``k`` nearest alive cars of every slot (by centre distance); ``k_first``: in the
+    ``[K, W, V]`` layout (the same lists, transposed)."""
     v_n = st.x.shape[1]
     k = max(1, min(k, v_n - 1))
     dx = st.x.unsqueeze(1) - st.x.unsqueeze(2)
     dy = st.y.unsqueeze(1) - st.y.unsqueeze(2)
-    eye = torch.eye(v_n, dtype=torch.bool, device=st.x.device)
-    d2 = (dx * dx + dy * dy).masked_fill(~st.alive.unsqueeze(1) | eye, float("inf"))
-    dist, idx = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
-    return Neighbors(idx=idx, valid=torch.isfinite(dist) & st.alive.unsqueeze(2))
+    # Empty slots and the car itself at infinity: adding 0 / inf is exact and cheaper than a mask.
+    inf = float("inf")
+    self_inf = torch.diag(torch.full((v_n,), inf, device=st.x.device))
+    d2 = dx * dx + dy * dy + (torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_inf)
+    dist, idx = smallest(d2, k)
+    valid = torch.isfinite(dist) & st.alive.unsqueeze(2)
+    if k_first:
+        return Neighbors(idx=idx.permute(2, 0, 1).contiguous(), valid=valid.permute(2, 0, 1).contiguous(), k_first=True)
+    return Neighbors(idx=idx, valid=valid)
 
 
 def lane_coordinates(st: VehicleState, routes: RouteSet) -> tuple[torch.Tensor, ...]:
@@ -171,7 +229,8 @@ def path_positions(
 ) -> torch.Tensor:
     """Arc length of other cars along the routes ``route_q [W, Q]``.
 
-    With ``nb`` (then ``Q == V``) the result is ``[W, V, K]`` for each car's neighbours, else
+    With ``nb`` (then ``Q == V``) the result is the pair layout of ``nb`` (``[W, V, K]`` or
+    ``[K, W, V]``) for each car's neighbours, else
     ``[W, Q, V]`` for every car. ``nan`` where the other car's lane (or, during a lane change, the
     lane it comes from) is not on the route. Exact for cars on shared lanes (uses lane offsets).
     """
@@ -183,22 +242,23 @@ def path_positions(
     else:
         lane, local, lane_p, local_p, changing = (t.unsqueeze(1) for t in parts)
     off = routes.lane_offset
-    base = route_q.unsqueeze(2) * routes.lane_offset.shape[1]
-    s_q = torch.take(off, base + lane.clamp(min=0)) + local
+    rq = nb.row(route_q) if nb is not None else route_q.unsqueeze(2)
+    base = rq * routes.lane_offset.shape[1]
+    s_q = take(off, base + lane.clamp(min=0)) + local
     s_q = torch.where(lane >= 0, s_q, float("nan"))
-    s_p = torch.take(off, base + lane_p.clamp(min=0)) + local_p
+    s_p = take(off, base + lane_p.clamp(min=0)) + local_p
     use_p = changing & (lane_p >= 0) & torch.isnan(s_q)
     s_q = torch.where(use_p, s_p, s_q)
     # A car that took another branch from the same lane is still in the way until the branches part.
     route_j = nb.take(st.route) if nb is not None else st.route.unsqueeze(1)
     s_j = nb.take(st.s) if nb is not None else st.s.unsqueeze(1)
     rear_j = s_j - (nb.take(st.length) if nb is not None else st.length.unsqueeze(1)) / 2
-    until = torch.take(routes.shared_until, route_q.unsqueeze(2) * routes.num_routes + route_j)
+    until = take(routes.shared_until, rq * routes.num_routes + route_j)
     return torch.where(torch.isnan(s_q) & (rear_j < until), s_j, s_q)
 
 
 def leaders(
-    valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor
+    valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor, dim: int = -1
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Nearest car ahead and behind along a path.
 
@@ -206,20 +266,23 @@ def leaders(
         valid: ``[W, V, K]`` which candidates exist.
         s_q: ``[W, V, K]`` positions of the candidates on each car's path (``nan`` off the path).
         s_i: ``[W, V]`` position of each car on that path.
+        dim: the candidate dimension (``Neighbors.dim``: 0 for ``[K, W, V]`` tensors).
 
     Returns:
         ``(d_front, k_front, d_rear, k_rear)``: centre distances [m] (``INF`` when none) and the
-        candidate index into the last dimension.
+        candidate index along ``dim``.
     """
-    d = s_q - s_i.unsqueeze(2)
+    d = s_q - s_i.unsqueeze(0 if dim == 0 else -1)
     ok = valid & ~torch.isnan(d)
-    d_front, k_front = torch.where(ok & (d > 0), d, INF).min(-1)
-    d_rear, k_rear = torch.where(ok & (d <= 0), -d, INF).min(-1)
+    d_front, k_front = torch.where(ok & (d > 0), d, INF).min(dim)
+    d_rear, k_rear = torch.where(ok & (d <= 0), -d, INF).min(dim)
     return d_front, k_front, d_rear, k_rear
 
 
 def pick(nb: Neighbors, k: torch.Tensor) -> torch.Tensor:
     """Slot index ``[W, V]`` of candidate ``k [W, V]``."""
+    if nb.k_first:
+        return nb.idx.gather(0, k.unsqueeze(0)).squeeze(0)
     return nb.idx.gather(2, k.unsqueeze(2)).squeeze(2)
 
 
@@ -267,14 +330,14 @@ def right_of_way(
     """
     r_n = routes.num_routes
     rj = nb.take(st.route)
-    ri = st.route.unsqueeze(2)
+    ri = nb.row(st.route)
     lin = ri * r_n + rj
     lin_t = rj * r_n + ri
-    exists = torch.take(conf.exists, lin) & nb.valid
-    s_in_i = torch.take(conf.s_in, lin)
-    s_out_i = torch.take(conf.s_out, lin)
-    s_in_j = torch.take(conf.s_in, lin_t)
-    s_out_j = torch.take(conf.s_out, lin_t)
+    exists = take(conf.exists, lin) & nb.valid
+    s_in_i = take(conf.s_in, lin)
+    s_out_i = take(conf.s_out, lin)
+    s_in_j = take(conf.s_in, lin_t)
+    s_out_j = take(conf.s_out, lin_t)
     half = st.length / 2
     stop = routes.stop_s[st.route]
     cap = routes.gather(routes.speed_limit, st.route, routes.point_index(st.s))
@@ -290,26 +353,26 @@ def right_of_way(
     waiting = deciding & (st.speed < 0.5) & (stop - front < 6.0)
     # Per-neighbour copies of the quantities of car j.
     s_j, half_j = nb.take(st.s), nb.take(half)
-    s_i = st.s.unsqueeze(2)
+    s_i = nb.row(st.s)
     gap_t = p.gap_margin
-    t_i_in = (s_in_i - (s_i + half.unsqueeze(2))).clamp(min=0) / v_go.unsqueeze(2)
-    t_i_out = (s_out_i + half.unsqueeze(2) - s_i).clamp(min=0) / v_go.unsqueeze(2)
+    t_i_in = (s_in_i - (s_i + nb.row(half))).clamp(min=0) / nb.row(v_go)
+    t_i_out = (s_out_i + nb.row(half) - s_i).clamp(min=0) / nb.row(v_go)
     t_j_in = (s_in_j - (s_j + half_j)).clamp(min=0) / nb.take(v_fast)
     t_j_out = (s_out_j + half_j - s_j).clamp(min=0) / nb.take(v_slow)
     overlap = (t_i_in < t_j_out + gap_t) & (t_j_in < t_i_out + gap_t)
     first_j = (nb.take(d_front) - 2 * half_j) > (s_in_j - s_j)
     pending = (s_j - half_j < s_out_j + 1.0) & (t_j_in < p.yield_horizon) & first_j
-    w_i, w_j = st.wait.unsqueeze(2), nb.take(st.wait)
-    earlier_j = (w_j > w_i + 1e-3) | (((w_j - w_i).abs() <= 1e-3) & (nb.take(st.vid) < st.vid.unsqueeze(2)))
-    both_wait = waiting.unsqueeze(2) & nb.take(waiting)
-    tab = torch.take(conf.b_has_priority, lin)
-    tie = torch.take(conf.tie, lin)
+    w_i, w_j = nb.row(st.wait), nb.take(st.wait)
+    earlier_j = (w_j > w_i + 1e-3) | (((w_j - w_i).abs() <= 1e-3) & (nb.take(st.vid) < nb.row(st.vid)))
+    both_wait = nb.row(waiting) & nb.take(waiting)
+    tab = take(conf.b_has_priority, lin)
+    tie = take(conf.tie, lin)
     j_prior = torch.where(tie | both_wait, earlier_j, tab) | nb.take(committed)
-    must_yield = (exists & pending & overlap & j_prior).any(-1) & deciding
+    must_yield = (exists & pending & overlap & j_prior).any(nb.dim) & deciding
     occupied = (s_j + half_j > s_in_j - 0.5) & (s_j - half_j < s_out_j + 0.5)
-    before = s_i + half.unsqueeze(2) < s_in_i - 0.5
-    blocked = exists & occupied & before & (committed | ~can_stop).unsqueeze(2)
-    zone = torch.where(blocked, s_in_i, INF).amin(-1)
+    before = s_i + nb.row(half) < s_in_i - 0.5
+    blocked = exists & occupied & before & nb.row(committed | ~can_stop)
+    zone = torch.where(blocked, s_in_i, INF).amin(nb.dim)
     return must_yield, torch.where(must_yield, stop, zone)
 
 
@@ -321,17 +384,17 @@ def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tens
     # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
     # into a car standing in its path.
     v_self = st.speed.clamp(min=p.emergency_min_speed)
-    px = nb.take(st.x) - st.x.unsqueeze(2)
-    py = nb.take(st.y) - st.y.unsqueeze(2)
-    rvx = nb.take(vx) - (v_self * c).unsqueeze(2)
-    rvy = nb.take(vy) - (v_self * s).unsqueeze(2)
+    px = nb.take(st.x) - nb.row(st.x)
+    py = nb.take(st.y) - nb.row(st.y)
+    rvx = nb.take(vx) - nb.row(v_self * c)
+    rvy = nb.take(vy) - nb.row(v_self * s)
     dot = px * rvx + py * rvy
     t = (-dot / (rvx * rvx + rvy * rvy).clamp(min=1e-6)).clamp(0.0, p.emergency_horizon)
     dx, dy = px + rvx * t, py + rvy * t
-    reach = (nb.take(st.width) + st.width.unsqueeze(2)) / 2 + p.emergency_margin
-    ahead = px * c.unsqueeze(2) + py * s.unsqueeze(2) > 0.0
+    reach = (nb.take(st.width) + nb.row(st.width)) / 2 + p.emergency_margin
+    ahead = px * nb.row(c) + py * nb.row(s) > 0.0
     threat = (dx * dx + dy * dy < reach * reach) & ahead & (dot < 0) & nb.valid
-    return threat.any(-1)
+    return threat.any(nb.dim)
 
 
 def longitudinal(
@@ -374,7 +437,7 @@ def mobil(
         ``[W, V]`` the route each car drives on after the decision.
     """
     coords = lane_coordinates(st, routes)
-    d_of, k_of, d_or, k_or = leaders(nb.valid, path_positions(st, routes, st.route, nb, coords), st.s)
+    d_of, k_of, d_or, k_or = leaders(nb.valid, path_positions(st, routes, st.route, nb, coords), st.s, nb.dim)
     j_of, j_or = pick(nb, k_of), pick(nb, k_or)
     self_a = _idm_of(st, routes, p, None, j_of, d_of)
     old_f_a = _idm_of(st, routes, p, j_or, None, d_or)
@@ -387,7 +450,7 @@ def mobil(
         if not bool(ok.any()):
             continue
         cand_c = cand.clamp(min=0)
-        d_nf, k_nf, d_nr, k_nr = leaders(nb.valid, path_positions(st, routes, cand_c, nb, coords), st.s)
+        d_nf, k_nf, d_nr, k_nr = leaders(nb.valid, path_positions(st, routes, cand_c, nb, coords), st.s, nb.dim)
         j_nf, j_nr = pick(nb, k_nf), pick(nb, k_nr)
         has_rear = d_nr < INF
         new_f_a = _idm_of(st, routes, p, j_nr, j_nf, d_nr + d_nf)
@@ -400,9 +463,9 @@ def mobil(
         # A car two lanes over could merge into the same gap in the same step: keep clear of it.
         far = lane_neighbors[cand_c, side]
         if bool((far >= 0).any()):
-            s_far = path_positions(st, routes, far.clamp(min=0), nb, coords) - st.s.unsqueeze(2)
-            beside = nb.valid & (s_far.abs() < st.length.unsqueeze(2) + 8.0)
-            clear &= ~(beside.any(-1) & (far >= 0))
+            s_far = path_positions(st, routes, far.clamp(min=0), nb, coords) - nb.row(st.s)
+            beside = nb.valid & (s_far.abs() < nb.row(st.length) + 8.0)
+            clear &= ~(beside.any(nb.dim) & (far >= 0))
         take = ok & safe & clear & (gain >= p.lane_change_min_gain) & (gain > best_gain)
         best_gain = torch.where(take, gain, best_gain)
         choice = torch.where(take, cand_c, choice)

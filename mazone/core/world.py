@@ -162,10 +162,10 @@ class World:
         Also refreshes :attr:`must_yield` (the right-of-way decision, observed by learned cars).
         """
         st, routes, p = self.state, self.routes, self.params
-        nb = traffic.find_neighbors(st, CONTROL_NEIGHBORS)
+        nb = traffic.find_neighbors(st, CONTROL_NEIGHBORS, k_first=True)
         self.nb = nb
         s_q = traffic.path_positions(st, routes, st.route, nb)
-        d_front, k_front, _, _ = traffic.leaders(nb.valid, s_q, st.s)
+        d_front, k_front, _, _ = traffic.leaders(nb.valid, s_q, st.s, nb.dim)
         j_front = traffic.pick(nb, k_front)
         conf = self.scenario.conflicts
         if conf is None:
@@ -232,10 +232,11 @@ class World:
         self._project()
         if self.scenario.lane_neighbors is not None:
             self._lane_changes()
-        idx = self.nb.idx
-        alive_j = st.alive.gather(1, idx.flatten(1)).view_as(idx)  # fresh: spawns happened since
-        valid = self.nb.valid & st.alive.unsqueeze(2) & alive_j
-        self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, self.nb.idx, valid)
+        nb = self.nb
+        alive_j = nb.gather(st.alive)  # fresh: spawns happened since
+        valid = nb.valid & nb.row(st.alive) & alive_j
+        idx, valid = traffic.Neighbors(idx=nb.idx, valid=valid, k_first=nb.k_first).last()
+        self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, idx, valid)
         return self.hit
 
     def _project(self) -> None:
@@ -269,7 +270,7 @@ class World:
         if wsel.numel():
             sub = VehicleState(**{k: v[wsel] for k, v in vars(st).items()})
             # The state moved since the neighbour lists were made: gather afresh (no cache).
-            cand = traffic.Neighbors(idx=self.nb.idx[wsel], valid=self.nb.valid[wsel])
+            cand = self.nb.select(wsel)
             choice = st.route.clone()
             choice[wsel] = traffic.mobil(sub, routes, nb, p, cand, active[wsel])
             changed = choice != st.route
