@@ -19,7 +19,7 @@ import torch
 
 from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
-from mazone.core.traffic import smallest
+from mazone.core.traffic import self_infinity, smallest
 
 NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
 """Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
@@ -166,11 +166,11 @@ class Observer:
         n_l = self.num_learned
         dx = st.x.unsqueeze(1) - st.x[:, :n_l].unsqueeze(2)
         dy = st.y.unsqueeze(1) - st.y[:, :n_l].unsqueeze(2)
-        d2 = dx * dx + dy * dy
-        eye = torch.zeros_like(d2, dtype=torch.bool)
-        eye[:, torch.arange(n_l), torch.arange(n_l)] = True
-        ok = st.alive.unsqueeze(1) & ~eye & (d2 < self.radius**2)
-        d2 = torch.where(ok, d2, torch.full_like(d2, float("inf")))
+        # Empty slots and the car itself at infinity (adding 0 / inf is exact), then the radius.
+        inf = float("inf")
+        pen = torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_infinity(st.x.shape[1], st.x.device)[:n_l]
+        d2 = dx * dx + dy * dy + pen
+        d2 = torch.where(d2 < self.radius**2, d2, inf)
         k = min(self.k, d2.shape[-1])
         dist, idx = smallest(d2, k, sorted=True)
         valid = torch.isfinite(dist)

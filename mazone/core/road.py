@@ -27,8 +27,11 @@ ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 
 
 def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``torch.take(table, index)`` (``table`` read as flat) through ``index_select``, which is
-    about 3x faster on CPU for the engine's ``[W, V, K]`` lookups; same values."""
+    """``torch.take(table, index)`` (``table`` read as flat); large lookups go through
+    ``index_select``, about 3x faster on CPU for the engine's ``[W, V, K]`` lookups (small ones
+    stay with ``take``, one op instead of four). Same values either way."""
+    if index.numel() < 4096:
+        return torch.take(table, index)
     return table.reshape(-1).index_select(0, index.reshape(-1)).view(index.shape)
 
 

@@ -145,8 +145,8 @@ class Neighbors:
             if self._flat is None or self._flat[0] != x.shape[1]:
                 k, w_n, q_n = self.idx.shape
                 base = torch.arange(w_n, device=self.idx.device).view(1, w_n, 1) * x.shape[1]
-                self._flat = (x.shape[1], (self.idx + base).reshape(-1))
-            return x.reshape(-1).index_select(0, self._flat[1]).view(self.idx.shape)
+                self._flat = (x.shape[1], self.idx + base)
+            return take(x, self._flat[1])
         w_n, v_n, k = self.idx.shape
         return x.gather(1, self.idx.reshape(w_n, v_n * k)).reshape(w_n, v_n, k)
 
@@ -183,13 +183,24 @@ class Neighbors:
 def smallest(d2: torch.Tensor, k: int, sorted: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """``torch.topk(d2, k, dim=-1, largest=False)`` for non-negative ``d2`` (``inf`` allowed).
 
-    Selects on the float32 bit patterns as int32 (same order for non-negative floats), which
-    ``topk`` does about 1.5x faster on CPU; the values come back as float32.
+    Large inputs select on the float32 bit patterns as int32 (same order for non-negative
+    floats), which ``topk`` does about 1.5x faster on CPU; the values come back as float32.
     """
-    if d2.dtype != torch.float32:
+    if d2.dtype != torch.float32 or d2.numel() < 4096:  # small: one op less
         return torch.topk(d2, k, dim=-1, largest=False, sorted=sorted)
     bits, idx = torch.topk(d2.contiguous().view(torch.int32), k, dim=-1, largest=False, sorted=sorted)
     return bits.view(torch.float32), idx
+
+
+_SELF_INFINITY: dict = {}
+
+
+def self_infinity(v_n: int, device: torch.device) -> torch.Tensor:
+    """``[V, V]``: ``inf`` on the diagonal, 0 elsewhere (cached)."""
+    key = (v_n, device)
+    if key not in _SELF_INFINITY:
+        _SELF_INFINITY[key] = torch.diag(torch.full((v_n,), float("inf"), device=device))
+    return _SELF_INFINITY[key]
 
 
 def find_neighbors(st: VehicleState, k: int, k_first: bool = False) -> Neighbors:
@@ -201,8 +212,7 @@ def find_neighbors(st: VehicleState, k: int, k_first: bool = False) -> Neighbors
     dy = st.y.unsqueeze(1) - st.y.unsqueeze(2)
     # Empty slots and the car itself at infinity: adding 0 / inf is exact and cheaper than a mask.
     inf = float("inf")
-    self_inf = torch.diag(torch.full((v_n,), inf, device=st.x.device))
-    d2 = dx * dx + dy * dy + (torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_inf)
+    d2 = dx * dx + dy * dy + (torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_infinity(v_n, st.x.device))
     dist, idx = smallest(d2, k)
     valid = torch.isfinite(dist) & st.alive.unsqueeze(2)
     if k_first:
