@@ -197,11 +197,16 @@ class VectorEnv:
         return self._flat(self.world.state.vid[:, : self.num_learned]).clone()
 
     def scripted_actions(self) -> torch.Tensor:
-        """The scripted controller's actions for every row ``[N, 2]`` (the ``scripted`` baseline;
-        ``action_type="continuous"`` only)."""
+        """The scripted controller's decision as actions of this env for every row (the
+        ``scripted`` baseline and the imitation expert): ``[N, 2]`` for ``continuous``, ``[N]``
+        meta-action indices for ``meta`` (:meth:`mazone.core.actions.MetaActions.expert`)."""
         self._require_reset()
+        if self.action_type == "meta":
+            return self._flat(self.variant.actions.expert())
         if self.action_type != "continuous":
-            raise ValueError(f"scripted_actions() needs action_type='continuous' (this env has {self.action_type!r})")
+            raise ValueError(
+                f"scripted_actions() needs action_type 'continuous' or 'meta' (this env has {self.action_type!r})"
+            )
         return self._flat(self.world.scripted_learned_actions())
 
     def baseline_observation(self, kind: str = "empty_road") -> torch.Tensor:

@@ -53,6 +53,8 @@ META_NAMES = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
 META_SPEED_FRACTIONS = {"highway": (2 / 3, 5 / 6, 1.0), "intersection": (0.0, 0.45, 0.9)}
 """Target speeds of ``meta`` as fractions of the scenario's top speed limit: highway-env's
 ``[20, 25, 30]`` m/s on a 30 m/s highway and ``[0, 4.5, 9]`` m/s at its 10 m/s intersection."""
+META_EXPERT_HORIZON = 2.0
+"""``meta`` expert: horizon [s] of the scripted acceleration that sets its target speed."""
 META_KP = 1 / 0.6
 """Speed-control gain [1/s] (highway-env ``ControlledVehicle.KP_A``)."""
 MANEUVER_NAMES = (
@@ -332,6 +334,36 @@ class MetaActions(_LaneActions):
         p = self.world.params
         accel = (META_KP * (self.speeds[self.speed_idx] - v)).clamp(-p.brake_max, p.acc_max)
         return accel, self.lane_steer(self.target)
+
+    def expert(self) -> torch.Tensor:
+        """The scripted driver's decision in the current state as meta actions ``[W, L]`` (labels
+        for imitation, :mod:`mazone.policies.imitation`).
+
+        Lane: MOBIL (the scripted cars' rule and parameters) evaluated for each learned car that is
+        not changing lanes; a change to the left / right lane is LANE_LEFT / LANE_RIGHT. Otherwise
+        speed: FASTER / SLOWER towards the target speed nearest to the speed the scripted command
+        (IDM behind the leader, emergency braking) would reach in :data:`META_EXPERT_HORIZON`
+        seconds, IDLE when the current target is that one.
+        """
+        w, n_l = self.world, self.num_learned
+        st = w.state
+        route = st.route[:, :n_l]
+        v = st.speed[:, :n_l]
+        p = w.params
+        # The speed the scripted command would reach in META_EXPERT_HORIZON s; its nearest target
+        # speed is where the expert steers the speed index (one FASTER / SLOWER per step).
+        reach = v + META_EXPERT_HORIZON * w.ctl.accel[:, :n_l]
+        goal = (reach.unsqueeze(-1) - self.speeds).abs().argmin(-1)
+        label = torch.where(goal > self.speed_idx, 3, torch.where(goal < self.speed_idx, 4, 1))
+        if self.lane_neighbors is None:
+            return label
+        steady = (route == self.target) & (st.lateral[:, :n_l].abs() < 1.0) & st.alive[:, :n_l]
+        active = torch.zeros_like(st.alive)
+        active[:, :n_l] = steady
+        choice = traffic.mobil(st, w.routes, self.lane_neighbors, p, w.nb, active)[:, :n_l]
+        label = torch.where(choice == self.lane_neighbors[route, 0], 0, label)
+        label = torch.where(choice == self.lane_neighbors[route, 1], 2, label)
+        return label
 
 
 class AccActions(ActionAdapter):

@@ -41,6 +41,7 @@ EXTRA_TERMS = (
     "rss_violation",
     "terminal",
     "maneuver_change",
+    "yield_violation",
     "right_lane_available",
     "overtaken_right",
     "overtaking",

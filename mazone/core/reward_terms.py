@@ -11,6 +11,10 @@ Highway paper (Eq. 2, Eq. 3), speeds relative to the lane's speed limit ``v_lim`
   longitudinal distance (:func:`mazone.core.rss.safe_longitudinal_distance`).
 - ``terminal``: 1 on a collision, leaving the road, or speeding above
   :data:`TERMINAL_SPEED_FACTOR` ``v_lim`` (speeding is penalised, it does not end the episode).
+- ``yield_violation`` (mazone): 1 on the step a car that the right-of-way logic
+  (:func:`mazone.core.traffic.right_of_way`: the rule the scripted cars obey, observed as
+  ``road_must_yield``) held at its stop line gets too close or too fast to stop there: it runs the
+  hold instead of waiting for its turn (a car whose conflict clears is still able to stop).
 - ``maneuver_change``: 1 when the action differs from the previous one (discrete: the index;
   continuous: the first component).
 - ``right_lane_available``: 1 when there is a lane on the right and changing to it is RSS-safe.
@@ -76,6 +80,8 @@ class Before:
     rel_right: torch.Tensor | None
     """``[W, L, K]`` arc length of each right-lane neighbour relative to the ego (``nan``: not one)."""
     nb_idx: torch.Tensor | None
+    must_yield: torch.Tensor | None = None
+    """``[W, L]`` the right-of-way logic held the car at its stop line for this step."""
 
 
 def snapshot(world: Any, need_rss: bool) -> Before:
@@ -84,7 +90,14 @@ def snapshot(world: Any, need_rss: bool) -> Before:
     if need_rss and world.scenario.lane_neighbors is not None:
         nb = rss.learned_neighbors(st, n_l)
         rel, idx = _right_lane_rel(world, nb), nb.idx
-    return Before(st.s[:, :n_l].clone(), st.alive[:, :n_l].clone(), st.heading[:, :n_l].clone(), rel, idx)
+    return Before(
+        st.s[:, :n_l].clone(),
+        st.alive[:, :n_l].clone(),
+        st.heading[:, :n_l].clone(),
+        rel,
+        idx,
+        world.must_yield[:, :n_l].clone(),
+    )
 
 
 def _right_lane_rel(world: Any, nb: Any) -> torch.Tensor:
@@ -132,6 +145,14 @@ def extra_terms(world: Any, before: Before, names: tuple[str, ...], changed: tor
         crashed = world.hit[:, sl] | (st.lateral[:, sl].abs() > world.scenario.off_road_lateral)
         put("terminal", crashed | (v > TERMINAL_SPEED_FACTOR * v_lim))
     put("maneuver_change", changed)
+    if "yield_violation" in need and before.must_yield is not None:
+        # Held before the step, and after it too close / too fast to stop before the line: the
+        # hold was dropped because the car ran it (a car whose conflict cleared is still able to stop).
+        stop = routes.stop_s[route]
+        front = s + st.length[:, sl] / 2
+        p = world.params
+        can_stop = (stop - p.stop_margin - front) > v.clamp(min=0.0) ** 2 / (2 * 6.0) - 0.5
+        put("yield_violation", before.must_yield & ~world.must_yield[:, sl] & ~can_stop)
     put("speed_low_in_lane", in_lane & (ratio >= CARLA_LOW) & (ratio < CARLA_HIGH))
     put("speed_high_in_lane", in_lane & (ratio >= CARLA_HIGH))
     put("speed_high", ratio >= CARLA_HIGH)

@@ -224,12 +224,16 @@ class DrivingParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     # ---------------------------------------------------------------- extras
-    def scripted_actions(self) -> dict[str, np.ndarray]:
-        """The scripted controller's action for every alive agent (the ``scripted`` baseline;
-        ``action_type="continuous"`` only)."""
+    def scripted_actions(self) -> dict[str, Any]:
+        """The scripted controller's action for every alive agent (the ``scripted`` baseline):
+        ``[accel, steer]`` for ``continuous``, a meta-action index for ``meta``
+        (:meth:`mazone.core.actions.MetaActions.expert`)."""
+        if self.config.action_type == "meta":
+            labels = self.variant.actions.expert()[0].numpy()
+            return {n: int(labels[s]) for s, n in enumerate(self._slot_agent) if n in self.agents}
         if self.config.action_type != "continuous":
             raise ValueError(
-                f"scripted_actions() needs action_type='continuous' (this env has {self.config.action_type!r})"
+                f"scripted_actions() needs action_type 'continuous' or 'meta' (this env has {self.config.action_type!r})"
             )
         a = self.world.scripted_learned_actions()[0].numpy()
         return {n: a[s].astype(np.float32) for s, n in enumerate(self._slot_agent) if n in self.agents}

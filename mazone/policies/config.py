@@ -63,6 +63,29 @@ class TrainConfig:
     entropy_coef: float = _f(0.01, "entropy bonus weight", range=(0.0, 1.0))
     max_grad_norm: float = _f(1.0, "gradient norm clip", range=(1e-3, 100.0))
     init_std: float = _f(0.6, "initial action std of the Gaussian head (continuous actions)", range=(1e-3, 10.0))
+    # DAgger warm start (mazone.policies.imitation)
+    imitation_iterations: int = _f(
+        0,
+        "DAgger iterations before PPO: the actor imitates the scripted controller on the states it "
+        "visits itself, the critic fits its returns (0: off; continuous actions only)",
+        range=(0, 100_000),
+    )
+    imitation_updates: int = _f(200, "DAgger: Adam steps per iteration", range=(1, 1_000_000))
+    imitation_batch_size: int = _f(2048, "DAgger: samples per Adam step", range=(1, 1_000_000))
+    imitation_learning_rate: float = _f(1e-3, "DAgger: Adam learning rate", range=(1e-7, 1.0))
+    imitation_noise: float = _f(
+        0.1,
+        "DAgger: continuous: std of the noise on the policy's mean action in its rollouts; "
+        "discrete: probability of sampling instead of the most likely action",
+        range=(0.0, 10.0),
+    )
+    imitation_anchor_updates: int = _f(
+        0,
+        "PPO phase: actor regression steps towards the expert's actions on each rollout's states, "
+        "after every PPO update (0: off; needs an expert, like imitation_iterations)",
+        range=(0, 1_000_000),
+    )
+    imitation_buffer: int = _f(8, "DAgger: most recent iterations whose labelled states are kept", range=(1, 10_000))
     # network
     network: str = _f("residual_set", "actor/critic network", choices=NETWORKS)
     encoder_dim: int = _f(16, "residual_set: width of each part encoder", range=(1, 4096))
@@ -176,7 +199,17 @@ def default_config(scenario: str) -> TrainConfig:
         if "meta" in _engine_action_types():
             env["action_type"] = "meta"
         return TrainConfig(scenario="highway", num_worlds=128, iterations=200, env=env)
-    return TrainConfig(scenario="intersection", iterations=250, obs_normalization=True, entropy_coef=0.005, env=env)
+    return TrainConfig(
+        scenario="intersection",
+        iterations=200,
+        obs_normalization=True,
+        entropy_coef=0.005,
+        imitation_iterations=40,
+        init_std=0.1,
+        learning_rate=3e-4,
+        schedule="fixed",
+        env=env,
+    )
 
 
 def _engine_action_types() -> tuple[str, ...]:

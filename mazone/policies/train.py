@@ -228,6 +228,7 @@ class SelfPlayRunner(OnPolicyRunner):
         self.env: MazoneVecEnv
         self.iteration = 0
         self.history: list[dict[str, float]] = []
+        self.imitation_history: list[dict[str, float]] = []
         self.stats = EpisodeStats(env.num_envs, cfg.device)
         self.pool = None
         if cfg.opponents == "pool":
@@ -248,8 +249,17 @@ class SelfPlayRunner(OnPolicyRunner):
         cfg = self.train_config
         if self.pool is not None and not self.pool.fixed + self.pool.recent:
             self._save_snapshot()  # the initial policy is the first opponent
-        obs = self.env.get_observations().to(self.device)
         self.alg.train_mode()
+        if self.iteration == 0 and cfg.imitation_iterations and not self.imitation_history:
+            from mazone.policies.imitation import dagger
+
+            self.imitation_history = dagger(self, log=self.log_fn)
+        anchor = None
+        if cfg.imitation_anchor_updates:
+            from mazone.policies.imitation import Anchor
+
+            anchor = Anchor(self)
+        obs = self.env.get_observations().to(self.device)
         end = self.iteration + num_learning_iterations
         while self.iteration < end:
             if self.pool is not None and self.iteration % cfg.opponent_resample_interval == 0:
@@ -257,6 +267,8 @@ class SelfPlayRunner(OnPolicyRunner):
             start = time.perf_counter()
             with torch.inference_mode():
                 for _ in range(cfg.num_steps_per_env):
+                    if anchor is not None:
+                        anchor.record(obs)
                     actions = self.alg.act(obs)
                     obs, rewards, dones, extras = self.env.step(actions.to(self.env.device))
                     check_nan(obs, rewards, dones)
@@ -270,6 +282,8 @@ class SelfPlayRunner(OnPolicyRunner):
                 collect = time.perf_counter() - start
                 self.alg.compute_returns(obs)
             losses = self.alg.update()
+            if anchor is not None:
+                losses["imitation"] = anchor.update()
             learn = time.perf_counter() - start - collect
             self.iteration += 1
             self.current_learning_iteration = self.iteration
@@ -331,6 +345,7 @@ class SelfPlayRunner(OnPolicyRunner):
         self.iteration = int(data["iteration"])
         self.current_learning_iteration = self.iteration
         self.history = list(data["history"])
+        self.imitation_history = list(data.get("imitation_history", []))
         torch.set_rng_state(data["rng_state"])
         if data["env_state"] is not None:
             self.env.load_state_dict(data["env_state"])
@@ -373,6 +388,7 @@ class SelfPlayRunner(OnPolicyRunner):
             "iteration": self.iteration,
             "actor_state_dict": self.alg.get_policy().state_dict(),
             "history": [dict(h) for h in self.history],
+            "imitation_history": [dict(h) for h in self.imitation_history],
         }
         if training:
             payload.update(

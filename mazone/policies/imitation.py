@@ -1,0 +1,254 @@
+"""DAgger warm start: the shared policy imitates the scripted controller before PPO takes over.
+
+The scripted controller (IDM, route following and the right-of-way logic of :mod:`mazone.core.traffic`)
+is an expert that is available in every state: the engine computes its command for every learned
+slot each step (:meth:`mazone.vector.VectorEnv.scripted_actions`). DAgger (Ross et al., 2011) uses
+that: in iteration 0 the expert drives; from then on the *policy* drives (continuous: its mean action
+plus Gaussian noise of std ``imitation_noise``; discrete: its most likely action, or with
+probability ``imitation_noise`` a sample of its distribution), so that the states a slightly
+perturbed policy reaches are labelled too and every visited state is labelled with the
+expert's command. The actor's mean is regressed onto the labels over a buffer of the most recent
+iterations (mean squared error in action units; the log std is left at ``init_std`` for PPO's
+exploration) while the critic is fitted to the GAE(lambda) returns of the policy's own rollouts, so
+that PPO starts with a value function that matches its policy. PPO then fine-tunes both on the
+training reward.
+
+Everything runs on rsl-rl's own actor and critic modules (:attr:`rsl_rl.algorithms.PPO.actor`,
+``.critic``), their observation normalizers included, through the rsl-rl adapter; the rollouts are
+seeded like the rest of the run. Experts exist for ``continuous`` actions (the scripted command
+itself) and ``meta`` actions (:meth:`mazone.core.actions.MetaActions.expert`: MOBIL lane choice and
+the target speed nearest to where the scripted command leads); for ``meta`` the policy's own
+loss is the cross-entropy of its logits.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict
+
+from mazone.policies.rsl_adapter import OUTCOME_KEYS
+
+EXPERT_ACTION_TYPES = ("continuous", "meta")
+"""Action types whose scripted expert exists (:meth:`mazone.vector.VectorEnv.scripted_actions`)."""
+
+
+def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str, float]]:
+    """Run ``cfg.imitation_iterations`` DAgger iterations on ``runner``'s actor and critic.
+
+    Args:
+        runner: A :class:`mazone.policies.train.SelfPlayRunner` (its env, PPO modules and stats).
+        log: Receives one line per iteration.
+
+    Returns:
+        One record per iteration (rates, losses, timings).
+    """
+    cfg = runner.train_config  # type: ignore[attr-defined]
+    env = runner.env  # type: ignore[attr-defined]
+    alg = runner.alg  # type: ignore[attr-defined]
+    if env.action_type not in EXPERT_ACTION_TYPES:
+        raise ValueError(
+            f"imitation_iterations > 0 needs an action type with a scripted expert {list(EXPERT_ACTION_TYPES)}; "
+            f"this run has action_type {env.action_type!r}"
+        )
+    actor, critic = alg.actor, alg.critic
+    params = list(actor.parameters()) + list(critic.parameters())
+    optimizer = torch.optim.Adam(params, lr=cfg.imitation_learning_rate)
+    steps, gamma, lam = cfg.num_steps_per_env, cfg.gamma, cfg.lam
+    buffer: list[tuple[TensorDict, torch.Tensor]] = []
+    records: list[dict[str, float]] = []
+    obs = env.get_observations()
+    for it in range(cfg.imitation_iterations):
+        start = time.perf_counter()
+        expert_drives = it == 0
+        obs_buf, expert_buf, rew_buf, done_buf, val_buf = [], [], [], [], []
+        with torch.inference_mode():
+            for _ in range(steps):
+                expert = _expert_actions(env)
+                if expert_drives:
+                    actions = _one_hot(expert, env) if env.discrete else expert
+                elif env.discrete:
+                    # The policy's choice; with probability imitation_noise a sample of its distribution.
+                    greedy = actor(obs)
+                    sample = actor(obs, stochastic_output=True)
+                    explore = torch.rand(greedy.shape[0], 1, device=greedy.device) < cfg.imitation_noise
+                    actions = torch.where(explore, sample, greedy)
+                else:
+                    mean = actor(obs)
+                    actions = mean + cfg.imitation_noise * torch.randn_like(mean)
+                value = critic(obs).squeeze(-1)
+                val_buf.append(value)
+                obs_buf.append(obs)
+                expert_buf.append(expert)
+                obs, rewards, dones, extras = env.step(actions)
+                # Bootstrap time-outs with the value of the state before the step, as rsl-rl's PPO does.
+                rew_buf.append(rewards + gamma * value * extras["time_outs"].float())
+                done_buf.append(dones.float())
+                runner.stats.step(rewards, dones, extras)  # type: ignore[attr-defined]
+            last_value = critic(obs).squeeze(-1)
+        collect = time.perf_counter() - start
+        batch = torch.stack(obs_buf).clone().reshape(-1)
+        labels = torch.stack(expert_buf).clone().reshape(-1, *expert_buf[0].shape[1:])
+        returns = _gae_returns(
+            torch.stack(rew_buf).clone(),
+            torch.stack(done_buf).clone(),
+            torch.stack(val_buf).clone(),
+            last_value.clone(),
+            gamma,
+            lam,
+        ).reshape(-1)
+        actor.update_normalization(batch)
+        critic.update_normalization(batch)
+        buffer = (buffer + [(batch, labels)])[-cfg.imitation_buffer :]
+        bc_loss, v_loss = _fit(actor, critic, optimizer, buffer, batch, returns, cfg, params)
+        summary = runner.stats.summary()  # type: ignore[attr-defined]
+        record = {
+            "imitation_iteration": float(it + 1),
+            "expert_drives": float(expert_drives),
+            "bc_loss": bc_loss,
+            "value_loss": v_loss,
+            "collect_s": collect,
+            "learn_s": time.perf_counter() - start - collect,
+            **summary,
+        }
+        records.append(record)
+        rate = {e: summary.get(key, math.nan) for e, key in OUTCOME_KEYS.items()}
+        log(
+            f"imitation {it + 1:>3}/{cfg.imitation_iterations} | {'expert' if expert_drives else 'policy'} drives | "
+            f"bc {bc_loss:.4f} | value {v_loss:.3f} | success {rate['arrived']:6.1%} | "
+            f"collision {rate['collision']:6.1%} | off-road {rate['off_road']:6.1%} | "
+            f"episodes {int(summary['episodes']):>6}"
+        )
+    return records
+
+
+class Anchor:
+    """Behaviour-cloning anchor during PPO (``imitation_anchor_updates`` > 0).
+
+    Every PPO rollout state is labelled with the expert's action; after rsl-rl's PPO update the
+    actor takes ``imitation_anchor_updates`` regression steps towards those labels (DAgger on
+    PPO's own states), which keeps the policy at the expert's right-of-way behaviour while PPO
+    improves it on the training reward (the augmented policy gradient of Rajeswaran et al.,
+    2018, as alternating steps).
+    """
+
+    def __init__(self, runner: object) -> None:
+        self.cfg = runner.train_config  # type: ignore[attr-defined]
+        self.env = runner.env  # type: ignore[attr-defined]
+        self.actor = runner.alg.actor  # type: ignore[attr-defined]
+        if self.env.action_type not in EXPERT_ACTION_TYPES:
+            raise ValueError(
+                f"imitation_anchor_updates > 0 needs an action type with a scripted expert "
+                f"{list(EXPERT_ACTION_TYPES)}; this run has action_type {self.env.action_type!r}"
+            )
+        self.params = list(self.actor.parameters())
+        self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.imitation_learning_rate)
+        self.obs: list[TensorDict] = []
+        self.labels: list[torch.Tensor] = []
+
+    def record(self, obs: TensorDict) -> None:
+        """Store a rollout state and the expert's action in it (call before ``env.step``)."""
+        self.obs.append(obs)
+        self.labels.append(_expert_actions(self.env))
+
+    def update(self) -> float:
+        """The regression steps on this iteration's states; returns the mean loss."""
+        batch = torch.stack(self.obs).clone().reshape(-1)
+        labels = torch.stack(self.labels).clone().reshape(-1, *self.labels[0].shape[1:])
+        self.obs.clear()
+        self.labels.clear()
+        n = labels.shape[0]
+        total = 0.0
+        for _ in range(self.cfg.imitation_anchor_updates):
+            i = torch.randint(n, (min(self.cfg.imitation_batch_size, n),), device=labels.device)
+            loss = _bc_loss(_actor_output(self.actor, batch[i]), labels[i])
+            self.optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.params, self.cfg.max_grad_norm)
+            self.optimizer.step()
+            total += float(loss.detach())
+        return total / self.cfg.imitation_anchor_updates
+
+
+def _bc_loss(out: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of masked logits (discrete labels) or squared error of the tanh mean."""
+    if labels.dtype == torch.long:
+        return torch.nn.functional.cross_entropy(out, labels)
+    return (out - labels).pow(2).sum(-1).mean()
+
+
+def _expert_actions(env: object) -> torch.Tensor:
+    """The scripted controller's continuous actions for the trained rows ``[num_envs, 2]``."""
+    expert = env.venv.scripted_actions()  # type: ignore[attr-defined]
+    rows = env.train_rows  # type: ignore[attr-defined]
+    return expert if rows is None else expert[rows]
+
+
+def _one_hot(index: torch.Tensor, env: object) -> torch.Tensor:
+    """Discrete expert indices ``[N]`` -> the one-hot rows rsl-rl actions have ``[N, n]``."""
+    return torch.nn.functional.one_hot(index, env.num_actions).float()  # type: ignore[attr-defined]
+
+
+def _actor_output(actor: torch.nn.Module, obs: TensorDict) -> torch.Tensor:
+    """Action mean ``[N, A]`` (continuous) or masked logits ``[N, n]`` (discrete) of a batch."""
+    x = torch.cat([obs[g] for g in actor.obs_groups], dim=-1)  # type: ignore[attr-defined]
+    mask = obs["action_mask"] if "action_mask" in obs.keys() else None
+    return actor.actor_output(x, mask)  # type: ignore[attr-defined]
+
+
+def _gae_returns(
+    rewards: torch.Tensor,
+    dones: torch.Tensor,
+    values: torch.Tensor,
+    last_value: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> torch.Tensor:
+    """GAE(lambda) value targets ``[T, N]`` (the recursion of rsl-rl's rollout storage)."""
+    advantage = torch.zeros_like(last_value)
+    out = torch.empty_like(values)
+    next_value = last_value
+    for t in range(rewards.shape[0] - 1, -1, -1):  # over time steps, batched over rows
+        not_done = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_value * not_done - values[t]
+        advantage = delta + gamma * lam * not_done * advantage
+        out[t] = advantage + values[t]
+        next_value = values[t]
+    return out
+
+
+def _fit(
+    actor: torch.nn.Module,
+    critic: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    buffer: list[tuple[TensorDict, torch.Tensor]],
+    batch: TensorDict,
+    returns: torch.Tensor,
+    cfg: object,
+    params: list[torch.nn.Parameter],
+) -> tuple[float, float]:
+    """``imitation_updates`` Adam steps on random mini-batches of ``imitation_batch_size``: actor mean
+    -> expert labels over the buffer, critic -> returns of the newest rollout. Returns the mean
+    losses of the steps."""
+    obs_all = torch.cat([b[0] for b in buffer]) if len(buffer) > 1 else buffer[0][0]
+    lab_all = torch.cat([b[1] for b in buffer])
+    n_bc, n_v = lab_all.shape[0], returns.shape[0]
+    size = cfg.imitation_batch_size  # type: ignore[attr-defined]
+    updates = cfg.imitation_updates  # type: ignore[attr-defined]
+    bc_sum = v_sum = 0.0
+    for _ in range(updates):
+        i_bc = torch.randint(n_bc, (min(size, n_bc),), device=lab_all.device)
+        i_v = torch.randint(n_v, (min(size, n_v),), device=returns.device)
+        bc = _bc_loss(_actor_output(actor, obs_all[i_bc]), lab_all[i_bc])
+        v = (critic(batch[i_v]).squeeze(-1) - returns[i_v]).pow(2).mean()
+        loss = bc + cfg.value_loss_coef * v  # type: ignore[attr-defined]
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)  # type: ignore[attr-defined]
+        optimizer.step()
+        bc_sum += float(bc.detach())
+        v_sum += float(v.detach())
+    return bc_sum / updates, v_sum / updates

@@ -1,0 +1,165 @@
+"""DAgger warm start (mazone.policies.imitation) on the real engine."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mazone.policies.checkpoint import read_checkpoint
+from mazone.policies.config import TrainConfig
+from mazone.policies.imitation import _gae_returns, dagger
+from mazone.policies.train import LAST, SelfPlayRunner, make_env, train
+
+torch.set_num_threads(1)
+
+TINY = dict(
+    num_worlds=6,
+    num_learned=2,
+    num_steps_per_env=12,
+    num_mini_batches=2,
+    num_learning_epochs=1,
+    encoder_dim=8,
+    hidden_dim=16,
+    imitation_updates=40,
+    imitation_batch_size=128,
+    obs_normalization=True,
+)
+
+
+def test_gae_returns_match_a_per_row_reference():
+    g = torch.Generator().manual_seed(0)
+    t_n, n = 7, 5
+    rewards = torch.randn(t_n, n, generator=g)
+    dones = (torch.rand(t_n, n, generator=g) < 0.25).float()
+    values = torch.randn(t_n, n, generator=g)
+    last = torch.randn(n, generator=g)
+    gamma, lam = 0.9, 0.8
+    got = _gae_returns(rewards, dones, values, last, gamma, lam).numpy()
+    r, d, v, lv = rewards.numpy(), dones.numpy(), values.numpy(), last.numpy()
+    for i in range(n):
+        adv = 0.0
+        for t in reversed(range(t_n)):
+            nxt = lv[i] if t == t_n - 1 else v[t + 1, i]
+            delta = r[t, i] + gamma * nxt * (1 - d[t, i]) - v[t, i]
+            adv = delta + gamma * lam * (1 - d[t, i]) * adv
+            assert got[t, i] == pytest.approx(adv + v[t, i], abs=1e-5)
+
+
+def _expert_gap(runner, states, labels):
+    with torch.no_grad():
+        return float((runner.alg.actor(states) - labels).pow(2).sum(-1).mean())
+
+
+def test_dagger_moves_the_actor_to_the_scripted_expert():
+    cfg = TrainConfig(**TINY, imitation_iterations=3)
+    env = make_env(cfg)
+    runner = SelfPlayRunner(env, cfg, None, log=lambda _: None)
+    runner.alg.train_mode()
+    states = env.get_observations().clone()
+    labels = env.venv.scripted_actions().clone()
+    before = _expert_gap(runner, states, labels)
+    lines = []
+    records = dagger(runner, log=lines.append)
+    after = _expert_gap(runner, states, labels)
+    assert len(records) == 3 and len(lines) == 3
+    assert records[0]["expert_drives"] == 1.0 and records[1]["expert_drives"] == 0.0
+    assert all(math.isfinite(r["bc_loss"]) and math.isfinite(r["value_loss"]) for r in records)
+    assert after < 0.5 * before, (before, after)
+    # The labels really are the scripted controller's commands, inside the action space.
+    assert labels.shape == (env.num_envs, 2) and float(labels.abs().max()) <= 1.0
+
+
+def test_dagger_refuses_action_types_without_an_expert():
+    cfg = TrainConfig(
+        **{**TINY, "num_worlds": 2}, imitation_iterations=1, scenario="highway", env={"action_type": "maneuver"}
+    )
+    runner = SelfPlayRunner(make_env(cfg), cfg, None, log=lambda _: None)
+    with pytest.raises(ValueError, match="maneuver"):
+        dagger(runner)
+
+
+def test_dagger_on_meta_actions_learns_the_expert_labels():
+    cfg = TrainConfig(**TINY, imitation_iterations=3, scenario="highway", env={"action_type": "meta"})
+    env = make_env(cfg)
+    runner = SelfPlayRunner(env, cfg, None, log=lambda _: None)
+    runner.alg.train_mode()
+    records = dagger(runner, log=lambda _: None)
+    assert records[0]["bc_loss"] > records[-1]["bc_loss"] and all(math.isfinite(r["bc_loss"]) for r in records)
+
+
+def test_training_with_imitation_is_recorded_and_not_repeated_on_resume(tmp_path):
+    cfg = TrainConfig(**TINY, imitation_iterations=2, iterations=2, save_interval=1)
+    lines = []
+    train(cfg, tmp_path, log=lines.append)
+    assert sum(line.startswith("imitation") for line in lines) == 2
+    assert sum(line.startswith("it ") for line in lines) == 2
+    data = read_checkpoint(tmp_path / LAST)
+    assert len(data["imitation_history"]) == 2
+    more = []
+    train(None, tmp_path, resume=True, iterations=3, log=more.append)
+    assert not any(line.startswith("imitation") for line in more)
+    assert sum(line.startswith("it ") for line in more) == 1
+
+
+def test_same_seed_same_imitation():
+    cfg = TrainConfig(**TINY, imitation_iterations=2)
+    out = []
+    for _ in range(2):
+        runner = SelfPlayRunner(make_env(cfg), cfg, None, log=lambda _: None)
+        runner.alg.train_mode()
+        dagger(runner, log=lambda _: None)
+        out.append(np.concatenate([p.detach().numpy().ravel() for p in runner.alg.actor.parameters()]))
+    assert np.array_equal(out[0], out[1])
+
+
+def test_anchor_regresses_after_each_ppo_update(tmp_path):
+    cfg = TrainConfig(**TINY, imitation_iterations=1, imitation_anchor_updates=5, iterations=2)
+    runner = train(cfg, None, log=lambda _: None)
+    assert all(math.isfinite(r["loss_imitation"]) for r in runner.history)
+
+
+def test_meta_expert_drives_the_highway_safely():
+    import mazone
+
+    env = mazone.vector_env("highway", num_worlds=24, num_learned=4, action_type="meta")
+    env.reset(seed=3)
+    events, speeds, labels = [], [], []
+    for _ in range(250):
+        a = env.scripted_actions()
+        assert a.dtype == torch.long and a.shape == (env.num_envs,)
+        labels.append(a)
+        _, _, term, trunc, info = env.step(a)
+        speeds.append(info["speed"].float().mean())
+        events.append(info["event"][term | trunc])
+    events = torch.cat(events)
+    names = env.event_names()
+    collisions = float((events == names.index("collision")).float().mean())
+    assert events.numel() > 50 and collisions <= 0.05, (events.numel(), collisions)
+    assert float(torch.stack(speeds).mean()) > 21.0
+    seen = torch.cat(labels).unique().tolist()
+    assert {0, 2}.issubset(seen) or {0, 2} & set(seen), seen  # MOBIL lane changes happen
+    assert {1, 3}.issubset(seen)
+
+
+def test_yield_violation_counts_running_a_hold_and_never_the_scripted_driver():
+    import mazone
+
+    weights = {"progress": 1.0, "yield_violation": -1.0}
+    env = mazone.vector_env("intersection", num_worlds=32, num_learned=4, reward=weights)
+    env.reset(seed=1)
+    obeyed = 0.0
+    for _ in range(200):
+        _, _, _, _, info = env.step(env.scripted_actions())
+        obeyed += float(info["reward_terms"]["yield_violation"].sum())
+    env.reset(seed=1)
+    ran = 0.0
+    straight = torch.tensor([[1.0, 0.0]]).expand(env.num_envs, 2)
+    for _ in range(200):
+        held = env.world.must_yield[:, :4].reshape(-1).clone()
+        _, reward, _, _, info = env.step(straight)
+        v = info["reward_terms"]["yield_violation"]
+        assert bool((held | (v == 0)).all())  # only a car that was held can run the hold
+        ran += float(v.sum())
+    # The scripted driver obeys its own holds (a rare exception: a hold dropped by an emergency).
+    assert ran > 0 and obeyed <= 0.05 * ran, (obeyed, ran)
