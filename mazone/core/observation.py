@@ -19,7 +19,7 @@ import torch
 
 from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
-from mazone.core.traffic import self_infinity, smallest
+from mazone.core.traffic import as_float, fmask, self_infinity, smallest
 
 NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
 """Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
@@ -170,7 +170,8 @@ class Observer:
         inf = float("inf")
         pen = torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_infinity(st.x.shape[1], st.x.device)[:n_l]
         d2 = dx * dx + dy * dy + pen
-        d2 = torch.where(d2 < self.radius**2, d2, inf)
+        # Beyond the radius: d2 / 0 = inf (d2 > 0 there), else d2 / 1 (exact; no torch.where).
+        d2 = d2 / fmask(torch.lt, d2, self.radius**2, d2)
         k = min(self.k, d2.shape[-1])
         dist, idx = smallest(d2, k, sorted=True)
         valid = torch.isfinite(dist)
@@ -241,20 +242,29 @@ class Observer:
         nvx, nvy = dvx_w * ce + dvy_w * se, -dvx_w * se + dvy_w * ce
         rel_h = gh - h.unsqueeze(-1)
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
-        nb_feats = torch.stack([torch.ones_like(nx), nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned], -1)
+        valid_f = as_float(valid)
+        keep = valid_f.unsqueeze(-1)
         # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
-        keep = valid.unsqueeze(-1)
-        nb_raw = torch.where(keep, nb_feats, 0.0).flatten(-2)
-        nb_start = self.spec.layout["neighbor_0"].start
-        nb_obs = (
-            (nb_feats - self.low[nb_start : nb_start + nb_feats.shape[-1]])
-            * self.scale[nb_start : nb_start + nb_feats.shape[-1]]
-            - 1.0
-        ).clamp(-1.0, 1.0)
-        nb_obs = torch.where(keep, nb_obs, self.empty_neighbor).flatten(-2)
+        # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the
+        # whole raw vector is normalised at once (the same formula per feature).
+        nb_raw = torch.stack(
+            [
+                valid_f,
+                nx * valid_f,
+                ny * valid_f,
+                nvx * valid_f,
+                nvy * valid_f,
+                torch.cos(rel_h) * valid_f,
+                torch.sin(rel_h) * valid_f,
+                learned * valid_f,
+            ],
+            -1,
+        )
         head_raw = torch.cat([ego, route_feats, road], -1)
-        raw = torch.cat([head_raw, nb_raw], -1)
-        obs = torch.cat([self.normalize_head(head_raw), nb_obs], -1)
+        raw = torch.cat([head_raw, nb_raw.flatten(-2)], -1)
+        obs = self.normalize(raw)
+        nb_obs = obs[..., head_raw.shape[-1] :].unflatten(-1, nb_raw.shape[-2:])
+        nb_obs.mul_(keep).add_((1 - keep) * self.empty_neighbor)
         vid = st.vid.gather(1, idx.flatten(1)).view_as(idx)
         ids = torch.where(valid, vid, torch.full_like(vid, -1))
         # Privileged information for a centralised critic.
@@ -264,7 +274,7 @@ class Observer:
         g_to_stop = torch.where(torch.isfinite(g_stop), (g_stop - gs) / 100.0, torch.ones_like(gs)).clamp(-1, 1)
         g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
         g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
-        nbc = torch.stack([g_to_stop, g_yield, g_kind], -1) * valid.unsqueeze(-1)
+        nbc = torch.stack([g_to_stop, g_yield, g_kind], -1) * keep
         critic = torch.cat(
             [
                 torch.stack(

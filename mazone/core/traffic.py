@@ -9,6 +9,7 @@ Parameters follow highway-env (``IDMVehicle``, ``ControlledVehicle``) unless not
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -17,6 +18,45 @@ from mazone.core.road import ConflictTable, RouteSet, take, wrap_to_pi
 from mazone.core.state import VehicleState
 
 INF = 1e6
+
+
+def fmask(
+    op: Callable[..., torch.Tensor], a: torch.Tensor | float, b: torch.Tensor | float, like: torch.Tensor
+) -> torch.Tensor:
+    """The comparison ``op(a, b)`` (``torch.gt``, ``torch.lt``, ...) as a float32 0 / 1 tensor of
+    ``like``'s shape (the broadcast shape). On CPU a comparison that writes float32 is about 4x
+    faster than one that writes bool, and float masks combine by ``*`` (and), ``maximum`` (or),
+    ``1 - m`` (not) and ``amax`` (any) without the slow ``torch.where`` / ``bool.any``."""
+    return op(a, b, out=torch.empty(like.shape, dtype=torch.float32, device=like.device))
+
+
+def as_float(mask: torch.Tensor) -> torch.Tensor:
+    """A bool mask as float32 0 / 1 (through ``uint8``: about 7x faster than ``mask.float()`` on CPU)."""
+    return mask.view(torch.uint8).to(torch.float32) if mask.dtype == torch.bool else mask
+
+
+def any_along(mask: torch.Tensor, dim: int) -> torch.Tensor:
+    """``mask.any(dim)`` for a bool mask, as the ``amax`` of its bytes (several times faster on CPU)."""
+    return mask.view(torch.uint8).amax(dim).view(torch.bool)
+
+
+_DESCENDING: dict = {}
+
+
+def amin_first(x: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.min(x, dim)`` (value and the first index of the minimum) for nan-free ``x``, through
+    ``amin`` and an equality mask (``min`` with indices is several times slower on CPU)."""
+    m = x.amin(dim, keepdim=True)
+    n = x.shape[dim]
+    d = dim % x.dim()
+    key = (n, d, x.dim(), x.device)
+    w = _DESCENDING.get(key)
+    if w is None:
+        shape = [1] * x.dim()
+        shape[d] = n
+        w = _DESCENDING[key] = torch.arange(n, 0, -1, dtype=torch.float32, device=x.device).view(shape)
+    first = n - (fmask(torch.eq, x, m, x) * w).amax(dim).long()
+    return m.squeeze(d), first
 
 
 @dataclass(frozen=True)
@@ -129,6 +169,14 @@ class Neighbors:
     k_first: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
     _flat: torch.Tensor | None = field(default=None, repr=False)
+    _valid_f: torch.Tensor | None = field(default=None, repr=False)
+
+    @property
+    def valid_f(self) -> torch.Tensor:
+        """:attr:`valid` as a float32 0 / 1 mask (cached)."""
+        if self._valid_f is None:
+            self._valid_f = as_float(self.valid)
+        return self._valid_f
 
     @property
     def dim(self) -> int:
@@ -246,13 +294,11 @@ def path_positions(
     """
     lane, local, lane_p, local_p = coords if coords is not None else lane_coordinates(st, routes)
     changing = st.prev_route != st.route
-    parts = (lane, local, lane_p, local_p, changing)
     if nb is not None:
-        lane, local, lane_p, local_p, changing = (nb.take(t) for t in parts)
-    else:
-        lane, local, lane_p, local_p, changing = (t.unsqueeze(1) for t in parts)
+        return _path_positions_nb(st, routes, route_q, nb, lane, local, lane_p, local_p, changing)
+    lane, local, lane_p, local_p, changing = (t.unsqueeze(1) for t in (lane, local, lane_p, local_p, changing))
     off = routes.lane_offset
-    rq = nb.row(route_q) if nb is not None else route_q.unsqueeze(2)
+    rq = route_q.unsqueeze(2)
     base = rq * routes.lane_offset.shape[1]
     s_q = take(off, base + lane.clamp(min=0)) + local
     s_q = torch.where(lane >= 0, s_q, float("nan"))
@@ -260,11 +306,49 @@ def path_positions(
     use_p = changing & (lane_p >= 0) & torch.isnan(s_q)
     s_q = torch.where(use_p, s_p, s_q)
     # A car that took another branch from the same lane is still in the way until the branches part.
-    route_j = nb.take(st.route) if nb is not None else st.route.unsqueeze(1)
-    s_j = nb.take(st.s) if nb is not None else st.s.unsqueeze(1)
-    rear_j = s_j - (nb.take(st.length) if nb is not None else st.length.unsqueeze(1)) / 2
+    route_j = st.route.unsqueeze(1)
+    s_j = st.s.unsqueeze(1)
+    rear_j = s_j - st.length.unsqueeze(1) / 2
     until = take(routes.shared_until, rq * routes.num_routes + route_j)
     return torch.where(torch.isnan(s_q) & (rear_j < until), s_j, s_q)
+
+
+def _path_positions_nb(
+    st: VehicleState,
+    routes: RouteSet,
+    route_q: torch.Tensor,
+    nb: Neighbors,
+    lane: torch.Tensor,
+    local: torch.Tensor,
+    lane_p: torch.Tensor,
+    local_p: torch.Tensor,
+    changing: torch.Tensor,
+) -> torch.Tensor:
+    """:func:`path_positions` at the neighbours ``nb``: the same values, built without
+    ``torch.where`` on the pair tensors (per-car masks folded into per-car ``nan`` first, then
+    float 0 / 1 masks; every blend ``x * 1 + y * 0`` of finite values is exact)."""
+    nan = float("nan")
+    # Per car [W, V]: its arc length on its lane (nan off the route's lanes) and on the lane it
+    # comes from (nan unless changing lanes).
+    local_n = torch.where(lane >= 0, local, nan)
+    local_pn = torch.where(changing & (lane_p >= 0), local_p, nan)
+    off = routes.lane_offset
+    rq = nb.row(route_q)
+    base = rq * off.shape[1]
+    a = take(off, base + nb.take(lane.clamp(min=0))) + nb.take(local_n)
+    b = take(off, base + nb.take(lane_p.clamp(min=0))) + nb.take(local_pn)
+    # A car that took another branch from the same lane is still in the way until the branches part.
+    s_j = nb.take(st.s)
+    rear_j = nb.take(st.s - st.length / 2)
+    until = take(routes.shared_until, rq * routes.num_routes + nb.take(st.route))
+    a_ok = fmask(torch.eq, a, a, a)
+    b_ok = fmask(torch.eq, b, b, b)
+    c_ok = fmask(torch.lt, rear_j, until, a)
+    a0, b0 = torch.nan_to_num(a, nan=0.0), torch.nan_to_num(b, nan=0.0)
+    # a if a is a number, else b if b is, else s_j if the branches have not parted yet, else nan.
+    val = a0 * a_ok + (1 - a_ok) * (b0 * b_ok + (1 - b_ok) * (s_j * c_ok))
+    none = (1 - a_ok) * (1 - b_ok) * (1 - c_ok)
+    return val / (1 - none)  # 0 / 0 = nan where none applies, else val / 1
 
 
 def leaders(
@@ -283,9 +367,14 @@ def leaders(
         candidate index along ``dim``.
     """
     d = s_q - s_i.unsqueeze(0 if dim == 0 else -1)
-    ok = valid & ~torch.isnan(d)
-    d_front, k_front = torch.where(ok & (d > 0), d, INF).min(dim)
-    d_rear, k_rear = torch.where(ok & (d <= 0), -d, INF).min(dim)
+    # torch.where(valid & (d > 0), d, INF).min(dim) (and the same behind) through float masks:
+    # d is finite or nan, and nan compares false.
+    vf = as_float(valid)
+    d0 = torch.nan_to_num(d, nan=0.0)
+    q_f = vf * fmask(torch.gt, d, 0.0, d)
+    q_r = vf * fmask(torch.le, d, 0.0, d)
+    d_front, k_front = amin_first(d0 * q_f + (1 - q_f) * INF, dim)
+    d_rear, k_rear = amin_first(-d0 * q_r + (1 - q_r) * INF, dim)
     return d_front, k_front, d_rear, k_rear
 
 
@@ -339,15 +428,10 @@ def right_of_way(
         (``INF``: none).
     """
     r_n = routes.num_routes
+    w_n, v_n = st.s.shape
     rj = nb.take(st.route)
     ri = nb.row(st.route)
-    lin = ri * r_n + rj
-    lin_t = rj * r_n + ri
-    exists = take(conf.exists, lin) & nb.valid
-    s_in_i = take(conf.s_in, lin)
-    s_out_i = take(conf.s_out, lin)
-    s_in_j = take(conf.s_in, lin_t)
-    s_out_j = take(conf.s_out, lin_t)
+    exists = take(conf.exists, ri * r_n + rj) & nb.valid
     half = st.length / 2
     stop = routes.stop_s[st.route]
     cap = routes.gather(routes.speed_limit, st.route, routes.point_index(st.s))
@@ -361,29 +445,52 @@ def right_of_way(
     can_stop = (stop - p.stop_margin - front) > st.speed**2 / (2 * 6.0) - 0.5
     deciding = ~committed & can_stop & st.alive
     waiting = deciding & (st.speed < 0.5) & (stop - front < 6.0)
-    # Per-neighbour copies of the quantities of car j.
-    s_j, half_j = nb.take(st.s), nb.take(half)
-    s_i = nb.row(st.s)
+    # Only the pairs whose routes conflict (about a quarter of the neighbour pairs) can make a car
+    # yield or hold: the pair logic runs on that compact list (the same elementwise arithmetic, and
+    # any / min over a car's pairs do not depend on their order).
+    sel = exists.reshape(-1).nonzero().squeeze(1)
+    k = nb.idx.shape[nb.dim]
+    row = sel % (w_n * v_n) if nb.k_first else sel // k  # the car i of each pair, as w * V + v
+    col = take(nb.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n  # car j, as w * V + j
+
+    def at_i(x: torch.Tensor) -> torch.Tensor:
+        return take(x, row)
+
+    def at_j(x: torch.Tensor) -> torch.Tensor:
+        return take(x, col)
+
+    route_i, route_j = at_i(st.route), at_j(st.route)
+    lin = route_i * r_n + route_j
+    lin_t = route_j * r_n + route_i
+    s_in_i = take(conf.s_in, lin)
+    s_out_i = take(conf.s_out, lin)
+    s_in_j = take(conf.s_in, lin_t)
+    s_out_j = take(conf.s_out, lin_t)
+    s_i, half_i, s_j, half_j = at_i(st.s), at_i(half), at_j(st.s), at_j(half)
     gap_t = p.gap_margin
-    t_i_in = (s_in_i - (s_i + nb.row(half))).clamp(min=0) / nb.row(v_go)
-    t_i_out = (s_out_i + nb.row(half) - s_i).clamp(min=0) / nb.row(v_go)
-    t_j_in = (s_in_j - (s_j + half_j)).clamp(min=0) / nb.take(v_fast)
-    t_j_out = (s_out_j + half_j - s_j).clamp(min=0) / nb.take(v_slow)
+    v_go_i = at_i(v_go)
+    t_i_in = (s_in_i - (s_i + half_i)).clamp(min=0) / v_go_i
+    t_i_out = (s_out_i + half_i - s_i).clamp(min=0) / v_go_i
+    t_j_in = (s_in_j - (s_j + half_j)).clamp(min=0) / at_j(v_fast)
+    t_j_out = (s_out_j + half_j - s_j).clamp(min=0) / at_j(v_slow)
     overlap = (t_i_in < t_j_out + gap_t) & (t_j_in < t_i_out + gap_t)
-    first_j = (nb.take(d_front) - 2 * half_j) > (s_in_j - s_j)
+    first_j = (at_j(d_front) - 2 * half_j) > (s_in_j - s_j)
     pending = (s_j - half_j < s_out_j + 1.0) & (t_j_in < p.yield_horizon) & first_j
-    w_i, w_j = nb.row(st.wait), nb.take(st.wait)
-    earlier_j = (w_j > w_i + 1e-3) | (((w_j - w_i).abs() <= 1e-3) & (nb.take(st.vid) < nb.row(st.vid)))
-    both_wait = nb.row(waiting) & nb.take(waiting)
-    tab = take(conf.b_has_priority, lin)
-    tie = take(conf.tie, lin)
-    j_prior = torch.where(tie | both_wait, earlier_j, tab) | nb.take(committed)
-    must_yield = (exists & pending & overlap & j_prior).any(nb.dim) & deciding
+    w_i, w_j = at_i(st.wait), at_j(st.wait)
+    earlier_j = (w_j > w_i + 1e-3) | (((w_j - w_i).abs() <= 1e-3) & (at_j(st.vid) < at_i(st.vid)))
+    both_wait = at_i(waiting) & at_j(waiting)
+    j_prior = torch.where(take(conf.tie, lin) | both_wait, earlier_j, take(conf.b_has_priority, lin))
+    j_prior |= at_j(committed)
+    yields = pending & overlap & j_prior
+    must_yield = torch.zeros(w_n * v_n, dtype=torch.bool, device=st.s.device)
+    must_yield[row[yields]] = True
+    must_yield = must_yield.view(w_n, v_n) & deciding
     occupied = (s_j + half_j > s_in_j - 0.5) & (s_j - half_j < s_out_j + 0.5)
-    before = s_i + nb.row(half) < s_in_i - 0.5
-    blocked = exists & occupied & before & nb.row(committed | ~can_stop)
-    zone = torch.where(blocked, s_in_i, INF).amin(nb.dim)
-    return must_yield, torch.where(must_yield, stop, zone)
+    before = s_i + half_i < s_in_i - 0.5
+    blocked = occupied & before & at_i(committed | ~can_stop)
+    zone = torch.full((w_n * v_n,), INF, device=st.s.device)
+    zone.scatter_reduce_(0, row[blocked], s_in_i[blocked], reduce="amin")
+    return must_yield, torch.where(must_yield, stop, zone.view(w_n, v_n))
 
 
 def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tensor:
@@ -404,7 +511,7 @@ def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tens
     reach = (nb.take(st.width) + nb.row(st.width)) / 2 + p.emergency_margin
     ahead = px * nb.row(c) + py * nb.row(s) > 0.0
     threat = (dx * dx + dy * dy < reach * reach) & ahead & (dot < 0) & nb.valid
-    return threat.any(nb.dim)
+    return any_along(threat, nb.dim)
 
 
 def longitudinal(
@@ -447,7 +554,7 @@ def mobil(
         ``[W, V]`` the route each car drives on after the decision.
     """
     coords = lane_coordinates(st, routes)
-    d_of, k_of, d_or, k_or = leaders(nb.valid, path_positions(st, routes, st.route, nb, coords), st.s, nb.dim)
+    d_of, k_of, d_or, k_or = leaders(nb.valid_f, path_positions(st, routes, st.route, nb, coords), st.s, nb.dim)
     j_of, j_or = pick(nb, k_of), pick(nb, k_or)
     self_a = _idm_of(st, routes, p, None, j_of, d_of)
     old_f_a = _idm_of(st, routes, p, j_or, None, d_or)
@@ -460,7 +567,7 @@ def mobil(
         if not bool(ok.any()):
             continue
         cand_c = cand.clamp(min=0)
-        d_nf, k_nf, d_nr, k_nr = leaders(nb.valid, path_positions(st, routes, cand_c, nb, coords), st.s, nb.dim)
+        d_nf, k_nf, d_nr, k_nr = leaders(nb.valid_f, path_positions(st, routes, cand_c, nb, coords), st.s, nb.dim)
         j_nf, j_nr = pick(nb, k_nf), pick(nb, k_nr)
         has_rear = d_nr < INF
         new_f_a = _idm_of(st, routes, p, j_nr, j_nf, d_nr + d_nf)

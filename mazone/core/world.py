@@ -165,7 +165,7 @@ class World:
         nb = traffic.find_neighbors(st, CONTROL_NEIGHBORS, k_first=True)
         self.nb = nb
         s_q = traffic.path_positions(st, routes, st.route, nb)
-        d_front, k_front, _, _ = traffic.leaders(nb.valid, s_q, st.s, nb.dim)
+        d_front, k_front, _, _ = traffic.leaders(nb.valid_f, s_q, st.s, nb.dim)
         j_front = traffic.pick(nb, k_front)
         conf = self.scenario.conflicts
         if conf is None:
