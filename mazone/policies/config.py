@@ -201,10 +201,11 @@ def default_config(scenario: str) -> TrainConfig:
         return TrainConfig(scenario="highway", num_worlds=128, iterations=200, env=env)
     return TrainConfig(
         scenario="intersection",
-        iterations=200,
+        iterations=150,
         obs_normalization=True,
         entropy_coef=0.005,
         imitation_iterations=40,
+        imitation_anchor_updates=50,
         init_std=0.1,
         learning_rate=3e-4,
         schedule="fixed",
