@@ -24,3 +24,13 @@ def test_pretrained_policy_loads_and_acts(scenario, action_type):
     actions = policy.act(obs, action_mask=mask)
     venv.step(actions)
     assert policy.actor(obs).shape == (4, 5 if policy.discrete else 2)
+
+
+def test_pretrained_intersection_policy_crosses_without_crashing():
+    """The shipped intersection policy drives 160 trips (seeded) with few collisions (the README's
+    500-trip figures: see docs/training.md)."""
+    from mazone.policies.eval import evaluate_vector
+
+    result = evaluate_vector(load_policy("pretrained", "intersection"), "intersection", episodes=160, seed=5)
+    assert result["episodes"] == 160
+    assert result["success_rate"] >= 0.85 and result["collision_rate"] <= 0.05, result
