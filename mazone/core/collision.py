@@ -99,16 +99,21 @@ def neighbor_collisions(
     width: torch.Tensor,
     idx: torch.Tensor,
     valid: torch.Tensor,
+    k_first: bool = False,
 ) -> torch.Tensor:
     """Like :func:`pairwise_collisions` but only over candidate pairs ``(i, idx[w, i, k])``.
 
     Args:
         x, y, heading, length, width: ``[W, V]`` boxes.
         idx: ``[W, V, K]`` candidate partner of each slot; valid: ``[W, V, K]`` which are real.
+        k_first: ``idx`` and ``valid`` are ``[K, W, V]`` (the control neighbour layout; the same
+            pairs, so the same result: a slot's flag does not depend on the order of its pairs).
 
     Returns:
         ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
     """
+    if k_first:
+        return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid)
     w_n, v_n, k = idx.shape
     flat = idx.reshape(w_n, v_n * k)
 
@@ -124,6 +129,37 @@ def neighbor_collisions(
     if wi.numel() == 0:
         return hit
     j = idx[wi, i, kk]
+    box = torch.stack([x, y, heading, length, width], -1)
+    overlap = boxes_overlap(box[wi, i], box[wi, j])
+    hit[wi[overlap], i[overlap]] = True
+    hit[wi[overlap], j[overlap]] = True
+    return hit
+
+
+def _neighbor_collisions_k_first(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    heading: torch.Tensor,
+    length: torch.Tensor,
+    width: torch.Tensor,
+    idx: torch.Tensor,
+    valid: torch.Tensor,
+) -> torch.Tensor:
+    k, w_n, v_n = idx.shape
+    flat = (idx + torch.arange(w_n, device=idx.device).view(1, w_n, 1) * v_n).reshape(-1)
+
+    def take(t: torch.Tensor) -> torch.Tensor:
+        return t.reshape(-1).index_select(0, flat).view(k, w_n, v_n)
+
+    radius = 0.5 * torch.sqrt(length * length + width * width)
+    dx, dy = take(x) - x, take(y) - y
+    reach = take(radius) + radius
+    cand = valid & (dx * dx + dy * dy < reach * reach)
+    kk, wi, i = cand.nonzero(as_tuple=True)
+    hit = torch.zeros(w_n, v_n, dtype=torch.bool, device=x.device)
+    if wi.numel() == 0:
+        return hit
+    j = idx[kk, wi, i]
     box = torch.stack([x, y, heading, length, width], -1)
     overlap = boxes_overlap(box[wi, i], box[wi, j])
     hit[wi[overlap], i[overlap]] = True

@@ -154,7 +154,8 @@ class Observer:
 
     def normalize(self, raw: torch.Tensor) -> torch.Tensor:
         """Raw features ``[..., F]`` -> ``[-1, 1]`` (clipped)."""
-        return ((raw - self.low) * self.scale - 1.0).clamp(-1.0, 1.0)
+        # In place after the first op: one output buffer instead of four (the same arithmetic).
+        return (raw - self.low).mul_(self.scale).sub_(1.0).clamp_(-1.0, 1.0)
 
     def normalize_head(self, raw: torch.Tensor) -> torch.Tensor:
         """Like :meth:`normalize` for the features before the neighbour blocks."""
@@ -169,7 +170,7 @@ class Observer:
         # Empty slots and the car itself at infinity (adding 0 / inf is exact), then the radius.
         inf = float("inf")
         pen = torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_infinity(st.x.shape[1], st.x.device)[:n_l]
-        d2 = dx * dx + dy * dy + pen
+        d2 = dx.mul_(dx).add_(dy.mul_(dy)).add_(pen)
         # Beyond the radius: d2 / 0 = inf (d2 > 0 there), else d2 / 1 (exact; no torch.where).
         d2 = d2 / fmask(torch.lt, d2, self.radius**2, d2)
         k = min(self.k, d2.shape[-1])
@@ -196,7 +197,10 @@ class Observer:
         c, sn = torch.cos(h), torch.sin(h)
         routes = self.routes
         limit = routes.gather(routes.speed_limit, route, routes.point_index(s))
-        ego = torch.stack(
+        # The raw vector is written block by block into one buffer (no concatenation copies).
+        lay = self.spec.layout
+        raw = torch.empty(*x.shape, self.spec.size, device=x.device)
+        torch.stack(
             [
                 v,
                 st.accel[:, sl],
@@ -208,19 +212,16 @@ class Observer:
                 (st.goal_s[:, sl] - s).clamp(min=0.0),
             ],
             -1,
+            out=raw[..., lay["ego"]],
         )
         pts, _ = routes.sample(route.unsqueeze(-1).expand(*route.shape, self.look.numel()), s.unsqueeze(-1) + self.look)
         rx, ry = pts[..., 0] - x.unsqueeze(-1), pts[..., 1] - y.unsqueeze(-1)
         lx = rx * c.unsqueeze(-1) + ry * sn.unsqueeze(-1)
         ly = -rx * sn.unsqueeze(-1) + ry * c.unsqueeze(-1)
         kind = routes.kind[route]
-        route_feats = torch.cat(
-            [
-                torch.stack([lx, ly], -1).flatten(-2),
-                torch.stack([(kind == 1), (kind == 0), (kind == 2)], -1).float(),
-            ],
-            -1,
-        )
+        r0, n_look = lay["route"].start, self.look.numel()
+        torch.stack([lx, ly], -1, out=raw[..., r0 : r0 + 2 * n_look].unflatten(-1, (n_look, 2)))
+        raw[..., r0 + 2 * n_look : lay["route"].stop].copy_(torch.stack([(kind == 1), (kind == 0), (kind == 2)], -1))
         stop = stop_s[:, sl]
         has_stop = torch.isfinite(stop)
         to_stop = torch.where(has_stop, stop - s, torch.full_like(s, 100.0))
@@ -230,7 +231,9 @@ class Observer:
             lane_l, lane_r = (nb[..., 0] >= 0).float(), (nb[..., 1] >= 0).float()
         else:
             lane_l = lane_r = torch.zeros_like(s)
-        road = torch.stack([to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], -1)
+        torch.stack(
+            [to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], -1, out=raw[..., lay["road"]]
+        )
         idx, valid = self.neighbors(st)
         gx, gy = st.x.gather(1, idx.flatten(1)).view_as(idx), st.y.gather(1, idx.flatten(1)).view_as(idx)
         gh, gv = st.heading.gather(1, idx.flatten(1)).view_as(idx), st.speed.gather(1, idx.flatten(1)).view_as(idx)
@@ -247,24 +250,14 @@ class Observer:
         # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
         # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the
         # whole raw vector is normalised at once (the same formula per feature).
-        nb_raw = torch.stack(
-            [
-                valid_f,
-                nx * valid_f,
-                ny * valid_f,
-                nvx * valid_f,
-                nvy * valid_f,
-                torch.cos(rel_h) * valid_f,
-                torch.sin(rel_h) * valid_f,
-                learned * valid_f,
-            ],
-            -1,
-        )
-        head_raw = torch.cat([ego, route_feats, road], -1)
-        raw = torch.cat([head_raw, nb_raw.flatten(-2)], -1)
+        n0 = lay["neighbor_0"].start
+        nb_raw = raw[..., n0:].unflatten(-1, (self.k, len(NEIGHBOR_FEATURES)))
+        feats = [valid_f, nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned]
+        torch.stack(feats, -1, out=nb_raw).mul_(keep)
         obs = self.normalize(raw)
-        nb_obs = obs[..., head_raw.shape[-1] :].unflatten(-1, nb_raw.shape[-2:])
-        nb_obs.mul_(keep).add_((1 - keep) * self.empty_neighbor)
+        nb_obs = obs[..., n0:].unflatten(-1, nb_raw.shape[-2:])
+        nb_obs.mul_(keep)
+        nb_obs[..., 0].sub_(1 - valid_f)  # presence: 1 - 0 = 1, -0 - 1 = -1 (the empty slot's value)
         vid = st.vid.gather(1, idx.flatten(1)).view_as(idx)
         ids = torch.where(valid, vid, torch.full_like(vid, -1))
         # Privileged information for a centralised critic.
@@ -274,21 +267,18 @@ class Observer:
         g_to_stop = torch.where(torch.isfinite(g_stop), (g_stop - gs) / 100.0, torch.ones_like(gs)).clamp(-1, 1)
         g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
         g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
-        nbc = torch.stack([g_to_stop, g_yield, g_kind], -1) * keep
-        critic = torch.cat(
+        critic = torch.empty(*x.shape, 5 + 3 * self.k, device=x.device)
+        torch.stack(
             [
-                torch.stack(
-                    [
-                        2 * (x - xmin) / (xmax - xmin) - 1,
-                        2 * (y - ymin) / (ymax - ymin) - 1,
-                        c,
-                        sn,
-                        (st.age[:, sl].float() / 500.0).clamp(max=1.0),
-                    ],
-                    -1,
-                ),
-                nbc.flatten(-2),
+                2 * (x - xmin) / (xmax - xmin) - 1,
+                2 * (y - ymin) / (ymax - ymin) - 1,
+                c,
+                sn,
+                (st.age[:, sl].float() / 500.0).clamp(max=1.0),
             ],
             -1,
-        ).clamp(-1, 1)
+            out=critic[..., :5],
+        )
+        torch.stack([g_to_stop, g_yield, g_kind], -1, out=critic[..., 5:].unflatten(-1, (self.k, 3))).mul_(keep)
+        critic.clamp_(-1, 1)
         return obs, raw, critic, ids

@@ -29,8 +29,9 @@ ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``torch.take(table, index)`` (``table`` read as flat); large lookups go through
     ``index_select``, about 3x faster on CPU for the engine's ``[W, V, K]`` lookups (small ones
-    stay with ``take``, one op instead of four). Same values either way."""
-    if index.numel() < 4096:
+    stay with ``take``, one op instead of four; int32 indices always go through ``index_select``).
+    Same values either way."""
+    if index.numel() < 4096 and index.dtype == torch.int64:
         return torch.take(table, index)
     return table.reshape(-1).index_select(0, index.reshape(-1)).view(index.shape)
 
@@ -177,17 +178,19 @@ class RouteSet:
             ``(s, lateral, heading)``: arc length [m], signed lateral offset [m] (positive to the
             right of the direction of travel) and the centreline heading [rad] at the projection.
         """
-        base = torch.floor(s_hint / self.ds).long()
-        offs = torch.arange(-back, ahead + 1, device=pos.device)
-        idx = torch.clamp(base.unsqueeze(-1) + offs, 0, self.num_points - 1)
-        lin = route.unsqueeze(-1) * self.num_points + idx
+        # int32 indices and in-place arithmetic: fewer and smaller fresh buffers, the same values
+        # (a - b computed as -b + a is exact).
+        base = torch.floor(s_hint / self.ds).int()
+        offs = torch.arange(-back, ahead + 1, device=pos.device, dtype=torch.int32)
+        idx = (base.unsqueeze(-1) + offs).clamp_(0, self.num_points - 1)
+        lin = idx + (route.int() * self.num_points).unsqueeze(-1)
         sx, sy = take(self.seg_x, lin), take(self.seg_y, lin)
-        dx = pos[..., 0:1] - take(self.points_x, lin)
-        dy = pos[..., 1:2] - take(self.points_y, lin)
+        dx = take(self.points_x, lin).neg_().add_(pos[..., 0:1])
+        dy = take(self.points_y, lin).neg_().add_(pos[..., 1:2])
         inv = take(self.seg_inv_len2, lin)
-        t = ((dx * sx + dy * sy) * inv).clamp(0.0, 1.0)
-        ex, ey = dx - sx * t, dy - sy * t
-        best = (ex * ex + ey * ey).argmin(-1, keepdim=True)
+        t = (dx * sx).add_(dy * sy).mul_(inv).clamp_(0.0, 1.0)
+        ex, ey = (sx * t).neg_().add_(dx), (sy * t).neg_().add_(dy)
+        best = ex.mul_(ex).add_(ey.mul_(ey)).argmin(-1, keepdim=True)
 
         def at(v: torch.Tensor) -> torch.Tensor:
             return v.gather(-1, best).squeeze(-1)

@@ -258,9 +258,15 @@ def find_neighbors(st: VehicleState, k: int, k_first: bool = False) -> Neighbors
     k = max(1, min(k, v_n - 1))
     dx = st.x.unsqueeze(1) - st.x.unsqueeze(2)
     dy = st.y.unsqueeze(1) - st.y.unsqueeze(2)
-    # Empty slots and the car itself at infinity: adding 0 / inf is exact and cheaper than a mask.
+    # Empty slots and the car itself at infinity: adding 0 / inf is exact and cheaper than a mask
+    # (in place: one [W, V, V] buffer; 0 / inf added one after the other give the same sums).
     inf = float("inf")
-    d2 = dx * dx + dy * dy + (torch.where(st.alive, 0.0, inf).unsqueeze(1) + self_infinity(v_n, st.x.device))
+    d2 = (
+        dx.mul_(dx)
+        .add_(dy.mul_(dy))
+        .add_(torch.where(st.alive, 0.0, inf).unsqueeze(1))
+        .add_(self_infinity(v_n, st.x.device))
+    )
     dist, idx = smallest(d2, k)
     valid = torch.isfinite(dist) & st.alive.unsqueeze(2)
     if k_first:
@@ -295,7 +301,7 @@ def path_positions(
     lane, local, lane_p, local_p = coords if coords is not None else lane_coordinates(st, routes)
     changing = st.prev_route != st.route
     if nb is not None:
-        return _path_positions_nb(st, routes, route_q, nb, lane, local, lane_p, local_p, changing)
+        return _path_positions_nb(st, routes, route_q, nb, lane, local, lane_p, local_p, changing, coords is not None)
     lane, local, lane_p, local_p, changing = (t.unsqueeze(1) for t in (lane, local, lane_p, local_p, changing))
     off = routes.lane_offset
     rq = route_q.unsqueeze(2)
@@ -323,32 +329,46 @@ def _path_positions_nb(
     lane_p: torch.Tensor,
     local_p: torch.Tensor,
     changing: torch.Tensor,
+    cached: bool,
 ) -> torch.Tensor:
     """:func:`path_positions` at the neighbours ``nb``: the same values, built without
     ``torch.where`` on the pair tensors (per-car masks folded into per-car ``nan`` first, then
     float 0 / 1 masks; every blend ``x * 1 + y * 0`` of finite values is exact)."""
-    nan = float("nan")
-    # Per car [W, V]: its arc length on its lane (nan off the route's lanes) and on the lane it
-    # comes from (nan unless changing lanes).
-    local_n = torch.where(lane >= 0, local, nan)
-    local_pn = torch.where(changing & (lane_p >= 0), local_p, nan)
+    # The per-neighbour lookups that do not depend on route_q: shared by the calls that pass the
+    # same coords on the same nb (MOBIL asks for several candidate routes).
+    key = ("path_positions", id(lane))
+    hit = nb._cache.get(key) if cached else None
+    if hit is not None and hit[0] is lane:
+        lane_j, lane_pj, local_j, local_pj, route_j, rear_j = hit[1]
+    else:
+        nan = float("nan")
+        # Per car [W, V]: its arc length on its lane (nan off the route's lanes) and on the lane
+        # it comes from (nan unless changing lanes); int32 lane / route ids (index_select takes
+        # them: half the bytes of int64 on the pair tensors).
+        lane_j = nb.gather(lane.clamp(min=0).int())
+        lane_pj = nb.gather(lane_p.clamp(min=0).int())
+        local_j = nb.gather(torch.where(lane >= 0, local, nan))
+        local_pj = nb.gather(torch.where(changing & (lane_p >= 0), local_p, nan))
+        route_j = nb.gather(st.route.int())
+        rear_j = nb.gather(st.s - st.length / 2)
+        if cached:
+            nb._cache[key] = (lane, (lane_j, lane_pj, local_j, local_pj, route_j, rear_j))
     off = routes.lane_offset
-    rq = nb.row(route_q)
-    base = rq * off.shape[1]
-    a = take(off, base + nb.take(lane.clamp(min=0))) + nb.take(local_n)
-    b = take(off, base + nb.take(lane_p.clamp(min=0))) + nb.take(local_pn)
+    base = nb.row(route_q.int() * off.shape[1])
+    a = take(off, lane_j + base).add_(local_j)
+    b = take(off, lane_pj + base).add_(local_pj)
     # A car that took another branch from the same lane is still in the way until the branches part.
     s_j = nb.take(st.s)
-    rear_j = nb.take(st.s - st.length / 2)
-    until = take(routes.shared_until, rq * routes.num_routes + nb.take(st.route))
-    a_ok = fmask(torch.eq, a, a, a)
-    b_ok = fmask(torch.eq, b, b, b)
-    c_ok = fmask(torch.lt, rear_j, until, a)
-    a0, b0 = torch.nan_to_num(a, nan=0.0), torch.nan_to_num(b, nan=0.0)
-    # a if a is a number, else b if b is, else s_j if the branches have not parted yet, else nan.
-    val = a0 * a_ok + (1 - a_ok) * (b0 * b_ok + (1 - b_ok) * (s_j * c_ok))
-    none = (1 - a_ok) * (1 - b_ok) * (1 - c_ok)
-    return val / (1 - none)  # 0 / 0 = nan where none applies, else val / 1
+    until = take(routes.shared_until, route_j + nb.row(route_q.int() * routes.num_routes))
+    # a if a is a number, else b if b is, else s_j if the branches have not parted yet, else nan:
+    # float 0 / 1 masks, in place (every blend x * 1 + y * 0 of finite values is exact).
+    not_a = fmask(torch.ne, a, a, a)
+    not_b = fmask(torch.ne, b, b, b)
+    not_c = fmask(torch.ge, rear_j, until, a)  # not (rear_j < until)
+    val = torch.mul(s_j, 1 - not_c).mul_(not_b).add_(b.nan_to_num_(nan=0.0).mul_(1 - not_b))
+    val.mul_(not_a).add_(a.nan_to_num_(nan=0.0).mul_(1 - not_a))
+    none = not_a.mul_(not_b).mul_(not_c)
+    return val.div_(none.neg_().add_(1))  # 0 / 0 = nan where none applies, else val / 1
 
 
 def leaders(
@@ -429,9 +449,8 @@ def right_of_way(
     """
     r_n = routes.num_routes
     w_n, v_n = st.s.shape
-    rj = nb.take(st.route)
-    ri = nb.row(st.route)
-    exists = take(conf.exists, ri * r_n + rj) & nb.valid
+    route32 = st.route.int()  # int32 lookups: half the bytes of int64 on the pair tensors
+    exists = take(conf.exists, nb.gather(route32).add_(nb.row(route32 * r_n))) & nb.valid
     half = st.length / 2
     stop = routes.stop_s[st.route]
     cap = routes.gather(routes.speed_limit, st.route, routes.point_index(st.s))

@@ -235,8 +235,7 @@ class World:
         nb = self.nb
         alive_j = nb.gather(st.alive)  # fresh: spawns happened since
         valid = nb.valid & nb.row(st.alive) & alive_j
-        idx, valid = traffic.Neighbors(idx=nb.idx, valid=valid, k_first=nb.k_first).last()
-        self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, idx, valid)
+        self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
         return self.hit
 
     def _project(self) -> None:
