@@ -198,7 +198,18 @@ def default_config(scenario: str) -> TrainConfig:
     if scenario == "highway":
         if "meta" in _engine_action_types():
             env["action_type"] = "meta"
-        return TrainConfig(scenario="highway", num_worlds=128, iterations=200, env=env)
+        return TrainConfig(
+            scenario="highway",
+            num_worlds=128,
+            iterations=10,
+            imitation_iterations=40,
+            imitation_anchor_updates=50,
+            encoder_dim=32,
+            hidden_dim=64,
+            learning_rate=3e-4,
+            schedule="fixed",
+            env=env,
+        )
     return TrainConfig(
         scenario="intersection",
         iterations=150,
