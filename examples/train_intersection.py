@@ -1,4 +1,7 @@
-"""Self-play PPO on the intersection: one shared policy drives the 4 learned cars.
+"""Self-play training on the intersection: one shared policy drives the 4 learned cars.
+
+The default config first imitates the scripted controller (40 DAgger iterations, see
+``mazone.policies.imitation``), then fine-tunes with rsl-rl PPO, anchored to the expert.
 
 Run:  python examples/train_intersection.py [--iterations 150] [--out runs/example_intersection]
 
@@ -28,7 +31,8 @@ cfg = default_config("intersection").replace(iterations=args.iterations, num_lea
 env = make_env(cfg)
 print(f"{env.num_envs} learned cars in {cfg.num_worlds} worlds, obs {env.venv.obs_dim} features")
 
-# 3. rsl-rl's PPO through the self-play runner: every learned car shares the current policy.
+# 3. DAgger warm start, then rsl-rl's PPO through the self-play runner: every learned car shares
+#    the current policy (cfg.imitation_iterations = 0 trains with PPO alone).
 runner = SelfPlayRunner(env, cfg, out_dir=args.out)
 runner.learn(cfg.iterations)
 policy_path = runner.export_policy(f"{args.out}/{FINAL_POLICY}")
