@@ -12,7 +12,7 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="intersection", choices=("intersection", "highway"))
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes (>= 1)")
-    parser.add_argument("--steps", type=int, default=200, help="recorded env steps (>= 1)")
+    parser.add_argument("--steps", type=int, default=300, help="recorded env steps (>= 1)")
     parser.add_argument("--out", default="mazone_demo.rrd", help="Rerun recording to write")
     parser.add_argument("--seed", type=int, default=0)
 
