@@ -520,16 +520,18 @@ def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tens
     # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
     # into a car standing in its path.
     v_self = st.speed.clamp(min=p.emergency_min_speed)
-    px = nb.take(st.x) - nb.row(st.x)
-    py = nb.take(st.y) - nb.row(st.y)
-    rvx = nb.take(vx) - nb.row(v_self * c)
-    rvy = nb.take(vy) - nb.row(v_self * s)
-    dot = px * rvx + py * rvy
-    t = (-dot / (rvx * rvx + rvy * rvy).clamp(min=1e-6)).clamp(0.0, p.emergency_horizon)
-    dx, dy = px + rvx * t, py + rvy * t
-    reach = (nb.take(st.width) + nb.row(st.width)) / 2 + p.emergency_margin
-    ahead = px * nb.row(c) + py * nb.row(s) > 0.0
-    threat = (dx * dx + dy * dy < reach * reach) & ahead & (dot < 0) & nb.valid
+    # In place on uncached gathers (fewer fresh pair buffers; the same arithmetic: x + y * t
+    # computed as y * t + x is exact).
+    px = nb.gather(st.x).sub_(nb.row(st.x))
+    py = nb.gather(st.y).sub_(nb.row(st.y))
+    rvx = nb.gather(vx).sub_(nb.row(v_self * c))
+    rvy = nb.gather(vy).sub_(nb.row(v_self * s))
+    dot = (px * rvx).add_(py * rvy)
+    t = torch.neg(dot).div_((rvx * rvx).add_(rvy * rvy).clamp_(min=1e-6)).clamp_(0.0, p.emergency_horizon)
+    dx, dy = rvx.mul_(t).add_(px), rvy.mul_(t).add_(py)
+    reach = nb.gather(st.width).add_(nb.row(st.width)).div_(2).add_(p.emergency_margin)
+    ahead = (px * nb.row(c)).add_(py * nb.row(s)) > 0.0
+    threat = (dx.mul_(dx).add_(dy.mul_(dy)) < reach.mul_(reach)) & ahead & (dot < 0) & nb.valid
     return any_along(threat, nb.dim)
 
 

@@ -415,8 +415,15 @@ class World:
         new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
         self.next_vid.add_(mask.long().sum(1))
 
+        # The slots written, as flat indices: index_copy_ / index_fill_ there write the same
+        # values as field.copy_(torch.where(mask, value, field)), without a pass over every slot.
+        flat = mask.reshape(-1).nonzero().squeeze(1)
+
         def put(field: torch.Tensor, value: torch.Tensor | float) -> None:
-            field.copy_(torch.where(mask, value, field))
+            if isinstance(value, torch.Tensor):
+                field.view(-1).index_copy_(0, flat, value.reshape(-1).index_select(0, flat).to(field.dtype))
+            else:
+                field.view(-1).index_fill_(0, flat, value)
 
         put(st.x, pos[..., 0])
         put(st.y, pos[..., 1])
