@@ -260,5 +260,20 @@ class VectorEnv:
         }
         return obs, self._flat(res.reward), self._flat(res.terminated), self._flat(res.truncated), info
 
+    def state_dict(self) -> dict[str, Any]:
+        """The complete engine state (worlds, random generator, controller and variant state,
+        current observations): tensors and plain values only (``weights_only``-safe). Restoring it
+        with :meth:`load_state_dict` into an env of the same config continues bit-identically."""
+        from mazone.core.snapshot import state_dict
+
+        self._require_reset()
+        return state_dict(self)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` (``ValueError`` if it comes from another config)."""
+        from mazone.core.snapshot import load_state_dict
+
+        load_state_dict(self, state)
+
     def event_names(self) -> tuple[str, ...]:
         return EVENT_NAMES

@@ -229,6 +229,11 @@ class SelfPlayRunner(OnPolicyRunner):
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self.imitation_history: list[dict[str, float]] = []
+        self.anchor = None
+        if cfg.imitation_anchor_updates:
+            from mazone.policies.imitation import Anchor
+
+            self.anchor = Anchor(self)
         self.stats = EpisodeStats(env.num_envs, cfg.device)
         self.pool = None
         if cfg.opponents == "pool":
@@ -254,11 +259,7 @@ class SelfPlayRunner(OnPolicyRunner):
             from mazone.policies.imitation import dagger
 
             self.imitation_history = dagger(self, log=self.log_fn)
-        anchor = None
-        if cfg.imitation_anchor_updates:
-            from mazone.policies.imitation import Anchor
-
-            anchor = Anchor(self)
+        anchor = self.anchor
         obs = self.env.get_observations().to(self.device)
         end = self.iteration + num_learning_iterations
         while self.iteration < end:
@@ -358,6 +359,8 @@ class SelfPlayRunner(OnPolicyRunner):
                 f"{self.iteration} (the continuation is reproducible, not bit-identical)"
             )
         self.stats.load_state_dict(data["stats_state"])
+        if self.anchor is not None and data.get("anchor_optimizer_state_dict") is not None:
+            self.anchor.optimizer.load_state_dict(data["anchor_optimizer_state_dict"])
         if self.pool is not None:
             self.pool.load_state_dict(data["opponent_state"])
             if self.pool.current is not None:
@@ -399,6 +402,7 @@ class SelfPlayRunner(OnPolicyRunner):
                 env_state=self.env.state_dict(),
                 stats_state=self.stats.state_dict(),
                 opponent_state=self.pool.state_dict() if self.pool is not None else None,
+                anchor_optimizer_state_dict=self.anchor.optimizer.state_dict() if self.anchor is not None else None,
                 infos=infos,
             )
         return payload

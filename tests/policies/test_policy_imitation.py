@@ -163,3 +163,16 @@ def test_yield_violation_counts_running_a_hold_and_never_the_scripted_driver():
         ran += float(v.sum())
     # The scripted driver obeys its own holds (a rare exception: a hold dropped by an emergency).
     assert ran > 0 and obeyed <= 0.05 * ran, (obeyed, ran)
+
+
+def test_resume_on_the_real_engine_continues_exactly(tmp_path):
+    cfg = TrainConfig(**TINY, imitation_iterations=1, imitation_anchor_updates=3, iterations=4, save_interval=2)
+    full = SelfPlayRunner(make_env(cfg), cfg, tmp_path / "a", log=lambda _: None)
+    full.learn(4)
+    resumed = SelfPlayRunner(make_env(cfg), cfg, tmp_path / "b", log=lambda _: None)
+    resumed.load(tmp_path / "a" / "model_000002.pt")
+    assert resumed.iteration == 2
+    resumed.learn(2)
+    for key, value in full.alg.get_policy().state_dict().items():
+        assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
+    assert [h["mean_return"] for h in full.history[2:]] == [h["mean_return"] for h in resumed.history[2:]]
