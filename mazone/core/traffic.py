@@ -387,6 +387,11 @@ def leaders(
         candidate index along ``dim``.
     """
     d = s_q - s_i.unsqueeze(0 if dim == 0 else -1)
+    if d.numel() < 4096:  # small batches: fewer ops
+        ok = valid.bool() & ~torch.isnan(d)
+        d_front, k_front = torch.where(ok & (d > 0), d, INF).min(dim)
+        d_rear, k_rear = torch.where(ok & (d <= 0), -d, INF).min(dim)
+        return d_front, k_front, d_rear, k_rear
     # torch.where(valid & (d > 0), d, INF).min(dim) (and the same behind) through float masks:
     # d is finite or nan, and nan compares false.
     vf = as_float(valid)
@@ -465,18 +470,24 @@ def right_of_way(
     deciding = ~committed & can_stop & st.alive
     waiting = deciding & (st.speed < 0.5) & (stop - front < 6.0)
     # Only the pairs whose routes conflict (about a quarter of the neighbour pairs) can make a car
-    # yield or hold: the pair logic runs on that compact list (the same elementwise arithmetic, and
-    # any / min over a car's pairs do not depend on their order).
-    sel = exists.reshape(-1).nonzero().squeeze(1)
-    k = nb.idx.shape[nb.dim]
-    row = sel % (w_n * v_n) if nb.k_first else sel // k  # the car i of each pair, as w * V + v
-    col = take(nb.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n  # car j, as w * V + j
+    # yield or hold: on large batches the pair logic runs on that compact list (the same
+    # elementwise arithmetic, and any / min over a car's pairs do not depend on their order);
+    # small batches keep the pair layout (fewer ops).
+    compact = exists.numel() >= 4096
+    if compact:
+        sel = exists.reshape(-1).nonzero().squeeze(1)
+        k = nb.idx.shape[nb.dim]
+        row = sel % (w_n * v_n) if nb.k_first else sel // k  # the car i of each pair, as w * V + v
+        col = take(nb.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n  # car j: w * V + j
 
-    def at_i(x: torch.Tensor) -> torch.Tensor:
-        return take(x, row)
+        def at_i(x: torch.Tensor) -> torch.Tensor:
+            return take(x, row)
 
-    def at_j(x: torch.Tensor) -> torch.Tensor:
-        return take(x, col)
+        def at_j(x: torch.Tensor) -> torch.Tensor:
+            return take(x, col)
+
+    else:
+        at_i, at_j = nb.row, nb.take
 
     route_i, route_j = at_i(st.route), at_j(st.route)
     lin = route_i * r_n + route_j
@@ -501,15 +512,20 @@ def right_of_way(
     j_prior = torch.where(take(conf.tie, lin) | both_wait, earlier_j, take(conf.b_has_priority, lin))
     j_prior |= at_j(committed)
     yields = pending & overlap & j_prior
-    must_yield = torch.zeros(w_n * v_n, dtype=torch.bool, device=st.s.device)
-    must_yield[row[yields]] = True
-    must_yield = must_yield.view(w_n, v_n) & deciding
     occupied = (s_j + half_j > s_in_j - 0.5) & (s_j - half_j < s_out_j + 0.5)
     before = s_i + half_i < s_in_i - 0.5
     blocked = occupied & before & at_i(committed | ~can_stop)
-    zone = torch.full((w_n * v_n,), INF, device=st.s.device)
-    zone.scatter_reduce_(0, row[blocked], s_in_i[blocked], reduce="amin")
-    return must_yield, torch.where(must_yield, stop, zone.view(w_n, v_n))
+    if compact:
+        must_yield = torch.zeros(w_n * v_n, dtype=torch.bool, device=st.s.device)
+        must_yield[row[yields]] = True
+        zone = torch.full((w_n * v_n,), INF, device=st.s.device)
+        zone.scatter_reduce_(0, row[blocked], s_in_i[blocked], reduce="amin")
+        must_yield, zone = must_yield.view(w_n, v_n), zone.view(w_n, v_n)
+    else:
+        must_yield = any_along(exists & yields, nb.dim)
+        zone = torch.where(exists & blocked, s_in_i, INF).amin(nb.dim)
+    must_yield = must_yield & deciding
+    return must_yield, torch.where(must_yield, stop, zone)
 
 
 def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tensor:

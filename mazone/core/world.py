@@ -417,10 +417,12 @@ class World:
 
         # The slots written, as flat indices: index_copy_ / index_fill_ there write the same
         # values as field.copy_(torch.where(mask, value, field)), without a pass over every slot.
-        flat = mask.reshape(-1).nonzero().squeeze(1)
+        flat = mask.reshape(-1).nonzero().squeeze(1) if mask.numel() >= 4096 else None
 
         def put(field: torch.Tensor, value: torch.Tensor | float) -> None:
-            if isinstance(value, torch.Tensor):
+            if flat is None:  # small batches: one op per field
+                field.copy_(torch.where(mask, value, field))
+            elif isinstance(value, torch.Tensor):
                 field.view(-1).index_copy_(0, flat, value.reshape(-1).index_select(0, flat).to(field.dtype))
             else:
                 field.view(-1).index_fill_(0, flat, value)
