@@ -62,9 +62,7 @@ def make_parallel_env(args: Args) -> Any:
     if args.backend == "highway":
         from mazone.envs import highway_env_v0
 
-        return highway_env_v0.parallel_env(
-            "intersection-v1", num_learned=args.num_learned, **args.env_config
-        )
+        return highway_env_v0.parallel_env("intersection-v1", num_learned=args.num_learned, **args.env_config)
     raise ValueError(f"backend must be 'mazone' or 'highway', got {args.backend!r}")
 
 
@@ -72,9 +70,7 @@ def make_vec_env(args: Args) -> VecEnv:
     """SB3 VecEnv with ``num_vec_envs * num_learned`` rows (black death for finished cars)."""
     env = supersuit.black_death_v3(make_parallel_env(args))
     vec = supersuit.pettingzoo_env_to_vec_env_v1(env)
-    vec = supersuit.concat_vec_envs_v1(
-        vec, args.num_vec_envs, num_cpus=0, base_class="stable_baselines3"
-    )
+    vec = supersuit.concat_vec_envs_v1(vec, args.num_vec_envs, num_cpus=0, base_class="stable_baselines3")
     # SuperSuit 3.11's SB3 wrapper forwards seed() to its ConcatVecEnv, which has no seed():
     # seed the copies (seed + i) by resetting the ConcatVecEnv itself; SB3's later reset() without
     # a seed continues their random streams.

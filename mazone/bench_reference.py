@@ -21,9 +21,7 @@ REFERENCE_ENV_ID = "intersection-v1"
 """The highway-env id timed: the continuous-action four-way intersection."""
 
 
-def measure_highway_env(
-    num_agents: int = 4, steps: int = 30, seed: int = 0, **highway_config: Any
-) -> dict[str, Any]:
+def measure_highway_env(num_agents: int = 4, steps: int = 30, seed: int = 0, **highway_config: Any) -> dict[str, Any]:
     """Time ``steps`` policy steps of highway-env's ``intersection-v1`` with ``num_agents`` cars.
 
     Every live agent takes a uniform random action in ``[-1, 1]^2`` (acceleration, steering);

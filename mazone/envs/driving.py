@@ -233,7 +233,8 @@ class DrivingParallelEnv(ParallelEnv):
             return {n: int(labels[s]) for s, n in enumerate(self._slot_agent) if n in self.agents}
         if self.config.action_type != "continuous":
             raise ValueError(
-                f"scripted_actions() needs action_type 'continuous' or 'meta' (this env has {self.config.action_type!r})"
+                "scripted_actions() needs action_type 'continuous' or 'meta' "
+                f"(this env has {self.config.action_type!r})"
             )
         a = self.world.scripted_learned_actions()[0].numpy()
         return {n: a[s].astype(np.float32) for s, n in enumerate(self._slot_agent) if n in self.agents}

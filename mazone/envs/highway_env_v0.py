@@ -121,20 +121,13 @@ def _is_plain_attribute(name: str, value: object) -> bool:
     """True for the data attributes highway-env's envs assign (``COMFORT_ACC_MAX`` etc.)."""
     if name.startswith("_"):
         return False
-    return not (
-        inspect.isroutine(value)
-        or isinstance(value, (classmethod, staticmethod, property, type))
-    )
+    return not (inspect.isroutine(value) or isinstance(value, (classmethod, staticmethod, property, type)))
 
 
 def _snapshot() -> _ClassState:
     """The public data attributes defined on each vehicle class itself (not inherited)."""
     return {
-        cls: {
-            name: copy.copy(value)
-            for name, value in vars(cls).items()
-            if _is_plain_attribute(name, value)
-        }
+        cls: {name: copy.copy(value) for name, value in vars(cls).items() if _is_plain_attribute(name, value)}
         for cls in _vehicle_classes()
     }
 
@@ -263,9 +256,7 @@ def _parking_reward(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: An
     return terms["goal_reward"] + highway.config["collision_reward"] * terms["collision_reward"]
 
 
-def _parking_terms(
-    highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any
-) -> dict[str, float]:
+def _parking_terms(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> dict[str, float]:
     goal = highway.compute_reward(obs["achieved_goal"], obs["desired_goal"], {})
     return {"goal_reward": float(goal), "collision_reward": float(vehicle.crashed)}
 
@@ -357,9 +348,7 @@ class HighwayEnvParallel(ParallelEnv):
         if not isinstance(num_learned, (int, np.integer)) or isinstance(num_learned, bool):
             raise ValueError(f"num_learned must be an int >= 1, got {num_learned!r}")
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(
-                f"render_mode must be one of None, 'rgb_array', 'human', got {render_mode!r}"
-            )
+            raise ValueError(f"render_mode must be one of None, 'rgb_array', 'human', got {render_mode!r}")
         cls = _env_class(env_id)
         self._rules = _rules_for(cls)
         limit = self._rules.max_controlled
@@ -378,8 +367,7 @@ class HighwayEnvParallel(ParallelEnv):
         unknown = sorted(set(highway_config) - set(config) - {"controlled_vehicles"})
         if unknown:
             raise ValueError(
-                f"unknown highway-env config key(s) {unknown} for {env_id!r}; "
-                f"valid keys: {sorted(config)}"
+                f"unknown highway-env config key(s) {unknown} for {env_id!r}; valid keys: {sorted(config)}"
             )
         if "controlled_vehicles" in highway_config:
             raise ValueError("pass num_learned instead of controlled_vehicles")
@@ -391,9 +379,7 @@ class HighwayEnvParallel(ParallelEnv):
         }
         config["observation"] = {
             "type": _MULTI_OBSERVATION,
-            "observation_config": _single_agent_config(
-                config, "observation", _MULTI_OBSERVATION, "observation_config"
-            ),
+            "observation_config": _single_agent_config(config, "observation", _MULTI_OBSERVATION, "observation_config"),
         }
 
         self.env_id = env_id
@@ -445,9 +431,7 @@ class HighwayEnvParallel(ParallelEnv):
 
     # -- PettingZoo API -------------------------------------------------------------------------
 
-    def reset(
-        self, seed: int | None = None, options: dict | None = None
-    ) -> tuple[dict[str, Any], dict[str, dict]]:
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, Any], dict[str, dict]]:
         """Reset highway-env (its ``np_random`` drives every random draw) and the agent list.
 
         ``seed`` also seeds the shared action and observation spaces; ``options`` is passed to
@@ -460,10 +444,7 @@ class HighwayEnvParallel(ParallelEnv):
             self._observation_space.seed(seed)
         self.agents = list(self.possible_agents)
         vehicles = self.highway.controlled_vehicles
-        infos = {
-            agent: self._info(vehicles[i], i, terms={}, event=None)
-            for i, agent in enumerate(self.agents)
-        }
+        infos = {agent: self._info(vehicles[i], i, terms={}, event=None) for i, agent in enumerate(self.agents)}
         return {agent: obs[i] for i, agent in enumerate(self.agents)}, infos
 
     def step(
@@ -481,9 +462,7 @@ class HighwayEnvParallel(ParallelEnv):
         if missing:
             raise ValueError(f"actions missing for live agents {missing}")
         live = list(self.agents)
-        joint = tuple(
-            actions[agent] if agent in live else self._neutral for agent in self.possible_agents
-        )
+        joint = tuple(actions[agent] if agent in live else self._neutral for agent in self.possible_agents)
         with self._shield.active():
             obs, _, _, _, _ = self.highway.step(joint)
             truncated = bool(self.highway._is_truncated())

@@ -46,10 +46,7 @@ class SingleAgentEnv(gymnasium.Env):
 
     def __init__(self, parallel: ParallelEnv) -> None:
         if len(parallel.possible_agents) != 1:
-            raise ValueError(
-                "parallel must have exactly one possible agent, got "
-                f"{list(parallel.possible_agents)}"
-            )
+            raise ValueError(f"parallel must have exactly one possible agent, got {list(parallel.possible_agents)}")
         self.parallel = parallel
         self.agent = parallel.possible_agents[0]
         self.observation_space = parallel.observation_space(self.agent)
@@ -60,9 +57,7 @@ class SingleAgentEnv(gymnasium.Env):
             "render_fps": getattr(parallel, "metadata", {}).get("render_fps", 10),
         }
 
-    def reset(
-        self, *, seed: int | None = None, options: dict | None = None
-    ) -> tuple[Any, dict[str, Any]]:
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict[str, Any]]:
         """Reset the scenario; ``seed`` seeds the PettingZoo env (all its random draws)."""
         super().reset(seed=seed)
         if seed is not None:
@@ -109,18 +104,13 @@ def single_agent(scenario: str, render_mode: str | None = None, **config: Any) -
         from mazone.envs import highway_env_v0
 
         parallel = highway_env_v0.parallel_env(
-            scenario[len(HIGHWAY_ENV_PREFIX):], num_learned=1, render_mode=render_mode, **config
+            scenario[len(HIGHWAY_ENV_PREFIX) :], num_learned=1, render_mode=render_mode, **config
         )
     elif scenario in MAZONE_SCENARIOS:
         if config.pop("respawn", False):
             raise ValueError("single_agent ends the episode with its car: respawn must be False")
         module = importlib.import_module(f"mazone.envs.{scenario}_v0")
-        parallel = module.parallel_env(
-            num_learned=1, render_mode=render_mode, respawn=False, **config
-        )
+        parallel = module.parallel_env(num_learned=1, render_mode=render_mode, respawn=False, **config)
     else:
-        raise ValueError(
-            f"scenario must be one of {MAZONE_SCENARIOS} or '{HIGHWAY_ENV_PREFIX}<id>', "
-            f"got {scenario!r}"
-        )
+        raise ValueError(f"scenario must be one of {MAZONE_SCENARIOS} or '{HIGHWAY_ENV_PREFIX}<id>', got {scenario!r}")
     return SingleAgentEnv(parallel)

@@ -71,9 +71,16 @@ def _nan_to_none(a: np.ndarray) -> list:
     return [[None if not np.isfinite(v) else float(v) for v in row] for row in np.asarray(a)]
 
 
-def _correlation_block(x: np.ndarray, y: np.ndarray, rows: list[str], cols: list[str],
-                       groups: np.ndarray, group_names: Sequence[str], method: str,
-                       per_group: bool) -> dict[str, object]:
+def _correlation_block(
+    x: np.ndarray,
+    y: np.ndarray,
+    rows: list[str],
+    cols: list[str],
+    groups: np.ndarray,
+    group_names: Sequence[str],
+    method: str,
+    per_group: bool,
+) -> dict[str, object]:
     blocks: dict[str, object] = {}
     subsets = [("all", np.ones(len(x), dtype=bool))]
     if per_group:
@@ -98,13 +105,13 @@ def analyze(
     full_shares = normalize_attributions(samples.attributions)
     groups, group_names = samples.groups, list(samples.group_names)
 
-    t_tests = one_sided_t_tests(shares, np.zeros(len(samples), dtype=np.int64), ["all"], names,
-                                mu0=mu0, alpha=alpha)
+    t_tests = one_sided_t_tests(shares, np.zeros(len(samples), dtype=np.int64), ["all"], names, mu0=mu0, alpha=alpha)
     t_tests.update(one_sided_t_tests(shares, groups, group_names, names, mu0=mu0, alpha=alpha))
     significant = [f for f in names if any(t_tests[g][f]["significant"] for g in t_tests)]
     anova = welch_anova(shares, groups, group_names, names, significant, alpha=alpha)
-    post_hoc = games_howell(shares, groups, group_names, names,
-                            [f for f in significant if anova[f]["significant"]], alpha=alpha)
+    post_hoc = games_howell(
+        shares, groups, group_names, names, [f for f in significant if anova[f]["significant"]], alpha=alpha
+    )
 
     vidx = value_features(samples)
     vnames = [samples.feature_names[i] for i in vidx]
@@ -113,42 +120,47 @@ def analyze(
     for method in ("pearson", "spearman"):
         corr[method] = {
             "attribution_vs_feature": _correlation_block(
-                shares, values, names, vnames, groups, group_names, method, per_group=True),
+                shares, values, names, vnames, groups, group_names, method, per_group=True
+            ),
             "attribution_vs_output": _correlation_block(
-                shares, samples.outputs, names, list(samples.output_names), groups,
-                group_names, method, per_group=False),
+                shares, samples.outputs, names, list(samples.output_names), groups, group_names, method, per_group=False
+            ),
         }
 
     action = groups if samples.discrete else samples.target_value
     mi_values = mutual_information(action, samples.raw, discrete=samples.discrete, seed=seed)
     mi_attr = mutual_information(action, shares, discrete=samples.discrete, seed=seed + 1)
-    mi_rows = ([{"name": n, "kind": "feature", "mi": float(v)}
-                for n, v in zip(samples.feature_names, mi_values, strict=True)]
-               + [{"name": f"attr_{n}", "kind": "attribution", "mi": float(v)}
-                  for n, v in zip(names, mi_attr, strict=True)])
+    mi_rows = [
+        {"name": n, "kind": "feature", "mi": float(v)} for n, v in zip(samples.feature_names, mi_values, strict=True)
+    ] + [{"name": f"attr_{n}", "kind": "attribution", "mi": float(v)} for n, v in zip(names, mi_attr, strict=True)]
     mi_rows.sort(key=lambda r: -r["mi"])
 
     dead = dead_inputs(full_shares, samples.obs, samples.baseline, samples.feature_names)
     misnorm, ranges = misnormalized_inputs(
-        samples.obs, samples.feature_names, samples.observation_layout, samples.neighbor_ids,
-        raw=samples.raw if samples.raw_from_env else None, feature_low=samples.feature_low,
-        feature_high=samples.feature_high)
+        samples.obs,
+        samples.feature_names,
+        samples.observation_layout,
+        samples.neighbor_ids,
+        raw=samples.raw if samples.raw_from_env else None,
+        feature_low=samples.feature_low,
+        feature_high=samples.feature_high,
+    )
     share_map = {n: full_shares[:, i] for i, n in enumerate(samples.feature_names)}
     share_map.update({n: shares[:, i] for i, n in enumerate(names)})
     value_map = {n: samples.raw[:, i] for i, n in enumerate(samples.feature_names)}
-    checks = evaluate_expectations(expectations, share_map, value_map, groups, group_names,
-                                   alpha=alpha)
+    checks = evaluate_expectations(expectations, share_map, value_map, groups, group_names, alpha=alpha)
 
     objects = []
     for k, sl in enumerate(neighbor_slots(samples.observation_layout)):
         occupied = samples.neighbor_ids[:, k] >= 0
         slot_share = full_shares[:, sl].sum(axis=1)
-        objects.append({
-            "slot": f"neighbor_{k}",
-            "occupied_fraction": float(occupied.mean()),
-            "mean_share_when_occupied": float(slot_share[occupied].mean()) if occupied.any()
-            else None,
-        })
+        objects.append(
+            {
+                "slot": f"neighbor_{k}",
+                "occupied_fraction": float(occupied.mean()),
+                "mean_share_when_occupied": float(slot_share[occupied].mean()) if occupied.any() else None,
+            }
+        )
     abs_delta = np.abs(samples.delta)
     return {
         "summary": {
@@ -167,10 +179,13 @@ def analyze(
             **samples.meta,
         },
         "features": [
-            {"name": n, "members": [samples.feature_names[m] for m in members[i]],
-             "mean_share": float(shares[:, i].mean()),
-             "std_share": float(shares[:, i].std()),
-             "significant_in": [g for g in t_tests if t_tests[g][n]["significant"]]}
+            {
+                "name": n,
+                "members": [samples.feature_names[m] for m in members[i]],
+                "mean_share": float(shares[:, i].mean()),
+                "std_share": float(shares[:, i].std()),
+                "significant_in": [g for g in t_tests if t_tests[g][n]["significant"]],
+            }
             for i, n in enumerate(names)
         ],
         "feature_names": list(samples.feature_names),

@@ -45,9 +45,7 @@ VEHICLE_FAMILIES: tuple[str, ...] = ("neighbor", "object")
 """Slot families that hold other vehicles (in ``neighbor_ids`` order), by preference."""
 
 
-def resolve_baseline(
-    spec: str | Tensor | Callable[[], Tensor], obs_dim: int, venv: object | None = None
-) -> Tensor:
+def resolve_baseline(spec: str | Tensor | Callable[[], Tensor], obs_dim: int, venv: object | None = None) -> Tensor:
     """The baseline observation [obs_dim] (float32) for ``spec``.
 
     Args:
@@ -69,15 +67,13 @@ def resolve_baseline(
                 )
             value = build("empty_road")
         else:
-            raise ValueError(f"baseline must be one of {BASELINES}, a tensor or a callable, "
-                             f"got {spec!r}")
+            raise ValueError(f"baseline must be one of {BASELINES}, a tensor or a callable, got {spec!r}")
     elif isinstance(spec, Tensor):
         value = spec
     elif callable(spec):
         value = spec()
     else:
-        raise ValueError(f"baseline must be one of {BASELINES}, a tensor or a callable, got "
-                         f"{type(spec).__name__}")
+        raise ValueError(f"baseline must be one of {BASELINES}, a tensor or a callable, got {type(spec).__name__}")
     value = torch.as_tensor(value, dtype=torch.float32).detach().cpu()
     if value.shape != (obs_dim,):
         raise ValueError(f"baseline must have shape [{obs_dim}], got {tuple(value.shape)}")
@@ -101,13 +97,11 @@ def slot_families(observation_layout: Mapping[str, slice]) -> dict[str, list[sli
     families: dict[str, list[slice]] = {}
     for family, by_index in found.items():
         if sorted(by_index) != list(range(len(by_index))):
-            raise ValueError(f"observation_layout slots must be {family}_0..{family}_K-1, got "
-                             f"{sorted(by_index)}")
+            raise ValueError(f"observation_layout slots must be {family}_0..{family}_K-1, got {sorted(by_index)}")
         slots = [by_index[k] for k in range(len(by_index))]
         widths = {sl.stop - sl.start for sl in slots}
         if len(widths) > 1 or 0 in widths:
-            raise ValueError(f"observation_layout {family} slots must have equal non-zero "
-                             f"widths, got {sorted(widths)}")
+            raise ValueError(f"observation_layout {family} slots must have equal non-zero widths, got {sorted(widths)}")
         families[family] = slots
     return families
 
@@ -138,10 +132,10 @@ def object_attributions(
     """
     slots = neighbor_slots(observation_layout)
     if neighbor_ids.shape != (attributions.shape[0], len(slots)):
-        raise ValueError(f"neighbor_ids must be [{attributions.shape[0]}, {len(slots)}], "
-                         f"got {tuple(neighbor_ids.shape)}")
-    membership = torch.zeros(attributions.shape[1], len(slots), dtype=attributions.dtype,
-                             device=attributions.device)
+        raise ValueError(
+            f"neighbor_ids must be [{attributions.shape[0]}, {len(slots)}], got {tuple(neighbor_ids.shape)}"
+        )
+    membership = torch.zeros(attributions.shape[1], len(slots), dtype=attributions.dtype, device=attributions.device)
     for k, sl in enumerate(slots):
         membership[sl, k] = 1.0
     ids = neighbor_ids.to(attributions.device)
@@ -170,8 +164,7 @@ def aggregate_slots(
 
     """
     if values.shape[1] != len(feature_names):
-        raise ValueError(f"values has {values.shape[1]} columns but feature_names has "
-                         f"{len(feature_names)}")
+        raise ValueError(f"values has {values.shape[1]} columns but feature_names has {len(feature_names)}")
     owner: dict[int, tuple[str, int, list[slice]]] = {}  # feature -> (family, j, slots)
     for family, slots in slot_families(observation_layout).items():
         for sl in slots:

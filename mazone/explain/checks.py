@@ -91,14 +91,18 @@ def dead_inputs(
     std = obs.std(axis=0) if len(obs) else np.zeros(len(baseline))
     dead = np.flatnonzero((counts >= min_varying) & (max_share < share_tol))
     return [
-        {"feature": feature_names[i], "index": int(i), "varying_samples": int(counts[i]),
-         "max_share": float(max_share[i]), "value_std": float(std[i])}
+        {
+            "feature": feature_names[i],
+            "index": int(i),
+            "varying_samples": int(counts[i]),
+            "max_share": float(max_share[i]),
+            "value_std": float(std[i]),
+        }
         for i in dead
     ]
 
 
-def _occupied(obs: np.ndarray, layout: Mapping[str, slice] | None,
-              neighbor_ids: np.ndarray | None) -> np.ndarray:
+def _occupied(obs: np.ndarray, layout: Mapping[str, slice] | None, neighbor_ids: np.ndarray | None) -> np.ndarray:
     """[N, F] mask of the entries that carry a measurement.
 
     Empty neighbour slots do not (``neighbor_ids < 0``), nor the slots of other families (e.g. the
@@ -171,9 +175,15 @@ def misnormalized_inputs(
             ranges.append({"feature": name, "samples": 0})
             continue
         q01, q99 = np.quantile(v, [0.01, 0.99])
-        summary = {"feature": name, "samples": int(v.size), "min": float(v.min()),
-                   "max": float(v.max()), "q01": float(q01), "q99": float(q99),
-                   "mean": float(v.mean())}
+        summary = {
+            "feature": name,
+            "samples": int(v.size),
+            "min": float(v.min()),
+            "max": float(v.max()),
+            "q01": float(q01),
+            "q99": float(q99),
+            "mean": float(v.mean()),
+        }
         outside = float(np.mean(np.abs(v) > 1.0 + range_tol))
         at_low = np.isclose(v, -1.0, rtol=0, atol=1e-6)
         at_high = np.isclose(v, 1.0, rtol=0, atol=1e-6)
@@ -254,8 +264,7 @@ DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
     ),
     Expectation(
         name="neighbor_positions_with_speed",
-        description="the other cars' positions matter more as speed grows (the gap must grow "
-                    "with speed)",
+        description="the other cars' positions matter more as speed grows (the gap must grow with speed)",
         kind="correlation",
         features=_POSITIONS,
         value=_SPEED,
@@ -281,8 +290,14 @@ DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
         description="the lateral position matters more in lane changes (the paper's Fig. 3)",
         kind="group_greater",
         features=("ego_lateral", "ego_pos_d"),
-        groups=("LANE_LEFT", "LANE_RIGHT", "lane_change_left", "lane_change_right",
-                "prepare_lane_change_left", "prepare_lane_change_right"),
+        groups=(
+            "LANE_LEFT",
+            "LANE_RIGHT",
+            "lane_change_left",
+            "lane_change_right",
+            "prepare_lane_change_left",
+            "prepare_lane_change_right",
+        ),
     ),
 )
 """The default table, written for mazone's observation names (the ``default`` set of
@@ -324,20 +339,17 @@ def load_expectations(path: str | os.PathLike) -> tuple[Expectation, ...]:
     for i, entry in enumerate(entries):
         unknown = sorted(set(entry) - known)
         if unknown:
-            raise ValueError(f"expectation {i}: unknown key(s) {unknown}; valid keys: "
-                             f"{sorted(known)}")
+            raise ValueError(f"expectation {i}: unknown key(s) {unknown}; valid keys: {sorted(known)}")
         missing = sorted({"name", "description", "kind", "features"} - set(entry))
         if missing:
             raise ValueError(f"expectation {i}: missing key(s) {missing}")
         if entry["kind"] not in _KINDS:
-            raise ValueError(f"expectation {entry['name']!r}: kind must be one of {_KINDS}, "
-                             f"got {entry['kind']!r}")
+            raise ValueError(f"expectation {entry['name']!r}: kind must be one of {_KINDS}, got {entry['kind']!r}")
         if entry.get("sign", 1) not in (1, -1):
             raise ValueError(f"expectation {entry['name']!r}: sign must be 1 or -1")
         if entry["kind"] == "correlation" and not entry.get("value"):
             raise ValueError(f"expectation {entry['name']!r}: a correlation needs 'value'")
-        out.append(Expectation(**{k: tuple(v) if isinstance(v, list) else v
-                                  for k, v in entry.items()}))
+        out.append(Expectation(**{k: tuple(v) if isinstance(v, list) else v for k, v in entry.items()}))
     return tuple(out)
 
 
@@ -371,8 +383,14 @@ def evaluate_expectations(
     names = list(shares)
     out: list[dict[str, object]] = []
     for e in expectations:
-        row: dict[str, object] = {**asdict(e), "status": "skipped", "passed": None,
-                                  "statistic": None, "p": None, "reason": ""}
+        row: dict[str, object] = {
+            **asdict(e),
+            "status": "skipped",
+            "passed": None,
+            "statistic": None,
+            "p": None,
+            "reason": "",
+        }
         idx = _match(e.features, names)
         row["matched_features"] = [names[i] for i in idx]
         if not idx:
@@ -382,8 +400,7 @@ def evaluate_expectations(
         share = np.sum([shares[names[i]] for i in idx], axis=0)
         present = [g for g, n in enumerate(group_names) if n in e.groups and np.any(groups == g)]
         if e.kind == "group_greater":
-            others = [g for g, n in enumerate(group_names)
-                      if g not in present and (not e.versus or n in e.versus)]
+            others = [g for g, n in enumerate(group_names) if g not in present and (not e.versus or n in e.versus)]
             a = share[np.isin(groups, present)]
             b = share[np.isin(groups, others)]
             if len(a) < 2 or len(b) < 2:
@@ -391,8 +408,14 @@ def evaluate_expectations(
                 out.append(row)
                 continue
             res = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
-            row.update({"statistic": float(res.statistic), "p": float(res.pvalue),
-                        "mean_in_groups": float(a.mean()), "mean_elsewhere": float(b.mean())})
+            row.update(
+                {
+                    "statistic": float(res.statistic),
+                    "p": float(res.pvalue),
+                    "mean_in_groups": float(a.mean()),
+                    "mean_elsewhere": float(b.mean()),
+                }
+            )
             ok = bool(np.isfinite(res.pvalue) and res.pvalue < alpha)
         elif e.kind == "correlation":
             candidates = (e.value,) if isinstance(e.value, str) else tuple(e.value)
@@ -413,8 +436,7 @@ def evaluate_expectations(
             row.update({"statistic": rho, "p": p})
             ok = bool(p < alpha and np.sign(rho) == np.sign(e.sign) and abs(rho) >= e.min_abs)
         else:
-            raise ValueError(f"expectation {e.name!r}: kind must be one of {_KINDS}, got "
-                             f"{e.kind!r}")
+            raise ValueError(f"expectation {e.name!r}: kind must be one of {_KINDS}, got {e.kind!r}")
         row.update({"status": "pass" if ok else "fail", "passed": ok})
         out.append(row)
     return out

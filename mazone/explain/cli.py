@@ -24,32 +24,43 @@ __all__ = ["add_arguments", "main"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the ``mazone explain`` options on ``parser``."""
-    parser.add_argument("--checkpoint", required=True,
-                        help="checkpoint written by 'mazone train', or 'pretrained'")
+    parser.add_argument("--checkpoint", required=True, help="checkpoint written by 'mazone train', or 'pretrained'")
     parser.add_argument("--scenario", default="highway", help="scenario name (default highway)")
     parser.add_argument("--samples", type=int, default=5000, help="decision samples to analyze")
     parser.add_argument("--out", required=True, help="output folder of the report")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenarios")
     parser.add_argument("--steps", type=int, default=50, help="Integrated Gradients steps")
-    parser.add_argument("--baseline", default="empty_road", choices=BASELINES,
-                        help="IG baseline (default: the scenario's empty road)")
+    parser.add_argument(
+        "--baseline", default="empty_road", choices=BASELINES, help="IG baseline (default: the scenario's empty road)"
+    )
     parser.add_argument("--num-worlds", type=int, default=64, help="parallel worlds to roll")
-    parser.add_argument("--every", type=int, default=10,
-                        help="keep every N-th step of each car (temporal independence)")
-    parser.add_argument("--action-dim", type=int, default=0,
-                        help="explained action dimension of a continuous policy (0 = accel)")
-    parser.add_argument("--stochastic", action="store_true",
-                        help="sample actions instead of the mean / most likely action")
-    parser.add_argument("--precision", default="float32", choices=PRECISIONS,
-                        help="IG arithmetic (bfloat16: faster, ~1 %% gradient error)")
-    parser.add_argument("--expectations", default=None,
-                        help="TOML file with [[expectation]] tables replacing the default table")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch CPU threads (default 1: the batched ops here are small, and "
-                             "extra threads cost more than they give on a busy machine)")
+    parser.add_argument(
+        "--every", type=int, default=10, help="keep every N-th step of each car (temporal independence)"
+    )
+    parser.add_argument(
+        "--action-dim", type=int, default=0, help="explained action dimension of a continuous policy (0 = accel)"
+    )
+    parser.add_argument(
+        "--stochastic", action="store_true", help="sample actions instead of the mean / most likely action"
+    )
+    parser.add_argument(
+        "--precision",
+        default="float32",
+        choices=PRECISIONS,
+        help="IG arithmetic (bfloat16: faster, ~1 %% gradient error)",
+    )
+    parser.add_argument(
+        "--expectations", default=None, help="TOML file with [[expectation]] tables replacing the default table"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: the batched ops here are small, and "
+        "extra threads cost more than they give on a busy machine)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    parser.add_argument("--json", action="store_true",
-                        help="print a JSON summary (paths, timings, findings) on stdout")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary (paths, timings, findings) on stdout")
 
 
 def _validate(args: argparse.Namespace) -> None:
@@ -74,30 +85,57 @@ def main(args: argparse.Namespace) -> int:
     try:
         _validate(args)
         torch.set_num_threads(args.threads)
-        expectations = (load_expectations(args.expectations) if args.expectations
-                        else DEFAULT_EXPECTATIONS)
+        expectations = load_expectations(args.expectations) if args.expectations else DEFAULT_EXPECTATIONS
         policy = load_policy(args.checkpoint, args.scenario)
         if policy.actor is None:
-            raise ValueError("--checkpoint must be a trained policy (a path or 'pretrained'); "
-                             "the scripted controller has no network to explain")
-        venv = mazone.vector_env(args.scenario, num_worlds=args.num_worlds, seed=args.seed,
-                                 final_observation=False, **policy_env_config(policy))
+            raise ValueError(
+                "--checkpoint must be a trained policy (a path or 'pretrained'); "
+                "the scripted controller has no network to explain"
+            )
+        venv = mazone.vector_env(
+            args.scenario,
+            num_worlds=args.num_worlds,
+            seed=args.seed,
+            final_observation=False,
+            **policy_env_config(policy),
+        )
     except ValueError as exc:
         print(f"mazone explain: error: {exc}", file=sys.stderr)
         return 2
     progress = not args.no_progress
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    data = rollout(venv, policy, args.samples, every=args.every, seed=args.seed,
-                   deterministic=not args.stochastic, progress=progress)
+    data = rollout(
+        venv,
+        policy,
+        args.samples,
+        every=args.every,
+        seed=args.seed,
+        deterministic=not args.stochastic,
+        progress=progress,
+    )
     timings["collect_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    samples = attribute(data, policy, venv, baseline=args.baseline, steps=args.steps,
-                        action_dim=args.action_dim, precision=args.precision, progress=progress)
+    samples = attribute(
+        data,
+        policy,
+        venv,
+        baseline=args.baseline,
+        steps=args.steps,
+        action_dim=args.action_dim,
+        precision=args.precision,
+        progress=progress,
+    )
     timings["attribution_s"] = time.perf_counter() - t1
-    samples.meta.update({"checkpoint": str(args.checkpoint), "scenario": args.scenario,
-                         "seed": args.seed, "every": args.every,
-                         "raw_from_env": samples.raw_from_env})
+    samples.meta.update(
+        {
+            "checkpoint": str(args.checkpoint),
+            "scenario": args.scenario,
+            "seed": args.seed,
+            "every": args.every,
+            "raw_from_env": samples.raw_from_env,
+        }
+    )
     t2 = time.perf_counter()
     stats = analyze(samples, expectations=expectations, seed=args.seed)
     timings["statistics_s"] = time.perf_counter() - t2
@@ -111,8 +149,7 @@ def main(args: argparse.Namespace) -> int:
         "files": sorted(p.name for p in paths.values()),
         "samples": len(samples),
         "dead_inputs": [d["feature"] for d in stats["dead_inputs"]],
-        "misnormalized_inputs": [f'{m["feature"]} ({m["kind"]})'
-                                 for m in stats["misnormalized_inputs"]],
+        "misnormalized_inputs": [f"{m['feature']} ({m['kind']})" for m in stats["misnormalized_inputs"]],
         "expectations": {e["name"]: e["status"] for e in stats["expectations"]},
         "delta_abs_max": stats["summary"]["delta_abs_max"],
         **{k: round(v, 3) for k, v in timings.items()},
@@ -120,10 +157,11 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"wrote {paths['report.html']} ({len(samples)} samples, "
-              f"{timings['total_s']:.1f} s)")
-        print(f"dead inputs: {result['dead_inputs'] or 'none'}; mis-normalized inputs: "
-              f"{result['misnormalized_inputs'] or 'none'}")
+        print(f"wrote {paths['report.html']} ({len(samples)} samples, {timings['total_s']:.1f} s)")
+        print(
+            f"dead inputs: {result['dead_inputs'] or 'none'}; mis-normalized inputs: "
+            f"{result['misnormalized_inputs'] or 'none'}"
+        )
         for name, status in result["expectations"].items():
             print(f"expectation {name}: {status}")
     return 0

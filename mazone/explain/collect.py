@@ -118,8 +118,7 @@ def band_names(output_name: str, threshold: float = 0.1) -> tuple[str, ...]:
     """
     if output_name in ("acceleration", "accel"):
         return CONTINUOUS_GROUPS
-    return (f"{output_name} < -{threshold:g}", f"|{output_name}| <= {threshold:g}",
-            f"{output_name} > {threshold:g}")
+    return (f"{output_name} < -{threshold:g}", f"|{output_name}| <= {threshold:g}", f"{output_name} > {threshold:g}")
 
 
 def continuous_groups(values: np.ndarray, threshold: float = 0.1) -> np.ndarray:
@@ -188,7 +187,8 @@ def rollout(
     mask: Tensor | None = mask_fn() if callable(mask_fn) else None
     raw_fn = getattr(venv, "raw_observation", None)
     parts: dict[str, list[np.ndarray]] = {
-        k: [] for k in ("obs", "raw", "actions", "neighbor_ids", "mask", "row", "step")}
+        k: [] for k in ("obs", "raw", "actions", "neighbor_ids", "mask", "row", "step")
+    }
     kept = 0
     step = 0
     bar = None
@@ -198,8 +198,10 @@ def rollout(
         bar = tqdm(total=num_samples, desc="collecting samples", unit="sample")
     while kept < num_samples:
         if step >= max_steps:
-            raise RuntimeError(f"collected only {kept} of {num_samples} samples in {step} env "
-                               f"steps: cars finish before their sampling phase (every={every})")
+            raise RuntimeError(
+                f"collected only {kept} of {num_samples} samples in {step} env "
+                f"steps: cars finish before their sampling phase (every={every})"
+            )
         actions = _act(policy, obs, mask, deterministic)
         keep = torch.nonzero((age + phase) % every == 0).squeeze(1).cpu()
         if keep.numel():
@@ -210,8 +212,9 @@ def rollout(
             parts["actions"].append(actions.detach().cpu()[keep].numpy())
             parts["neighbor_ids"].append(ids[keep].numpy())
             if num_actions:
-                allowed = (mask.cpu()[keep] if mask is not None
-                           else torch.ones(keep.numel(), num_actions, dtype=torch.bool))
+                allowed = (
+                    mask.cpu()[keep] if mask is not None else torch.ones(keep.numel(), num_actions, dtype=torch.bool)
+                )
                 parts["mask"].append(allowed.numpy())
             parts["row"].append(keep.numpy())
             parts["step"].append(np.full(keep.numel(), step))
@@ -275,12 +278,10 @@ def attribute(
     x = torch.from_numpy(obs_np).to(device)
     base = resolve_baseline(baseline, x.shape[1], venv).to(device)
     policy_discrete = getattr(policy, "discrete", None)
-    discrete = (bool(policy_discrete) if policy_discrete is not None
-                else is_discrete_action_type(action_type))
+    discrete = bool(policy_discrete) if policy_discrete is not None else is_discrete_action_type(action_type)
     fn = policy_output_fn(actor, discrete=discrete)
     mask_np = data.get("action_mask")
-    extra = () if mask_np is None else (
-        torch.from_numpy(np.asarray(mask_np, dtype=bool)).to(device),)
+    extra = () if mask_np is None else (torch.from_numpy(np.asarray(mask_np, dtype=bool)).to(device),)
     with torch.no_grad():
         outputs = fn(x, *extra).cpu()
     actions = np.asarray(data["actions"])
@@ -288,8 +289,7 @@ def attribute(
         chosen = torch.as_tensor(actions.reshape(len(actions), -1)[:, 0], dtype=torch.long)
         target: int | Tensor = chosen.to(device)
         names = getattr(venv, "action_names", None)
-        output_names = tuple(names) if names else tuple(f"action_{i}" for i in
-                                                        range(outputs.shape[1]))
+        output_names = tuple(names) if names else tuple(f"action_{i}" for i in range(outputs.shape[1]))
         groups = chosen.numpy()
         group_names = output_names
         explained = "probability of the action taken"
@@ -309,9 +309,17 @@ def attribute(
         groups = continuous_groups(target_value.numpy(), group_threshold)
         group_names = band_names(output_names[action_dim], group_threshold)
         explained = f"mean of action dimension {action_dim} ({output_names[action_dim]})"
-    attr, delta = integrated_gradients(fn, x, base, steps=steps, target=target,
-                                       batch_size=batch_size, extra_args=extra,
-                                       progress=progress, precision=precision)
+    attr, delta = integrated_gradients(
+        fn,
+        x,
+        base,
+        steps=steps,
+        target=target,
+        batch_size=batch_size,
+        extra_args=extra,
+        progress=progress,
+        precision=precision,
+    )
     attr, delta = attr.cpu(), delta.cpu()
     ids = np.asarray(data["neighbor_ids"], dtype=np.int64)
     if neighbor_slots(layout):
@@ -368,7 +376,14 @@ def collect_samples(
     progress: bool = True,
 ) -> Samples:
     """:func:`rollout` then :func:`attribute` (see both for the arguments)."""
-    data = rollout(venv, policy, num_samples, every=every, seed=seed,
-                   deterministic=deterministic, progress=progress)
-    return attribute(data, policy, venv, baseline=baseline, steps=steps, action_dim=action_dim,
-                     precision=precision, progress=progress)
+    data = rollout(venv, policy, num_samples, every=every, seed=seed, deterministic=deterministic, progress=progress)
+    return attribute(
+        data,
+        policy,
+        venv,
+        baseline=baseline,
+        steps=steps,
+        action_dim=action_dim,
+        precision=precision,
+        progress=progress,
+    )

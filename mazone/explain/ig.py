@@ -40,9 +40,7 @@ __all__ = [
     "policy_output_fn",
 ]
 
-IntegrationMethod = Literal[
-    "gausslegendre", "riemann_trapezoid", "riemann_left", "riemann_right", "riemann_middle"
-]
+IntegrationMethod = Literal["gausslegendre", "riemann_trapezoid", "riemann_left", "riemann_right", "riemann_middle"]
 INTEGRATION_METHODS: tuple[str, ...] = (
     "gausslegendre",
     "riemann_trapezoid",
@@ -150,8 +148,7 @@ def integrated_gradients(
             raise ValueError(f"baseline must have {num_features} features, got {baseline.shape[0]}")
         baseline = baseline.to(x).expand(n, num_features)
     elif tuple(baseline.shape) != (n, num_features):
-        raise ValueError(f"baseline must be [{num_features}] or [{n}, {num_features}], "
-                         f"got {tuple(baseline.shape)}")
+        raise ValueError(f"baseline must be [{num_features}] or [{n}, {num_features}], got {tuple(baseline.shape)}")
     baseline = baseline.to(x)
     if isinstance(target, Tensor):
         if target.shape != (n,):
@@ -188,9 +185,7 @@ def integrated_gradients(
         diff = xb - bb
         points = (bb[:, None, :] + alphas[None, :, None] * diff[:, None, :]).reshape(b * steps, -1)
         points.requires_grad_(True)
-        with torch.enable_grad(), torch.autocast(
-            x.device.type, dtype=torch.bfloat16, enabled=low_precision
-        ):
+        with torch.enable_grad(), torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=low_precision):
             out = _select(f(points, *[e.repeat_interleave(steps, 0) for e in extras]), tb, steps)
             out = out.float()
             scalar_output = out.dim() == 1
@@ -198,10 +193,7 @@ def integrated_gradients(
                 grads = torch.autograd.grad(out.sum(), points)[0][:, None, :]
             else:
                 grads = torch.stack(
-                    [
-                        torch.autograd.grad(out[:, o].sum(), points, retain_graph=True)[0]
-                        for o in range(out.shape[1])
-                    ],
+                    [torch.autograd.grad(out[:, o].sum(), points, retain_graph=True)[0] for o in range(out.shape[1])],
                     dim=1,
                 )
         # grads: [b*steps, O, F] -> quadrature over steps -> [b, O, F]
@@ -234,8 +226,7 @@ def is_discrete_action_type(action_type: str) -> bool:
         return bool(ADAPTERS[action_type].discrete)
     if action_type in ("continuous", "discrete"):
         return action_type == "discrete"
-    raise ValueError(f"action_type must be one of {sorted(ADAPTERS)} or 'discrete', got "
-                     f"{action_type!r}")
+    raise ValueError(f"action_type must be one of {sorted(ADAPTERS)} or 'discrete', got {action_type!r}")
 
 
 def policy_output_fn(

@@ -59,26 +59,39 @@ def atomic_write(path: Path, data: bytes | str) -> None:
 def write_samples_csv(samples: Samples, path: Path) -> None:
     """One row per sample: ids, group, actions, outputs, target, delta, obs, raw, attributions."""
     actions = samples.actions.reshape(len(samples), -1)
-    header = (["sample", "row", "step", "group"]
-              + [f"action_{i}" for i in range(actions.shape[1])]
-              + [f"out_{n}" for n in samples.output_names] + ["target", "delta"]
-              + [f"obs_{n}" for n in samples.feature_names]
-              + [f"raw_{n}" for n in samples.feature_names]
-              + [f"attr_{n}" for n in samples.feature_names]
-              + [f"slot_{k}_id" for k in range(samples.neighbor_ids.shape[1])]
-              + [f"slot_{k}_attr" for k in range(samples.slot_attributions.shape[1])])
+    header = (
+        ["sample", "row", "step", "group"]
+        + [f"action_{i}" for i in range(actions.shape[1])]
+        + [f"out_{n}" for n in samples.output_names]
+        + ["target", "delta"]
+        + [f"obs_{n}" for n in samples.feature_names]
+        + [f"raw_{n}" for n in samples.feature_names]
+        + [f"attr_{n}" for n in samples.feature_names]
+        + [f"slot_{k}_id" for k in range(samples.neighbor_ids.shape[1])]
+        + [f"slot_{k}_attr" for k in range(samples.slot_attributions.shape[1])]
+    )
     numeric = np.concatenate(
-        [actions.astype(np.float64), samples.outputs, samples.target_value[:, None],
-         samples.delta[:, None], samples.obs, samples.raw, samples.attributions], axis=1)
+        [
+            actions.astype(np.float64),
+            samples.outputs,
+            samples.target_value[:, None],
+            samples.delta[:, None],
+            samples.obs,
+            samples.raw,
+            samples.attributions,
+        ],
+        axis=1,
+    )
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
     for i in range(len(samples)):
-        writer.writerow([i, int(samples.row[i]), int(samples.step[i]),
-                         samples.group_names[samples.groups[i]]]
-                        + [f"{v:.6g}" for v in numeric[i]]
-                        + [int(v) for v in samples.neighbor_ids[i]]
-                        + [f"{v:.6g}" for v in samples.slot_attributions[i]])
+        writer.writerow(
+            [i, int(samples.row[i]), int(samples.step[i]), samples.group_names[samples.groups[i]]]
+            + [f"{v:.6g}" for v in numeric[i]]
+            + [int(v) for v in samples.neighbor_ids[i]]
+            + [f"{v:.6g}" for v in samples.slot_attributions[i]]
+        )
     atomic_write(path, buf.getvalue())
 
 
@@ -105,8 +118,7 @@ def _boxplots(shares: np.ndarray, names: list[str], samples: Samples, top: list[
     for ax, j in zip(axes.flat, top, strict=False):
         data = [shares[samples.groups == g, j] for g in present]
         ax.boxplot(data, showmeans=True, flierprops={"marker": "*", "markersize": 3})
-        ax.set_xticks(range(1, len(present) + 1),
-                      [samples.group_names[g] for g in present], rotation=30, fontsize=7)
+        ax.set_xticks(range(1, len(present) + 1), [samples.group_names[g] for g in present], rotation=30, fontsize=7)
         ax.set_title(names[j], fontsize=9)
         ax.set_ylabel("share", fontsize=8)
     fig.suptitle("Normalized attribution per action group (Fig. 3)")
@@ -139,8 +151,13 @@ def _subsample(n: int, seed: int = 0) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, SCATTER_POINTS, replace=False))
 
 
-def _scatter(pairs: Sequence[tuple[int, np.ndarray, str, float | None]], shares: np.ndarray,
-             names: list[str], samples: Samples, title: str) -> bytes:
+def _scatter(
+    pairs: Sequence[tuple[int, np.ndarray, str, float | None]],
+    shares: np.ndarray,
+    names: list[str],
+    samples: Samples,
+    title: str,
+) -> bytes:
     fig, axes = _grid(len(pairs))
     pick = _subsample(len(samples))
     for ax, (j, x, xlabel, rho) in zip(axes.flat, pairs, strict=False):
@@ -159,12 +176,12 @@ def _scatter(pairs: Sequence[tuple[int, np.ndarray, str, float | None]], shares:
 
 def _matrix(rows: list, num_rows: int) -> np.ndarray:
     """A JSON matrix (None = NaN) as a float array [num_rows, cols]."""
-    return np.array([[np.nan if v is None else v for v in row] for row in rows],
-                    dtype=float).reshape(num_rows, -1)
+    return np.array([[np.nan if v is None else v for v in row] for row in rows], dtype=float).reshape(num_rows, -1)
 
 
-def _strongest(block: dict, rows: list[str], count: int, allowed: np.ndarray,
-               excluded: set[tuple[int, int]]) -> list[tuple[int, int, float]]:
+def _strongest(
+    block: dict, rows: list[str], count: int, allowed: np.ndarray, excluded: set[tuple[int, int]]
+) -> list[tuple[int, int, float]]:
     """The ``count`` largest-|r| (row, col, r) of the ``"all"`` matrix among ``allowed`` rows."""
     r = _matrix(block["groups"]["all"]["r"], len(rows))
     score = np.nan_to_num(np.abs(r), nan=-1.0)
@@ -172,8 +189,7 @@ def _strongest(block: dict, rows: list[str], count: int, allowed: np.ndarray,
     for i, j in excluded:
         score[i, j] = -1.0
     order = np.argsort(-score, axis=None)[:count]
-    return [(int(i // r.shape[1]), int(i % r.shape[1]), float(r.flat[i])) for i in order
-            if score.flat[i] >= 0]
+    return [(int(i // r.shape[1]), int(i % r.shape[1]), float(r.flat[i])) for i in order if score.flat[i] >= 0]
 
 
 def _figures(samples: Samples, stats: dict) -> dict[str, bytes]:
@@ -190,23 +206,19 @@ def _figures(samples: Samples, stats: dict) -> dict[str, bytes]:
     important = shares.mean(axis=0) > stats["summary"]["mu0"]
     if not important.any():
         important[:] = True
-    strongest = _strongest(stats["spearman"]["attribution_vs_feature"], names, TOP_SCATTER,
-                           important, own)
+    strongest = _strongest(stats["spearman"]["attribution_vs_feature"], names, TOP_SCATTER, important, own)
     if strongest:
-        pairs = [(i, samples.raw[:, vidx[j]], samples.feature_names[vidx[j]], rho)
-                 for i, j, rho in strongest]
+        pairs = [(i, samples.raw[:, vidx[j]], samples.feature_names[vidx[j]], rho) for i, j, rho in strongest]
         figs["fig_scatter_values.png"] = _scatter(
-            pairs, shares, names, samples, "Share vs another feature's value (Fig. 4)")
+            pairs, shares, names, samples, "Share vs another feature's value (Fig. 4)"
+        )
     r_out = _matrix(stats["spearman"]["attribution_vs_output"]["groups"]["all"]["r"], len(names))
     target_col = _target_column(samples)
     col = r_out[:, target_col] if r_out.size else np.array([])
-    order = [int(i) for i in np.argsort(-np.nan_to_num(np.abs(col), nan=-1.0))[:TOP_SCATTER]
-             if np.isfinite(col[i])]
+    order = [int(i) for i in np.argsort(-np.nan_to_num(np.abs(col), nan=-1.0))[:TOP_SCATTER] if np.isfinite(col[i])]
     if order:
-        pairs = [(i, samples.target_value, f"explained output ({samples.explained})",
-                  float(col[i])) for i in order]
-        figs["fig_scatter_output.png"] = _scatter(
-            pairs, shares, names, samples, "Share vs explained output (Fig. 5)")
+        pairs = [(i, samples.target_value, f"explained output ({samples.explained})", float(col[i])) for i in order]
+        figs["fig_scatter_output.png"] = _scatter(pairs, shares, names, samples, "Share vs explained output (Fig. 5)")
     return figs
 
 
@@ -231,8 +243,7 @@ def _fmt(v: object, digits: int = 3) -> str:
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]], cls: str = "") -> str:
     head = "".join(f"<th>{_e(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(c if c.startswith("<td") else f"<td>{c}</td>" for c in r)
-                   + "</tr>" for r in rows)
+    body = "".join("<tr>" + "".join(c if c.startswith("<td") else f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
     return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
 
@@ -245,8 +256,10 @@ def _corr_cell(r: float | None, p: float | None) -> str:
 
 def _corr_matrix(block: dict, group: str) -> str:
     g = block["groups"][group]
-    rows = [[_e(name)] + [_corr_cell(r, p) for r, p in zip(g["r"][i], g["p"][i], strict=True)]
-            for i, name in enumerate(block["rows"])]
+    rows = [
+        [_e(name)] + [_corr_cell(r, p) for r, p in zip(g["r"][i], g["p"][i], strict=True)]
+        for i, name in enumerate(block["rows"])
+    ]
     return _table(["share \\ value"] + list(block["cols"]), rows, "corr")
 
 
@@ -270,32 +283,60 @@ def _checks_html(stats: dict) -> str:
     parts = ["<h2>Model checks</h2>"]
     dead = stats["dead_inputs"]
     if dead:
-        parts.append('<p class="bad">Dead inputs (attribution ~0 on every sample although the '
-                     'value varies: a blocked gradient?):</p>')
-        parts.append(_table(["feature", "varying samples", "max share", "value std"],
-                            [[_e(d["feature"]), _fmt(d["varying_samples"]), _fmt(d["max_share"]),
-                              _fmt(d["value_std"])] for d in dead]))
+        parts.append(
+            '<p class="bad">Dead inputs (attribution ~0 on every sample although the '
+            "value varies: a blocked gradient?):</p>"
+        )
+        parts.append(
+            _table(
+                ["feature", "varying samples", "max share", "value std"],
+                [
+                    [_e(d["feature"]), _fmt(d["varying_samples"]), _fmt(d["max_share"]), _fmt(d["value_std"])]
+                    for d in dead
+                ],
+            )
+        )
     else:
         parts.append('<p class="good">No dead inputs.</p>')
     mis = stats["misnormalized_inputs"]
     if mis:
         parts.append('<p class="bad">Mis-normalized inputs (declared range [-1, 1]):</p>')
-        parts.append(_table(["feature", "signature", "fraction", "min", "q01", "q99", "max"],
-                            [[_e(m["feature"]), _e(m["kind"]), _fmt(m["fraction"]),
-                              _fmt(m["min"]), _fmt(m["q01"]), _fmt(m["q99"]), _fmt(m["max"])]
-                             for m in mis]))
+        parts.append(
+            _table(
+                ["feature", "signature", "fraction", "min", "q01", "q99", "max"],
+                [
+                    [
+                        _e(m["feature"]),
+                        _e(m["kind"]),
+                        _fmt(m["fraction"]),
+                        _fmt(m["min"]),
+                        _fmt(m["q01"]),
+                        _fmt(m["q99"]),
+                        _fmt(m["max"]),
+                    ]
+                    for m in mis
+                ],
+            )
+        )
     else:
         parts.append('<p class="good">No mis-normalized inputs.</p>')
     rows = []
     for e in stats["expectations"]:
         status = e["status"]
         cls = {"pass": "good", "fail": "bad"}.get(status, "")
-        rows.append([_e(e["description"]), f'<td class="{cls}">{_e(status)}</td>',
-                     _e(e["kind"]), _fmt(e["statistic"]), _fmt(e["p"]),
-                     _e(", ".join(e["matched_features"][:6])), _e(e["reason"])])
+        rows.append(
+            [
+                _e(e["description"]),
+                f'<td class="{cls}">{_e(status)}</td>',
+                _e(e["kind"]),
+                _fmt(e["statistic"]),
+                _fmt(e["p"]),
+                _e(", ".join(e["matched_features"][:6])),
+                _e(e["reason"]),
+            ]
+        )
     parts.append("<h3>Expectations</h3>")
-    parts.append(_table(["expectation", "result", "test", "statistic", "p", "features",
-                         "note"], rows))
+    parts.append(_table(["expectation", "result", "test", "statistic", "p", "features", "note"], rows))
     return "".join(parts)
 
 
@@ -312,9 +353,10 @@ th{background:#eee} td:first-child{text-align:left}
 
 def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
     s = stats["summary"]
-    summary = _table(["item", "value"], [
-        [_e(k), _e(", ".join(f"{a}: {b}" for a, b in v.items()) if isinstance(v, dict) else v)]
-        for k, v in s.items()])
+    summary = _table(
+        ["item", "value"],
+        [[_e(k), _e(", ".join(f"{a}: {b}" for a, b in v.items()) if isinstance(v, dict) else v)] for k, v in s.items()],
+    )
     group_names = [g for g in samples.group_names if s["groups"].get(g, 0) > 0]
     t_rows = []
     t_groups = ["all"] + group_names
@@ -322,21 +364,27 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
         cells = [_e(f["name"]), _fmt(f["mean_share"])]
         for g in t_groups:
             t = stats["t_tests"][g][f["name"]]
-            text = (f'{_fmt(t["mean"])} [{_fmt(t["ci_low"])}, {_fmt(t["ci_high"])}] '
-                    f'p={_fmt(t["p"], 2)}')
+            text = f"{_fmt(t['mean'])} [{_fmt(t['ci_low'])}, {_fmt(t['ci_high'])}] p={_fmt(t['p'], 2)}"
             cells.append(f'<td class="{"sig" if t["significant"] else "ns"}">{text}</td>')
         t_rows.append(cells)
-    anova_rows = [[_e(f), _fmt(a["F"]), _fmt(a["p"]), _e("yes" if a["significant"] else "no")]
-                  for f, a in stats["welch_anova"].items()]
-    gh_rows = [[_e(f), _e(p["a"]), _e(p["b"]), _fmt(p["mean_diff"]), _fmt(p["p"])]
-               for f, pairs in stats["games_howell"].items() for p in pairs if p["significant"]]
-    object_rows = [[_e(o["slot"]), _fmt(o["occupied_fraction"]),
-                    _fmt(o["mean_share_when_occupied"])] for o in stats["objects"]]
-    mi_rows = [[_e(r["name"]), _e(r["kind"]), _fmt(r["mi"])]
-               for r in stats["mutual_information"][:20]]
+    anova_rows = [
+        [_e(f), _fmt(a["F"]), _fmt(a["p"]), _e("yes" if a["significant"] else "no")]
+        for f, a in stats["welch_anova"].items()
+    ]
+    gh_rows = [
+        [_e(f), _e(p["a"]), _e(p["b"]), _fmt(p["mean_diff"]), _fmt(p["p"])]
+        for f, pairs in stats["games_howell"].items()
+        for p in pairs
+        if p["significant"]
+    ]
+    object_rows = [
+        [_e(o["slot"]), _fmt(o["occupied_fraction"]), _fmt(o["mean_share_when_occupied"])] for o in stats["objects"]
+    ]
+    mi_rows = [[_e(r["name"]), _e(r["kind"]), _fmt(r["mi"])] for r in stats["mutual_information"][:20]]
     images = "".join(
-        f'<h3>{_e(name)}</h3><img alt="{_e(name)}" src="data:image/png;base64,'
-        f'{base64.b64encode(data).decode()}">' for name, data in figs.items())
+        f'<h3>{_e(name)}</h3><img alt="{_e(name)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+        for name, data in figs.items()
+    )
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>mazone attribution report</title>
 <style>{_CSS}</style></head><body>

@@ -71,8 +71,7 @@ def _group_rows(groups: np.ndarray, num_groups: int) -> list[np.ndarray]:
     if groups.ndim != 1:
         raise ValueError(f"groups must be [N] integer labels, got shape {groups.shape}")
     if groups.size and (groups.min() < 0 or groups.max() >= num_groups):
-        raise ValueError(f"groups must be in [0, {num_groups}), got [{groups.min()}, "
-                         f"{groups.max()}]")
+        raise ValueError(f"groups must be in [0, {num_groups}), got [{groups.min()}, {groups.max()}]")
     return [np.flatnonzero(groups == g) for g in range(num_groups)]
 
 
@@ -200,19 +199,20 @@ def games_howell(
             for i in range(len(usable)):
                 for j in range(i + 1, len(usable)):
                     p = float(res.pvalue[i, j])
-                    pairs.append({
-                        "a": group_names[usable[i]],
-                        "b": group_names[usable[j]],
-                        "mean_diff": _num(res.statistic[i, j]),
-                        "p": _num(p),
-                        "significant": bool(np.isfinite(p) and p < alpha),
-                    })
+                    pairs.append(
+                        {
+                            "a": group_names[usable[i]],
+                            "b": group_names[usable[j]],
+                            "mean_diff": _num(res.statistic[i, j]),
+                            "p": _num(p),
+                            "significant": bool(np.isfinite(p) and p < alpha),
+                        }
+                    )
         out[f] = pairs
     return out
 
 
-def correlations(x: np.ndarray, y: np.ndarray, method: str = "pearson") -> tuple[np.ndarray,
-                                                                                   np.ndarray]:
+def correlations(x: np.ndarray, y: np.ndarray, method: str = "pearson") -> tuple[np.ndarray, np.ndarray]:
     """Correlation of every column of ``x`` [N, P] with every column of ``y`` [N, Q].
 
     Args:
@@ -288,8 +288,7 @@ def _mi_continuous(x: np.ndarray, y: np.ndarray, k: int) -> float:
     radius = np.nextafter(eps, 0)
     nx = _count_within(x, radius) - 1
     ny = _count_within(y, radius) - 1
-    mi = (special.digamma(n) + special.digamma(k)
-          - np.mean(special.digamma(nx + 1)) - np.mean(special.digamma(ny + 1)))
+    mi = special.digamma(n) + special.digamma(k) - np.mean(special.digamma(nx + 1)) - np.mean(special.digamma(ny + 1))
     return max(0.0, float(mi))
 
 
@@ -312,14 +311,16 @@ def _mi_discrete(labels: np.ndarray, c: np.ndarray, k: int) -> float:
         return 0.0
     c, radius = c[keep], radius[keep]
     m_all = _count_within(c, radius)
-    mi = (special.digamma(int(keep.sum())) + np.mean(special.digamma(k_all[keep]))
-          - np.mean(special.digamma(label_counts[keep])) - np.mean(special.digamma(m_all)))
+    mi = (
+        special.digamma(int(keep.sum()))
+        + np.mean(special.digamma(k_all[keep]))
+        - np.mean(special.digamma(label_counts[keep]))
+        - np.mean(special.digamma(m_all))
+    )
     return max(0.0, float(mi))
 
 
-def mutual_information(
-    action: np.ndarray, values: np.ndarray, discrete: bool, k: int = 3, seed: int = 0
-) -> np.ndarray:
+def mutual_information(action: np.ndarray, values: np.ndarray, discrete: bool, k: int = 3, seed: int = 0) -> np.ndarray:
     """k-NN estimate of ``I(action; values[:, j])`` [nats] for each column j.
 
     Args:
@@ -336,8 +337,7 @@ def mutual_information(
     action = np.asarray(action)
     values = np.asarray(values, dtype=np.float64)
     if action.ndim != 1 or values.ndim != 2 or values.shape[0] != action.shape[0]:
-        raise ValueError(f"action must be [N] and values [N, P], got {action.shape} and "
-                         f"{values.shape}")
+        raise ValueError(f"action must be [N] and values [N, P], got {action.shape} and {values.shape}")
     if not isinstance(k, int) or k < 1 or k >= action.shape[0]:
         raise ValueError(f"k must be an int in [1, N={action.shape[0]}), got {k!r}")
     rng = np.random.default_rng(seed)
@@ -354,8 +354,7 @@ def mutual_information(
 
 def _check_columns(values: np.ndarray, names: Sequence[str], what: str) -> None:
     if values.ndim != 2 or values.shape[1] != len(names):
-        raise ValueError(f"{what} must be [N, {len(names)}] (one column per feature name), "
-                         f"got shape {values.shape}")
+        raise ValueError(f"{what} must be [N, {len(names)}] (one column per feature name), got shape {values.shape}")
 
 
 def _num(v: float) -> float | None:

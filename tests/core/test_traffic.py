@@ -48,8 +48,15 @@ def test_yield_to_a_car_with_priority():
     w.reset(seed=0, warmup_s=0.0)
     # route 1: south straight (vertical, priority 1); route 4: west straight (horizontal, priority 3)
     mask = torch.tensor([[True, True]])
-    w._place(mask, torch.tensor([[1, 4]]), torch.tensor([[85.0, 80.0]]), torch.tensor([[8.0, 9.0]]),
-             torch.ones(1, 2), torch.full((1, 2), 1.5), None)
+    w._place(
+        mask,
+        torch.tensor([[1, 4]]),
+        torch.tensor([[85.0, 80.0]]),
+        torch.tensor([[8.0, 9.0]]),
+        torch.ones(1, 2),
+        torch.full((1, 2), 1.5),
+        None,
+    )
     w._refresh_control()
     min_gap, entered, yielded = 1e9, {}, False
     for t in range(300):

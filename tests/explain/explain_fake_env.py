@@ -12,7 +12,10 @@ from torch import nn
 
 K = 2
 NAMES = (
-    "ego_speed", "ego_accel", "ego_lateral", "ego_speed_limit",
+    "ego_speed",
+    "ego_accel",
+    "ego_lateral",
+    "ego_speed_limit",
     *[f"neighbor_{k}_{f}" for k in range(K) for f in ("presence", "x", "vx")],
 )
 LAYOUT = {"ego": slice(0, 4), "neighbor_0": slice(4, 7), "neighbor_1": slice(7, 10)}
@@ -46,7 +49,7 @@ class FakeVectorEnv:
         ids = torch.randint(0, 1000, (n, K), generator=self.gen)
         for k in range(K):
             sl = LAYOUT[f"neighbor_{k}"]
-            obs[:, sl] = torch.where(present[:, k:k + 1], obs[:, sl], 0.0)
+            obs[:, sl] = torch.where(present[:, k : k + 1], obs[:, sl], 0.0)
             obs[:, sl.start] = torch.where(present[:, k], 1.0, -1.0)
         self._obs, self._ids = obs, torch.where(present, ids, -1)
         low, high = torch.from_numpy(LOW), torch.from_numpy(HIGH)

@@ -10,10 +10,8 @@ from mazone.explain.attribution import (
     slot_families,
 )
 
-LAYOUT = {"ego": slice(0, 2), "neighbor_0": slice(2, 4), "neighbor_1": slice(4, 6),
-          "route": slice(6, 7)}
-NAMES = ("ego_speed", "ego_lat", "neighbor_0_dx", "neighbor_0_dy", "neighbor_1_dx",
-         "neighbor_1_dy", "route_dist")
+LAYOUT = {"ego": slice(0, 2), "neighbor_0": slice(2, 4), "neighbor_1": slice(4, 6), "route": slice(6, 7)}
+NAMES = ("ego_speed", "ego_lat", "neighbor_0_dx", "neighbor_0_dy", "neighbor_1_dx", "neighbor_1_dy", "route_dist")
 
 
 class _Env:
@@ -64,15 +62,26 @@ def test_neighbor_slots_validation():
 
 
 def test_highway_paper_layout_objects_and_markers():
-    layout = {"ego": slice(0, 2), "object_0": slice(2, 4), "object_1": slice(4, 6),
-              "marker_0": slice(6, 7), "marker_1": slice(7, 8)}
-    names = ["ego_vel_s", "ego_pos_d", "object_0_pos_s", "object_0_pos_d", "object_1_pos_s",
-             "object_1_pos_d", "marker_0_type", "marker_1_type"]
-    assert slot_families(layout) == {"object": [slice(2, 4), slice(4, 6)],
-                                     "marker": [slice(6, 7), slice(7, 8)]}
+    layout = {
+        "ego": slice(0, 2),
+        "object_0": slice(2, 4),
+        "object_1": slice(4, 6),
+        "marker_0": slice(6, 7),
+        "marker_1": slice(7, 8),
+    }
+    names = [
+        "ego_vel_s",
+        "ego_pos_d",
+        "object_0_pos_s",
+        "object_0_pos_d",
+        "object_1_pos_s",
+        "object_1_pos_d",
+        "marker_0_type",
+        "marker_1_type",
+    ]
+    assert slot_families(layout) == {"object": [slice(2, 4), slice(4, 6)], "marker": [slice(6, 7), slice(7, 8)]}
     assert neighbor_slots(layout) == [slice(2, 4), slice(4, 6)]
     agg, agg_names, members = aggregate_slots(np.arange(8.0)[None, :], names, layout)
-    assert agg_names == ["ego_vel_s", "ego_pos_d", "objects_pos_s", "objects_pos_d",
-                         "markers_type"]
+    assert agg_names == ["ego_vel_s", "ego_pos_d", "objects_pos_s", "objects_pos_d", "markers_type"]
     assert members[-1] == [6, 7]
     np.testing.assert_allclose(agg[0], [0, 1, 2 + 4, 3 + 5, 6 + 7])

@@ -70,8 +70,7 @@ def test_raw_range_declared_too_narrow_is_flagged():
     raw = np.stack([rng.uniform(-8, 8, 500), rng.uniform(0, 40, 500)], 1)
     low, high = np.array([-4.0, 0.0]), np.array([4.0, 40.0])  # lateral declared (-4, 4)
     obs = np.clip(2 * (raw - low) / (high - low) - 1, -1, 1)
-    found, ranges = misnormalized_inputs(obs, ["lat", "speed"], raw=raw, feature_low=low,
-                                         feature_high=high)
+    found, ranges = misnormalized_inputs(obs, ["lat", "speed"], raw=raw, feature_low=low, feature_high=high)
     assert [(f["feature"], f["kind"]) for f in found] == [("lat", "raw_outside")]
     assert found[0]["fraction"] == pytest.approx(0.5, abs=0.06)
     assert ranges[1]["mismatch_fraction"] == 0.0 and ranges[1]["raw_outside_fraction"] == 0.0
@@ -82,8 +81,7 @@ def test_natural_bound_is_not_flagged_with_raw_values():
     rng = np.random.default_rng(2)
     raw = np.where(rng.random(400) < 0.8, 1.0, np.cos(rng.uniform(0, 0.5, 400)))[:, None]
     low, high = np.array([-1.0]), np.array([1.0])
-    found, _ = misnormalized_inputs(raw.copy(), ["cos_h"], raw=raw, feature_low=low,
-                                    feature_high=high)
+    found, _ = misnormalized_inputs(raw.copy(), ["cos_h"], raw=raw, feature_low=low, feature_high=high)
     assert found == []
     found, _ = misnormalized_inputs(raw.copy(), ["cos_h"])  # the raw-less heuristic fires
     assert [f["kind"] for f in found] == ["pinned"]
@@ -119,16 +117,22 @@ def _synthetic(n=400, seed=0):
     speed = rng.uniform(0, 30, n)
     front = np.where(groups == 0, 0.4, 0.1) + rng.normal(0, 0.05, n)
     limit = speed / 100 + rng.normal(0, 0.02, n)
-    shares = {"neighbor_0_x": front * 0.5, "neighbor_0_vx": front * 0.5,
-              "ego_speed_limit": limit, "neighbors_x": 0.3 - speed / 200,
-              "neighbors_y": np.full(n, 0.01)}
+    shares = {
+        "neighbor_0_x": front * 0.5,
+        "neighbor_0_vx": front * 0.5,
+        "ego_speed_limit": limit,
+        "neighbors_x": 0.3 - speed / 200,
+        "neighbors_y": np.full(n, 0.01),
+    }
     return shares, {"ego_speed": speed}, groups
 
 
 def test_expectations_pass_fail_and_skip():
     shares, values, groups = _synthetic()
-    res = {r["name"]: r for r in evaluate_expectations(
-        DEFAULT_EXPECTATIONS, shares, values, groups, ("brake", "cruise", "accelerate"))}
+    res = {
+        r["name"]: r
+        for r in evaluate_expectations(DEFAULT_EXPECTATIONS, shares, values, groups, ("brake", "cruise", "accelerate"))
+    }
     near = res["nearest_car_while_braking"]
     assert near["status"] == "pass" and near["p"] < 1e-10
     assert near["matched_features"] == ["neighbor_0_x", "neighbor_0_vx"]
@@ -144,8 +148,7 @@ def test_expectations_pass_fail_and_skip():
 def test_expectation_fails_when_effect_reversed_and_skips_missing_group():
     shares, values, groups = _synthetic(seed=1)
     shares["neighbor_0_x"] = np.where(groups == 0, 0.01, 0.3)
-    e = Expectation("front", "front car while braking", "group_greater", ("neighbor_0_x",),
-                    groups=("brake",))
+    e = Expectation("front", "front car while braking", "group_greater", ("neighbor_0_x",), groups=("brake",))
     (res,) = evaluate_expectations([e], shares, values, groups, ("brake", "cruise", "accelerate"))
     assert res["status"] == "fail" and res["passed"] is False and res["p"] > 0.99
     (res,) = evaluate_expectations([e], shares, values, groups, ("SLOWER", "IDLE", "FASTER"))
@@ -154,16 +157,15 @@ def test_expectation_fails_when_effect_reversed_and_skips_missing_group():
 
 def test_expectation_with_min_strength_and_versus():
     shares, values, groups = _synthetic(seed=2)
-    strong = Expectation("lim", "", "correlation", ("ego_speed_limit",), value="ego_speed",
-                         min_abs=0.99)
+    strong = Expectation("lim", "", "correlation", ("ego_speed_limit",), value="ego_speed", min_abs=0.99)
     (res,) = evaluate_expectations([strong], shares, values, groups, ("brake", "cruise", "acc"))
     assert res["status"] == "fail" and 0.5 < res["statistic"] < 0.99
-    versus = Expectation("v", "", "group_greater", ("neighbor_0_*",), groups=("brake",),
-                         versus=("cruise",))
+    versus = Expectation("v", "", "group_greater", ("neighbor_0_*",), groups=("brake",), versus=("cruise",))
     (res,) = evaluate_expectations([versus], shares, values, groups, ("brake", "cruise", "acc"))
     assert res["status"] == "pass"
     assert res["mean_elsewhere"] == pytest.approx(
-        (shares["neighbor_0_x"] + shares["neighbor_0_vx"])[groups == 1].mean())
+        (shares["neighbor_0_x"] + shares["neighbor_0_vx"])[groups == 1].mean()
+    )
 
 
 def test_load_expectations_from_toml(tmp_path):
@@ -172,10 +174,12 @@ def test_load_expectations_from_toml(tmp_path):
         '[[expectation]]\nname = "front"\ndescription = "front car while braking"\n'
         'kind = "group_greater"\nfeatures = ["neighbor_0_*"]\ngroups = ["brake"]\n\n'
         '[[expectation]]\nname = "lim"\ndescription = "limit with speed"\nkind = "correlation"\n'
-        'features = ["ego_speed_limit"]\nvalue = "ego_speed"\nsign = -1\nmin_abs = 0.2\n')
+        'features = ["ego_speed_limit"]\nvalue = "ego_speed"\nsign = -1\nmin_abs = 0.2\n'
+    )
     front, lim = load_expectations(path)
-    assert front == Expectation("front", "front car while braking", "group_greater",
-                                ("neighbor_0_*",), groups=("brake",))
+    assert front == Expectation(
+        "front", "front car while braking", "group_greater", ("neighbor_0_*",), groups=("brake",)
+    )
     assert lim.sign == -1 and lim.min_abs == 0.2 and lim.value == "ego_speed"
 
 
@@ -183,10 +187,11 @@ def test_load_expectations_from_toml(tmp_path):
     ("text", "match"),
     [
         ('[[expectation]]\nname="a"\ndescription=""\nkind="x"\nfeatures=["f"]\n', "kind must"),
-        ('[[expectation]]\nname="a"\ndescription=""\nkind="correlation"\nfeatures=["f"]\n',
-         "needs 'value'"),
-        ('[[expectation]]\nname="a"\ndescription=""\nkind="group_greater"\nfeatures=["f"]\n'
-         'colour="red"\n', "unknown key"),
+        ('[[expectation]]\nname="a"\ndescription=""\nkind="correlation"\nfeatures=["f"]\n', "needs 'value'"),
+        (
+            '[[expectation]]\nname="a"\ndescription=""\nkind="group_greater"\nfeatures=["f"]\ncolour="red"\n',
+            "unknown key",
+        ),
         ('[[expectation]]\nname="a"\nkind="group_greater"\n', "missing key"),
         ('title = "none"\n', "one or more"),
     ],

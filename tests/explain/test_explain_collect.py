@@ -49,8 +49,7 @@ def test_rollout_gives_up_when_cars_never_reach_their_phase():
             return obs, rew, torch.ones_like(done), trunc, info
 
     with pytest.raises(RuntimeError, match="collected only"):
-        rollout(Env(num_worlds=1, num_learned=1), ToyPolicy(), 5, every=10, seed=1,
-                progress=False, max_steps=50)
+        rollout(Env(num_worlds=1, num_learned=1), ToyPolicy(), 5, every=10, seed=1, progress=False, max_steps=50)
 
 
 def test_collect_continuous_samples():
@@ -61,16 +60,15 @@ def test_collect_continuous_samples():
     assert s.group_names == ("brake", "cruise", "accelerate")
     np.testing.assert_array_equal(s.groups, continuous_groups(s.outputs[:, 0]))
     np.testing.assert_allclose(s.target_value, s.outputs[:, 0])
-    np.testing.assert_allclose(s.raw, env.feature_low + (s.obs + 1) / 2 * (env.feature_high
-                                                                          - env.feature_low),
-                               rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(
+        s.raw, env.feature_low + (s.obs + 1) / 2 * (env.feature_high - env.feature_low), rtol=1e-5, atol=1e-4
+    )
     assert np.abs(s.delta).max() < 1e-4
     np.testing.assert_array_equal(s.baseline, env.baseline_observation("empty_road").numpy())
     # empty slots carry no object attribution; occupied ones sum their features
     empty = s.neighbor_ids[:, 0] < 0
     assert np.all(s.slot_attributions[empty, 0] == 0)
-    np.testing.assert_allclose(s.slot_attributions[~empty, 0],
-                               s.attributions[~empty, 4:7].sum(1), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(s.slot_attributions[~empty, 0], s.attributions[~empty, 4:7].sum(1), rtol=1e-5, atol=1e-7)
 
 
 def test_collect_discrete_samples_with_mask():
@@ -109,8 +107,7 @@ def test_bad_arguments():
 class _EngineMLP:
     def __init__(self, obs_dim, num_out, discrete, action_type):
         torch.manual_seed(0)
-        self.actor = torch.nn.Sequential(torch.nn.Linear(obs_dim, 32), torch.nn.Tanh(),
-                                         torch.nn.Linear(32, num_out))
+        self.actor = torch.nn.Sequential(torch.nn.Linear(obs_dim, 32), torch.nn.Tanh(), torch.nn.Linear(32, num_out))
         self.discrete, self.action_type = discrete, action_type
 
     def act(self, obs, deterministic=True, action_mask=None):
@@ -126,8 +123,9 @@ class _EngineMLP:
 def test_real_engine_maneuver_policy_with_rss_mask():
     import mazone
 
-    env = mazone.vector_env("highway", num_worlds=4, seed=2, final_observation=False,
-                            action_type="maneuver", observation="highway_paper")
+    env = mazone.vector_env(
+        "highway", num_worlds=4, seed=2, final_observation=False, action_type="maneuver", observation="highway_paper"
+    )
     policy = _EngineMLP(env.obs_dim, env.num_actions, True, "maneuver")
     s = collect_samples(env, policy, 80, steps=8, every=5, seed=2, progress=False)
     assert s.discrete and s.group_names == env.action_names
@@ -141,8 +139,9 @@ def test_real_engine_maneuver_policy_with_rss_mask():
 def test_real_engine_one_dimensional_continuous_policy():
     import mazone
 
-    env = mazone.vector_env("highway", num_worlds=4, seed=3, final_observation=False,
-                            action_type="acc", observation="highway_paper")
+    env = mazone.vector_env(
+        "highway", num_worlds=4, seed=3, final_observation=False, action_type="acc", observation="highway_paper"
+    )
     policy = _EngineMLP(env.obs_dim, env.action_dim, False, "acc")
     s = collect_samples(env, policy, 60, steps=8, every=5, seed=3, progress=False)
     assert not s.discrete and s.output_names == ("acceleration",)

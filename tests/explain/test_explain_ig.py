@@ -23,10 +23,13 @@ def test_matches_captum_per_sample_target(method):
     x = torch.randn(40, 7, dtype=torch.float64)
     base = torch.randn(7, dtype=torch.float64) * 0.1
     target = torch.randint(0, 5, (40,))
-    ours, delta = integrated_gradients(fn, x, base, steps=20, target=target, batch_size=7,
-                                       method=method)
+    ours, delta = integrated_gradients(fn, x, base, steps=20, target=target, batch_size=7, method=method)
     ref, ref_delta = IntegratedGradients(lambda z: fn(z)).attribute(
-        x, baselines=base.expand_as(x), target=target, n_steps=20, method=method,
+        x,
+        baselines=base.expand_as(x),
+        target=target,
+        n_steps=20,
+        method=method,
         return_convergence_delta=True,
     )
     torch.testing.assert_close(ours, ref, atol=1e-5, rtol=0)
@@ -44,8 +47,7 @@ def test_matches_captum_float32_with_mask_and_all_outputs():
     assert ours.shape == (30, 4, 6) and delta.shape == (30, 4)
     ig = IntegratedGradients(fn)
     for k in range(4):
-        ref = ig.attribute(x, baselines=torch.zeros_like(x), target=k, n_steps=50,
-                           additional_forward_args=(mask,))
+        ref = ig.attribute(x, baselines=torch.zeros_like(x), target=k, n_steps=50, additional_forward_args=(mask,))
         torch.testing.assert_close(ours[:, k], ref, atol=1e-5, rtol=0)
     # masked actions have probability 0 everywhere on the path: no attribution
     assert torch.all(ours.permute(0, 2, 1)[~mask[:, None, :].expand(30, 6, 4)] == 0)
@@ -56,8 +58,7 @@ def test_completeness_delta_small():
     net = nn.Sequential(nn.Linear(10, 32), nn.Tanh(), nn.Linear(32, 2), nn.Tanh()).double()
     fn = policy_output_fn(net, "continuous")
     x = torch.randn(64, 10, dtype=torch.float64)
-    attr, delta = integrated_gradients(fn, x, torch.zeros(10, dtype=torch.float64), steps=50,
-                                       target=1)
+    attr, delta = integrated_gradients(fn, x, torch.zeros(10, dtype=torch.float64), steps=50, target=1)
     with torch.no_grad():
         gain = fn(x)[:, 1] - fn(torch.zeros(1, 10, dtype=torch.float64))[:, 1]
     assert attr.shape == (64, 10)

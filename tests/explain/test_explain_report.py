@@ -16,8 +16,18 @@ from mazone.explain.report import write_report
 
 torch.set_num_threads(1)
 
-KEYS = ("features", "dead_inputs", "misnormalized_inputs", "t_tests", "welch_anova",
-        "games_howell", "pearson", "spearman", "mutual_information", "expectations")
+KEYS = (
+    "features",
+    "dead_inputs",
+    "misnormalized_inputs",
+    "t_tests",
+    "welch_anova",
+    "games_howell",
+    "pearson",
+    "spearman",
+    "mutual_information",
+    "expectations",
+)
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +57,9 @@ def test_report_files_and_content(tmp_path, blocked_samples):
     assert len(rows) == 1 + len(blocked_samples)
     header = rows[0]
     col = header.index("attr_ego_speed")
-    np.testing.assert_allclose([float(r[col]) for r in rows[1:]],
-                               blocked_samples.attributions[:, 0], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        [float(r[col]) for r in rows[1:]], blocked_samples.attributions[:, 0], rtol=1e-5, atol=1e-7
+    )
     assert header.index("slot_1_id") > header.index("raw_ego_speed")
 
 
@@ -65,8 +76,7 @@ def test_stats_json_correlation_shapes(blocked_samples):
     assert stats["objects"][0]["occupied_fraction"] == pytest.approx(occupied.mean())
     assert list(stats["t_tests"]) == ["all", "brake", "cruise", "accelerate"]
     assert stats["t_tests"]["all"]["ego_speed"]["n"] == len(blocked_samples)
-    assert sum(stats["t_tests"][g]["ego_speed"]["n"] for g in ("brake", "cruise", "accelerate")) \
-        == len(blocked_samples)
+    assert sum(stats["t_tests"][g]["ego_speed"]["n"] for g in ("brake", "cruise", "accelerate")) == len(blocked_samples)
     out = stats["pearson"]["attribution_vs_output"]
     assert out["cols"] == ["accel", "steer"]
     mi = stats["mutual_information"]
@@ -81,8 +91,22 @@ def test_stats_json_correlation_shapes(blocked_samples):
 def _args(tmp_path, **kw):
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
-    argv = ["--checkpoint", "x.pt", "--out", str(tmp_path / "out"), "--samples", "60",
-            "--steps", "8", "--num-worlds", "2", "--every", "2", "--no-progress", "--json"]
+    argv = [
+        "--checkpoint",
+        "x.pt",
+        "--out",
+        str(tmp_path / "out"),
+        "--samples",
+        "60",
+        "--steps",
+        "8",
+        "--num-worlds",
+        "2",
+        "--every",
+        "2",
+        "--no-progress",
+        "--json",
+    ]
     for k, v in kw.items():
         argv += [f"--{k.replace('_', '-')}", str(v)]
     return parser.parse_args(argv)
@@ -111,8 +135,10 @@ def test_cli_end_to_end_with_fake_env(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(loader, "load_policy", lambda spec, scenario: policy)
     monkeypatch.setattr(mazone, "vector_env", lambda scenario, **kw: FakeVectorEnv())
     table = tmp_path / "exp.toml"
-    table.write_text('[[expectation]]\nname = "lat"\ndescription = "lateral while braking"\n'
-                     'kind = "group_greater"\nfeatures = ["ego_lateral"]\ngroups = ["brake"]\n')
+    table.write_text(
+        '[[expectation]]\nname = "lat"\ndescription = "lateral while braking"\n'
+        'kind = "group_greater"\nfeatures = ["ego_lateral"]\ngroups = ["brake"]\n'
+    )
     assert cli.main(_args(tmp_path, baseline="zeros", expectations=table, precision="bfloat16")) == 0
     result = json.loads(capsys.readouterr().out)
     assert list(result["expectations"]) == ["lat"]
@@ -126,8 +152,7 @@ def test_cli_real_engine(tmp_path, monkeypatch, capsys):
     import mazone.policies.loader as loader
 
     probe = mazone.vector_env("highway", num_worlds=1)
-    monkeypatch.setattr(loader, "load_policy",
-                        lambda spec, scenario: _EnginePolicy(probe.obs_dim))
+    monkeypatch.setattr(loader, "load_policy", lambda spec, scenario: _EnginePolicy(probe.obs_dim))
     assert cli.main(_args(tmp_path, scenario="highway")) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["samples"] == 60

@@ -29,8 +29,13 @@ def test_t_tests_match_scipy_and_detect_known_effect():
     rng = _rng(1)
     n = 400
     groups = rng.integers(0, 2, n)
-    shares = np.stack([rng.normal(0.10, 0.05, n),       # clearly > 0.03
-                       rng.normal(0.03, 0.05, n)], 1)  # at the null
+    shares = np.stack(
+        [
+            rng.normal(0.10, 0.05, n),  # clearly > 0.03
+            rng.normal(0.03, 0.05, n),
+        ],
+        1,
+    )  # at the null
     shares[groups == 1, 0] = rng.normal(0.0, 0.01, (groups == 1).sum())  # < 0.03 in group 1
     res = one_sided_t_tests(shares, groups, ["g0", "g1"], ["big", "null"])
     x = shares[groups == 0, 0]
@@ -41,8 +46,7 @@ def test_t_tests_match_scipy_and_detect_known_effect():
     half = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
     assert res["g0"]["big"]["ci_low"] == pytest.approx(x.mean() - half)
     assert res["g0"]["big"]["ci_high"] == pytest.approx(x.mean() + half)
-    assert ci.low == pytest.approx(x.mean() - stats.t.ppf(0.95, len(x) - 1) * x.std(ddof=1)
-                                   / np.sqrt(len(x)))
+    assert ci.low == pytest.approx(x.mean() - stats.t.ppf(0.95, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
     assert res["g0"]["big"]["significant"] and not res["g1"]["big"]["significant"]
     assert res["g1"]["big"]["p"] > 0.99
     assert res["g0"]["null"]["n"] == (groups == 0).sum()
@@ -57,8 +61,9 @@ def test_welch_anova_and_games_howell_match_scipy():
     rng = _rng(2)
     sizes = [50, 80, 30]
     groups = np.repeat(np.arange(3), sizes)
-    col_diff = np.concatenate([rng.normal(m, s, k) for m, s, k in
-                               zip([0.1, 0.1, 0.3], [0.01, 0.05, 0.2], sizes, strict=True)])
+    col_diff = np.concatenate(
+        [rng.normal(m, s, k) for m, s, k in zip([0.1, 0.1, 0.3], [0.01, 0.05, 0.2], sizes, strict=True)]
+    )
     col_same = rng.normal(0.2, 0.05, groups.size)
     shares = np.stack([col_diff, col_same], 1)
     names = ["diff", "same"]
@@ -72,8 +77,7 @@ def test_welch_anova_and_games_howell_match_scipy():
     pairs = {(d["a"], d["b"]): d for d in gh}
     assert set(pairs) == {("a", "b"), ("a", "c"), ("b", "c")}
     assert pairs[("a", "c")]["p"] == pytest.approx(ref.pvalue[0, 2])
-    assert pairs[("a", "c")]["mean_diff"] == pytest.approx(col_diff[:50].mean()
-                                                          - col_diff[130:].mean())
+    assert pairs[("a", "c")]["mean_diff"] == pytest.approx(col_diff[:50].mean() - col_diff[130:].mean())
     assert pairs[("a", "c")]["significant"] and not pairs[("a", "b")]["significant"]
 
 
@@ -90,8 +94,9 @@ def test_welch_anova_skips_groups_with_one_sample():
 def test_correlations_match_scipy(method):
     rng = _rng(3)
     x = rng.normal(size=(200, 3))
-    y = np.stack([2 * x[:, 0] + rng.normal(size=200), np.exp(x[:, 1]), rng.normal(size=200),
-                  np.round(x[:, 2])], 1)  # the last column has ties
+    y = np.stack(
+        [2 * x[:, 0] + rng.normal(size=200), np.exp(x[:, 1]), rng.normal(size=200), np.round(x[:, 2])], 1
+    )  # the last column has ties
     r, p = correlations(x, y, method)
     fn = stats.pearsonr if method == "pearson" else stats.spearmanr
     for i in range(3):
@@ -111,7 +116,13 @@ def test_correlations_constant_column_is_nan():
 
 def test_strength_bands():
     assert [strength(v) for v in (0.1, -0.39, 0.4, -0.8, 0.81, -0.95)] == [
-        "weak", "weak", "moderate", "moderate", "strong", "strong"]
+        "weak",
+        "weak",
+        "moderate",
+        "moderate",
+        "strong",
+        "strong",
+    ]
     assert strength(None) is None and strength(float("nan")) is None
 
 

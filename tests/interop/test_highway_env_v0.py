@@ -102,9 +102,7 @@ def test_intersection_episode_matches_highway_env_own_per_agent_numbers():
         for agent in wrapped.agents:
             joint[wrapped.possible_agents.index(agent)] = rng.uniform(-1, 1, 2).astype(np.float32)
         live = list(wrapped.agents)
-        obs, rew, term, trunc, infos = wrapped.step(
-            {a: joint[wrapped.possible_agents.index(a)] for a in live}
-        )
+        obs, rew, term, trunc, infos = wrapped.step({a: joint[wrapped.possible_agents.index(a)] for a in live})
         plain_obs, _, _, plain_trunc, info = plain.step(tuple(joint))
         steps += 1
         assert set(rew) == set(live)
@@ -116,9 +114,12 @@ def test_intersection_episode_matches_highway_env_own_per_agent_numbers():
             assert trunc[agent] == plain_trunc
             assert infos[agent]["crashed"] == plain.controlled_vehicles[i].crashed
             expected_event = (
-                "collision" if plain.controlled_vehicles[i].crashed
-                else "arrived" if term[agent]
-                else "timeout" if plain_trunc
+                "collision"
+                if plain.controlled_vehicles[i].crashed
+                else "arrived"
+                if term[agent]
+                else "timeout"
+                if plain_trunc
                 else None
             )
             assert infos[agent]["event"] == expected_event
@@ -167,8 +168,7 @@ def test_idm_class_attributes_are_shielded():
     intersection.reset(seed=0)
     intersection.step({a: np.zeros(2, np.float32) for a in intersection.agents})
     # highway-env's IntersectionEnv would have set 7, 6, -3 process-wide here.
-    assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX,
-            IDMVehicle.COMFORT_ACC_MIN) == defaults
+    assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == defaults
     beside = random_episode(make_highway(), 0)
     assert data_equivalence(alone, beside)
 
@@ -192,9 +192,7 @@ def test_env_keeps_its_own_class_attributes_when_the_process_changes_them():
 
 
 def test_rgb_array_render_draws_the_scene():
-    env = highway_env_v0.parallel_env(
-        "intersection-v1", num_learned=2, duration=3, render_mode="rgb_array"
-    )
+    env = highway_env_v0.parallel_env("intersection-v1", num_learned=2, duration=3, render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3

@@ -71,9 +71,7 @@ def test_highway_backend_gives_rllib_flat_observations():
     assert set(obs) == {"learned_0", "learned_1"}
     for agent, value in obs.items():
         assert env.observation_space[agent].shape == value.shape == (40,)  # 5 cars x 8 features
-    obs, rewards, terminateds, truncateds, _ = env.step(
-        {agent: env.action_space[agent].sample() for agent in obs}
-    )
+    obs, rewards, terminateds, truncateds, _ = env.step({agent: env.action_space[agent].sample() for agent in obs})
     assert "__all__" in terminateds and "__all__" in truncateds
     with pytest.raises(ValueError, match="backend"):
         example.make_env({"backend": "carla"})

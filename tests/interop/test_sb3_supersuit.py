@@ -59,8 +59,13 @@ def test_rows_are_fixed_agents_and_finished_cars_get_black_death(example):
 def test_sb3_ppo_trains_a_few_thousand_steps(example, tmp_path):
     torch.set_num_threads(1)
     args = example.Args(
-        backend="mazone", num_learned=4, num_vec_envs=4, timesteps=4096, n_steps=64,
-        batch_size=256, seed=0,
+        backend="mazone",
+        num_learned=4,
+        num_vec_envs=4,
+        timesteps=4096,
+        n_steps=64,
+        batch_size=256,
+        seed=0,
     )
     model = example.build_model(args)
     before = [p.detach().clone() for p in model.policy.parameters()]

@@ -55,9 +55,7 @@ def test_episode_matches_the_parallel_env_it_wraps():
         obs, reward, terminated, truncated, info = env.step(3)
         t_obs, t_rew, t_term, t_trunc, t_info = twin.step({"learned_0": 3})
         np.testing.assert_array_equal(obs, t_obs["learned_0"])
-        assert (reward, terminated, truncated) == (
-            t_rew["learned_0"], t_term["learned_0"], t_trunc["learned_0"]
-        )
+        assert (reward, terminated, truncated) == (t_rew["learned_0"], t_term["learned_0"], t_trunc["learned_0"])
         assert info["event"] == t_info["learned_0"]["event"]
         done, steps = terminated or truncated, steps + 1
     assert info["event"] in ("collision", "timeout")
