@@ -1,7 +1,11 @@
-"""Self-play PPO on the highway with discrete meta actions (lane left / idle / lane right /
+"""Self-play training on the highway with discrete meta actions (lane left / idle / lane right /
 faster / slower) and a pool of frozen opponents.
 
-Run:  python examples/train_highway.py [--iterations 150] [--out runs/example_highway]
+The default config first imitates the scripted driver's meta decisions (40 DAgger iterations,
+``MetaActions.expert``), then runs anchored PPO; on the highway, long PPO fine-tuning raised the
+collision rate (docs/training.md), so ``--iterations`` small keeps closer to the imitation policy.
+
+Run:  python examples/train_highway.py [--iterations 10] [--out runs/example_highway]
 
 A quarter of the learned cars is driven by snapshots of earlier checkpoints of this run (they act
 on the road but are not trained on), the rest share the current policy.
@@ -17,7 +21,7 @@ from mazone.policies.loader import load_policy
 from mazone.policies.train import train
 
 parser = argparse.ArgumentParser()
-parser.add_argument("--iterations", type=int, default=150)
+parser.add_argument("--iterations", type=int, default=10)
 parser.add_argument("--out", default="runs/example_highway")
 args = parser.parse_args()
 torch.set_num_threads(1)
