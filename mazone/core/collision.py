@@ -112,28 +112,10 @@ def neighbor_collisions(
     Returns:
         ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
     """
-    if k_first:
-        return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid)
-    w_n, v_n, k = idx.shape
-    flat = idx.reshape(w_n, v_n * k)
-
-    def take(t: torch.Tensor) -> torch.Tensor:
-        return t.gather(1, flat).reshape(w_n, v_n, k)
-
-    radius = 0.5 * torch.sqrt(length * length + width * width)
-    dx, dy = take(x) - x.unsqueeze(2), take(y) - y.unsqueeze(2)
-    reach = take(radius) + radius.unsqueeze(2)
-    cand = valid & (dx * dx + dy * dy < reach * reach)
-    wi, i, kk = cand.nonzero(as_tuple=True)
-    hit = torch.zeros(w_n, v_n, dtype=torch.bool, device=x.device)
-    if wi.numel() == 0:
-        return hit
-    j = idx[wi, i, kk]
-    box = torch.stack([x, y, heading, length, width], -1)
-    overlap = boxes_overlap(box[wi, i], box[wi, j])
-    hit[wi[overlap], i[overlap]] = True
-    hit[wi[overlap], j[overlap]] = True
-    return hit
+    if not k_first:
+        # The same pairs in the [K, W, V] layout (views): a slot's flag does not depend on their order.
+        idx, valid = idx.permute(2, 0, 1), valid.permute(2, 0, 1)
+    return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid)
 
 
 def _neighbor_collisions_k_first(

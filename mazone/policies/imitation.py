@@ -103,7 +103,11 @@ def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str,
         actor.update_normalization(batch)
         critic.update_normalization(batch)
         buffer = (buffer + [(batch, labels)])[-cfg.imitation_buffer :]
-        bc_loss, v_loss = _fit(actor, critic, optimizer, buffer, batch, returns, cfg, params)
+        obs_all = torch.cat([b[0] for b in buffer]) if len(buffer) > 1 else buffer[0][0]
+        lab_all = torch.cat([b[1] for b in buffer])
+        bc_loss, v_loss = _fit(
+            actor, optimizer, params, obs_all, lab_all, cfg.imitation_updates, cfg, critic, batch, returns
+        )
         summary = runner.stats.summary()  # type: ignore[attr-defined]
         record = {
             "imitation_iteration": float(it + 1),
@@ -160,17 +164,10 @@ class Anchor:
         labels = torch.stack(self.labels).clone().reshape(-1, *self.labels[0].shape[1:])
         self.obs.clear()
         self.labels.clear()
-        n = labels.shape[0]
-        total = 0.0
-        for _ in range(self.cfg.imitation_anchor_updates):
-            i = torch.randint(n, (min(self.cfg.imitation_batch_size, n),), device=labels.device)
-            loss = _bc_loss(_actor_output(self.actor, batch[i]), labels[i])
-            self.optimizer.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.params, self.cfg.max_grad_norm)
-            self.optimizer.step()
-            total += float(loss.detach())
-        return total / self.cfg.imitation_anchor_updates
+        loss, _ = _fit(
+            self.actor, self.optimizer, self.params, batch, labels, self.cfg.imitation_anchor_updates, self.cfg
+        )
+        return loss
 
 
 def _bc_loss(out: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -222,33 +219,35 @@ def _gae_returns(
 
 def _fit(
     actor: torch.nn.Module,
-    critic: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
-    buffer: list[tuple[TensorDict, torch.Tensor]],
-    batch: TensorDict,
-    returns: torch.Tensor,
-    cfg: object,
     params: list[torch.nn.Parameter],
+    obs_all: TensorDict,
+    lab_all: torch.Tensor,
+    updates: int,
+    cfg: object,
+    critic: torch.nn.Module | None = None,
+    batch: TensorDict | None = None,
+    returns: torch.Tensor | None = None,
 ) -> tuple[float, float]:
-    """``imitation_updates`` Adam steps on random mini-batches of ``imitation_batch_size``: actor mean
-    -> expert labels over the buffer, critic -> returns of the newest rollout. Returns the mean
-    losses of the steps."""
-    obs_all = torch.cat([b[0] for b in buffer]) if len(buffer) > 1 else buffer[0][0]
-    lab_all = torch.cat([b[1] for b in buffer])
-    n_bc, n_v = lab_all.shape[0], returns.shape[0]
+    """``updates`` Adam steps on random mini-batches of ``imitation_batch_size``: actor output ->
+    expert labels ``lab_all`` of ``obs_all``, and (with ``critic``) critic -> ``returns`` of
+    ``batch``. Returns the mean losses of the steps (value loss 0 without a critic)."""
+    n_bc = lab_all.shape[0]
     size = cfg.imitation_batch_size  # type: ignore[attr-defined]
-    updates = cfg.imitation_updates  # type: ignore[attr-defined]
     bc_sum = v_sum = 0.0
     for _ in range(updates):
         i_bc = torch.randint(n_bc, (min(size, n_bc),), device=lab_all.device)
-        i_v = torch.randint(n_v, (min(size, n_v),), device=returns.device)
-        bc = _bc_loss(_actor_output(actor, obs_all[i_bc]), lab_all[i_bc])
-        v = (critic(batch[i_v]).squeeze(-1) - returns[i_v]).pow(2).mean()
-        loss = bc + cfg.value_loss_coef * v  # type: ignore[attr-defined]
+        loss = bc = _bc_loss(_actor_output(actor, obs_all[i_bc]), lab_all[i_bc])
+        if critic is not None:
+            assert batch is not None and returns is not None
+            n_v = returns.shape[0]
+            i_v = torch.randint(n_v, (min(size, n_v),), device=returns.device)
+            v = (critic(batch[i_v]).squeeze(-1) - returns[i_v]).pow(2).mean()
+            loss = bc + cfg.value_loss_coef * v  # type: ignore[attr-defined]
+            v_sum += float(v.detach())
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)  # type: ignore[attr-defined]
         optimizer.step()
         bc_sum += float(bc.detach())
-        v_sum += float(v.detach())
     return bc_sum / updates, v_sum / updates
