@@ -95,6 +95,15 @@ class ActionAdapter:
     def _make_space(self) -> gymnasium.Space:
         raise NotImplementedError
 
+    def command_features(self) -> list[tuple[str, float, float]]:
+        """Features ``(name, raw low, raw high)`` of the adapter's internal command state that the
+        observation appends as its ``"command"`` group (none for stateless action types)."""
+        return []
+
+    def command_state(self) -> torch.Tensor | None:
+        """``[W, L, len(command_features())]`` raw values of :meth:`command_features`, or ``None``."""
+        return None
+
     # ------------------------------------------------------------------ validation
     def check_batch(self, actions: Any, rows: int) -> torch.Tensor:
         """Validate a VectorEnv batch; returns ``[rows, dim]`` float or ``[rows]`` long on the device."""
@@ -304,9 +313,13 @@ class MetaActions(_LaneActions):
 
     def __init__(self, world: Any) -> None:
         super().__init__(world)
-        frac = META_SPEED_FRACTIONS.get(world.scenario.name, META_SPEED_FRACTIONS["highway"])
-        top = float(world.routes.speed_limit.max())
-        self.speeds = torch.tensor(frac, dtype=torch.float32, device=self.device) * top
+        custom = tuple(getattr(world.cfg, "meta_target_speeds", ()))
+        if custom:
+            self.speeds = torch.tensor(custom, dtype=torch.float32, device=self.device)
+        else:
+            frac = META_SPEED_FRACTIONS.get(world.scenario.name, META_SPEED_FRACTIONS["highway"])
+            top = float(world.routes.speed_limit.max())
+            self.speeds = torch.tensor(frac, dtype=torch.float32, device=self.device) * top
         """Target speeds [m/s]."""
         self.speed_idx = torch.zeros_like(self.target)
 
@@ -315,6 +328,20 @@ class MetaActions(_LaneActions):
 
     def _initial_last(self) -> float:
         return 1.0
+
+    def command_features(self) -> list[tuple[str, float, float]]:
+        """The speed the car is told to track and its lane change in progress (-1 left, +1 right):
+        FASTER / SLOWER / LANE_* act on this state, so a policy needs it to know what they will do."""
+        return [("command_target_speed", 0.0, float(self.speeds.max())), ("command_lane_change", -1.0, 1.0)]
+
+    def command_state(self) -> torch.Tensor:
+        route = self.world.state.route[:, : self.num_learned]
+        change = torch.zeros_like(route, dtype=torch.float32)
+        if self.lane_neighbors is not None:
+            change = (self.target == self.lane_neighbors[route, 1]).float() - (
+                self.target == self.lane_neighbors[route, 0]
+            ).float()
+        return torch.stack([self.speeds[self.speed_idx], change], -1)
 
     def _on_new(self, new: torch.Tensor) -> None:
         super()._on_new(new)

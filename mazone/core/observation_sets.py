@@ -83,14 +83,38 @@ class ObservationSet:
         self.actions = actions
         self.n_l = world.num_learned
         self.device = world.device
-        self.spec = world.spec
         self.image_shape: tuple[int, int, int] | None = None
         self._critic_extra_names = world.spec.critic_names[len(world.spec.names) :]
+        self._command = list(actions.command_features()) if actions is not None else []
+        """The action adapter's command features, appended to the vector as its ``"command"`` group."""
+        lo = [f[1] for f in self._command]
+        hi = [f[2] for f in self._command]
+        self._cmd_low = torch.tensor(lo, device=self.device)
+        self._cmd_scale = torch.tensor([2.0 / (b - a) for a, b in zip(lo, hi, strict=True)], device=self.device)
+        self.spec = self._with_command(world.spec)
+
+    def _with_command(self, spec: ObservationSpec) -> ObservationSpec:
+        """``spec`` with the command group appended (``spec`` itself when there is none)."""
+        if not self._command:
+            return spec
+        n = len(spec.names)
+        feats = list(zip(spec.names, spec.low.tolist(), spec.high.tolist(), strict=True)) + self._command
+        layout = {**spec.layout, "command": slice(n, n + len(self._command))}
+        return _spec(feats, layout, self._critic_extra_names)
+
+    def _add_command(self, obs: torch.Tensor, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Append the command group to normalised and raw vectors ``[W, L, F]``."""
+        if not self._command:
+            return obs, raw
+        cmd = self.actions.command_state()
+        norm = ((cmd - self._cmd_low) * self._cmd_scale - 1.0).clamp(-1.0, 1.0)
+        return torch.cat([obs, norm], -1), torch.cat([raw, cmd], -1)
 
     def _finish_spec(self, feats: list[tuple[str, float, float]], layout: dict[str, slice]) -> None:
-        self.spec = _spec(feats, layout, self._critic_extra_names)
-        self._low = torch.as_tensor(self.spec.low, device=self.device)
-        self._scale = torch.as_tensor(2.0 / (self.spec.high - self.spec.low), device=self.device)
+        self.spec = self._with_command(_spec(feats, layout, self._critic_extra_names))
+        n = len(feats)
+        self._low = torch.as_tensor(self.spec.low[:n], device=self.device)
+        self._scale = torch.as_tensor(2.0 / (self.spec.high[:n] - self.spec.low[:n]), device=self.device)
 
     def normalize(self, raw: torch.Tensor) -> torch.Tensor:
         return ((raw - self._low) * self._scale - 1.0).clamp(-1.0, 1.0)
@@ -108,6 +132,7 @@ class ObservationSet:
         is the full critic input (the vector observation plus the engine's privileged features).
         """
         obs, raw, extra, ids = self.world.observe()
+        obs, raw = self._add_command(obs, raw)
         return obs, raw, torch.cat([obs, extra], -1), ids
 
 
@@ -119,6 +144,7 @@ class VectorSet(ObservationSet):
         raw = self._vector()
         obs = self.normalize(raw)
         obs, raw = self._post(obs, raw)
+        obs, raw = self._add_command(obs, raw)
         return obs, raw, torch.cat([obs, extra], -1), ids
 
     def _vector(self) -> torch.Tensor:
@@ -410,7 +436,7 @@ class HighwayPaperSet(VectorSet):
         """The paper's "empty road" attribution baseline ``[F]``: the middle lane of a three-lane road
         with no other vehicles, the ego at the speed limit with zero acceleration, both lane changes
         safe, previous action 0."""
-        names = list(self.spec.names)
+        names = list(self.spec.names)[: self.spec.size - len(self._command)]
         raw = torch.zeros(len(names), device=self.device)
         limit = float(self.world.routes.speed_limit.max())
         raw[names.index("ego_vel_s")] = limit
@@ -423,6 +449,9 @@ class HighwayPaperSet(VectorSet):
             raw[names.index(f"marker_{m}_range")] = MARKER_RANGE
             raw[names.index(f"marker_{m}_lateral")] = off * lane_w
         obs, _ = self._post(self.normalize(raw).unsqueeze(0), raw.unsqueeze(0))
+        if self._command:  # the command at the speed limit, no lane change
+            cmd = torch.tensor([limit if f[0].endswith("speed") else 0.0 for f in self._command], device=self.device)
+            obs = torch.cat([obs, ((cmd - self._cmd_low) * self._cmd_scale - 1.0).clamp(-1, 1).unsqueeze(0)], -1)
         return obs[0]
 
     def _post(self, obs: torch.Tensor, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -581,6 +610,7 @@ class BevSet(ObservationSet):
         self.image_shape = self.raster.shape
         self.vector_spec = world.spec
         feats = [(c, 0.0, 1.0) for c in BEV_CHANNELS]
+        self._command = []  # an image carries no vector group
         self.spec = _spec(feats, {"bev": slice(0, len(BEV_CHANNELS))}, self._critic_extra_names)
 
     def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -595,10 +625,12 @@ class VectorBevSet(BevSet):
 
     def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
         super().__init__(cfg, world, actions)
-        self.spec = world.spec
+        self._command = list(actions.command_features()) if actions is not None else []
+        self.spec = self._with_command(world.spec)
 
     def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
         obs, raw, extra, ids = self.world.observe()
+        obs, raw = self._add_command(obs, raw)
         return {"vector": obs, "bev": self.raster.render()}, raw, torch.cat([obs, extra], -1), ids
 
 

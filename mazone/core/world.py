@@ -152,7 +152,13 @@ class World:
             self._refresh_control()
             self._spawn_scripted(rate=3.0)
         if spawn_learned and self.num_learned:
-            self.spawn_learned(torch.ones(self.num_worlds, self.num_learned, dtype=torch.bool, device=self.device))
+            # One learned slot after the other (batched over worlds, at reset only): each car's
+            # clearance check sees the learned cars placed before it, and it may try every cell.
+            n_cells = int(self.scenario.learned_cells.shape[0])
+            for slot in range(self.num_learned):
+                mask = torch.zeros(self.num_worlds, self.num_learned, dtype=torch.bool, device=self.device)
+                mask[:, slot] = True
+                self.spawn_learned(mask, candidates=n_cells)
         self._refresh_control()
 
     # ------------------------------------------------------------------ control
@@ -453,8 +459,11 @@ class World:
 
         Simultaneous spawns in one world draw from disjoint spawn cells (so they never overlap each
         other); each slot tries ``candidates`` cells and takes the first one clear of the cars
-        already on the road. When none is clear the first candidate is used (counted in
+        already on the road: no car within 10 m, none on its path from ``max(12 m, 5 m + 1 s x its
+        speed)`` (plus 1.5 s of closing speed) behind to ``max(14 m, 5 m + 1 s x entry speed)``
+        ahead. When none is clear the candidate with the most room is used (counted in
         ``stats["spawn_conflicts"]``).
+        :meth:`reset` places the learned slots one after the other, each trying every cell.
         """
         if not bool(mask.any()):
             return
@@ -486,7 +495,11 @@ class World:
         closing = (sub.speed.unsqueeze(1) - v_new).clamp(min=0.0)
         alive = sub.alive.unsqueeze(1)
         on_path = alive & ~torch.isnan(gap)
-        blocked = on_path & (gap > -(12.0 + 1.5 * closing)) & (gap < 14.0)
+        # Room on the path: ahead 14 m, behind 12 m (plus 1.5 s of closing speed), or where that is
+        # more, 1 s at the follower's speed plus a car length (the highway's 20-30 m/s).
+        room_ahead = (5.0 + v_new).clamp(min=14.0)
+        room_behind = (5.0 + sub.speed.unsqueeze(1)).clamp(min=12.0) + 1.5 * closing
+        blocked = on_path & (gap > -room_behind) & (gap < room_ahead)
         pos, _ = routes.sample(route, s0)
         dx = sub.x.unsqueeze(1) - pos[..., 0:1]
         dy = sub.y.unsqueeze(1) - pos[..., 1:2]

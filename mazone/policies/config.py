@@ -85,6 +85,20 @@ class TrainConfig:
         "after every PPO update (0: off; needs an expert, like imitation_iterations)",
         range=(0, 1_000_000),
     )
+    imitation_class_balance: float = _f(
+        0.0,
+        "DAgger and anchor, discrete actions: weight each expert action's cross-entropy by "
+        "frequency ** -x over the labelled states (0: plain cross-entropy; 1: inverse frequency), so "
+        "that rare decisions (lane changes) are not drowned by IDLE",
+        range=(0.0, 2.0),
+    )
+    imitation_reset_interval: int = _f(
+        0,
+        "DAgger: reset every world at the start of every N-th policy-driven iteration, so that the "
+        "policy also learns from the states after a reset (all learned cars placed at once), which "
+        "evaluation episodes start from and per-slot respawns never produce (0: never)",
+        range=(0, 100_000),
+    )
     imitation_buffer: int = _f(8, "DAgger: most recent iterations whose labelled states are kept", range=(1, 10_000))
     # network
     network: str = _f("residual_set", "actor/critic network", choices=NETWORKS)
@@ -190,6 +204,14 @@ road is never a cheaper way out than a crash). With -2, PPO settled on fast driv
 before it found the careful policy; the events, not the reward, are what ``mazone eval`` scores."""
 
 
+HIGHWAY_META_SPEEDS = (10.0, 15.0, 20.0, 25.0, 30.0)
+"""Target speeds [m/s] of the highway default's ``meta`` actions: highway-env's [20, 25, 30] plus
+10 and 15. With 20 m/s as the slowest target a car cannot follow a slower one in dense traffic
+and must change lanes or crash: the scripted ``meta`` expert crashed in 1.1 % of its trips with
+[20, 25, 30] and 0.24 % (spawn conflicts only) with these, at 22.6 / 22.3 m/s (128 worlds x 600
+steps, ``VectorEnv.scripted_actions()`` driving)."""
+
+
 def default_config(scenario: str) -> TrainConfig:
     """Per-scenario PPO defaults, tuned on the 2-core reference CPU (see docs/training.md)."""
     if scenario not in SCENARIOS:
@@ -198,12 +220,14 @@ def default_config(scenario: str) -> TrainConfig:
     if scenario == "highway":
         if "meta" in _engine_action_types():
             env["action_type"] = "meta"
+            env["meta_target_speeds"] = list(HIGHWAY_META_SPEEDS)
         return TrainConfig(
             scenario="highway",
             num_worlds=128,
             iterations=10,
             imitation_iterations=40,
             imitation_anchor_updates=50,
+            imitation_reset_interval=5,
             encoder_dim=32,
             hidden_dim=64,
             learning_rate=3e-4,

@@ -64,6 +64,12 @@ def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str,
     for it in range(cfg.imitation_iterations):
         start = time.perf_counter()
         expert_drives = it == 0
+        if it > 0 and cfg.imitation_reset_interval and it % cfg.imitation_reset_interval == 0:
+            # Episodes in flight are dropped (not counted); the reset seed is a function of the run's.
+            with torch.inference_mode():  # the engine's state lives in inference mode, as in the rollouts
+                env.reset(seed=cfg.seed + RESET_SEED_OFFSET + it)
+                runner.stats.returns.zero_()  # type: ignore[attr-defined]
+                obs = env.get_observations()
         obs_buf, expert_buf, rew_buf, done_buf, val_buf = [], [], [], [], []
         with torch.inference_mode():
             for _ in range(steps):
@@ -160,7 +166,8 @@ class Anchor:
 
     def update(self) -> float:
         """The regression steps on this iteration's states; returns the mean loss."""
-        batch = torch.stack(self.obs).clone().reshape(-1)
+        keys = [k for k in self.obs[0].keys() if k in self.actor.obs_groups or k == "action_mask"]
+        batch = torch.stack([o.select(*keys) for o in self.obs]).clone().reshape(-1)
         labels = torch.stack(self.labels).clone().reshape(-1, *self.labels[0].shape[1:])
         self.obs.clear()
         self.labels.clear()
@@ -170,11 +177,23 @@ class Anchor:
         return loss
 
 
-def _bc_loss(out: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of masked logits (discrete labels) or squared error of the tanh mean."""
+def _bc_loss(out: torch.Tensor, labels: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Cross-entropy of masked logits (discrete labels; ``weight`` per class) or squared error of
+    the tanh mean."""
     if labels.dtype == torch.long:
-        return torch.nn.functional.cross_entropy(out, labels)
+        return torch.nn.functional.cross_entropy(out, labels, weight=weight)
     return (out - labels).pow(2).sum(-1).mean()
+
+
+def class_weights(labels: torch.Tensor, n: int, power: float) -> torch.Tensor | None:
+    """Cross-entropy class weights ``[n]`` proportional to ``frequency ** -power`` of ``labels``
+    (``None`` for ``power`` 0 or continuous labels); a class that does not occur gets weight 0, and
+    the weights average to 1 over the samples (the loss keeps its scale)."""
+    if power == 0.0 or labels.dtype != torch.long:
+        return None
+    counts = torch.bincount(labels.reshape(-1), minlength=n).float()
+    w = torch.where(counts > 0, counts.clamp(min=1.0).pow(-power), torch.zeros_like(counts))
+    return w * counts.sum() / (w * counts).sum()
 
 
 def _expert_actions(env: object) -> torch.Tensor:
@@ -189,11 +208,16 @@ def _one_hot(index: torch.Tensor, env: object) -> torch.Tensor:
     return torch.nn.functional.one_hot(index, env.num_actions).float()  # type: ignore[attr-defined]
 
 
-def _actor_output(actor: torch.nn.Module, obs: TensorDict) -> torch.Tensor:
-    """Action mean ``[N, A]`` (continuous) or masked logits ``[N, n]`` (discrete) of a batch."""
+RESET_SEED_OFFSET = 1_000_003
+"""``imitation_reset_interval``: the world reset before DAgger iteration ``i`` uses seed
+``cfg.seed + RESET_SEED_OFFSET + i``."""
+
+
+def _actor_input(actor: torch.nn.Module, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``(x [N, F], action_mask [N, n] or None)``: the actor's input columns of a batch."""
     x = torch.cat([obs[g] for g in actor.obs_groups], dim=-1)  # type: ignore[attr-defined]
     mask = obs["action_mask"] if "action_mask" in obs.keys() else None
-    return actor.actor_output(x, mask)  # type: ignore[attr-defined]
+    return x, mask
 
 
 def _gae_returns(
@@ -235,9 +259,18 @@ def _fit(
     n_bc = lab_all.shape[0]
     size = cfg.imitation_batch_size  # type: ignore[attr-defined]
     bc_sum = v_sum = 0.0
+    # The actor's columns once (not the critic group and a concatenation per mini-batch).
+    x_all, mask_all = _actor_input(actor, obs_all)
+    weight = None
+    if lab_all.dtype == torch.long and cfg.imitation_class_balance:  # type: ignore[attr-defined]
+        with torch.no_grad():
+            n_out = int(actor.actor_output(x_all[:1], None if mask_all is None else mask_all[:1]).shape[-1])  # type: ignore[attr-defined]
+        weight = class_weights(lab_all, n_out, cfg.imitation_class_balance)  # type: ignore[attr-defined]
     for _ in range(updates):
         i_bc = torch.randint(n_bc, (min(size, n_bc),), device=lab_all.device)
-        loss = bc = _bc_loss(_actor_output(actor, obs_all[i_bc]), lab_all[i_bc])
+        mask = None if mask_all is None else mask_all[i_bc]
+        out = actor.actor_output(x_all[i_bc], mask)  # type: ignore[attr-defined]
+        loss = bc = _bc_loss(out, lab_all[i_bc], weight)
         if critic is not None:
             assert batch is not None and returns is not None
             n_v = returns.shape[0]

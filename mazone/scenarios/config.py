@@ -102,6 +102,12 @@ class ScenarioConfig:
         "overrides of the scripted cars' IDM / MOBIL / lane-control constants, name -> value "
         "(fields of mazone.core.traffic.IDMParams, e.g. politeness, comfort_acc_max, distance_wanted)",
     )
+    meta_target_speeds: tuple = _f(
+        (),
+        "target speeds of the 'meta' action type [m/s], increasing (highway-env's DiscreteMetaAction "
+        "target_speeds); empty: highway-env's defaults, [20, 25, 30] on a 30 m/s highway (fractions "
+        "of the top speed limit)",
+    )
     bev_size: int = _f(84, "side of the 'bev' raster [px]", range=(16, 256))
     bev_resolution: float = _f(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))
 
@@ -113,6 +119,7 @@ class ScenarioConfig:
                 f"list of distinct names from {list(CARINTERSECT_FEATURES)}"
             )
         object.__setattr__(self, "carintersect_features", feats)
+        object.__setattr__(self, "meta_target_speeds", _check_target_speeds(self.meta_target_speeds))
         _check_traffic_params(self.traffic_params)
         for fld in fields(self):
             value = getattr(self, fld.name)
@@ -183,6 +190,27 @@ class ScenarioConfig:
             extra = f.metadata.get("range") or f.metadata.get("choices")
             out[f.name] = f"{f.metadata.get('doc', '')} (default {default!r}; valid {extra})"
         return out
+
+
+def _check_target_speeds(value: Any) -> tuple[float, ...]:
+    """``meta_target_speeds`` as a tuple of floats: empty, or 2 to 16 finite increasing speeds in
+    [0, 100] m/s."""
+    bad = (
+        f"config key 'meta_target_speeds' = {value!r} is not valid; use an empty list (highway-env's "
+        "defaults) or 2 to 16 increasing speeds in [0, 100] m/s"
+    )
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(bad)
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+        raise ValueError(bad)
+    speeds = tuple(float(v) for v in value)
+    if speeds and (
+        not 2 <= len(speeds) <= 16
+        or not all(math.isfinite(v) and 0.0 <= v <= 100.0 for v in speeds)
+        or any(b <= a for a, b in zip(speeds, speeds[1:]))  # noqa: B905 (shifted copy)
+    ):
+        raise ValueError(bad)
+    return speeds
 
 
 def _check_traffic_params(value: Any) -> None:

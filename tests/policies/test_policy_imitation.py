@@ -8,7 +8,7 @@ import torch
 
 from mazone.policies.checkpoint import read_checkpoint
 from mazone.policies.config import TrainConfig
-from mazone.policies.imitation import _gae_returns, dagger
+from mazone.policies.imitation import RESET_SEED_OFFSET, _bc_loss, _gae_returns, class_weights, dagger
 from mazone.policies.train import LAST, SelfPlayRunner, make_env, train
 
 torch.set_num_threads(1)
@@ -86,6 +86,68 @@ def test_dagger_on_meta_actions_learns_the_expert_labels():
     runner.alg.train_mode()
     records = dagger(runner, log=lambda _: None)
     assert records[0]["bc_loss"] > records[-1]["bc_loss"] and all(math.isfinite(r["bc_loss"]) for r in records)
+
+
+def test_class_weights_balance_rare_expert_actions():
+    labels = torch.tensor([1] * 90 + [0] * 2 + [3] * 8)
+    assert class_weights(labels, 5, 0.0) is None
+    assert class_weights(torch.rand(4, 2), 5, 1.0) is None  # continuous labels: plain regression
+    w = class_weights(labels, 5, 1.0)
+    # Inverse frequency: every occurring class carries the same total weight; absent classes none.
+    totals = w * torch.bincount(labels, minlength=5)
+    assert torch.allclose(totals[[0, 1, 3]], totals[0].expand(3)) and w[2] == 0 and w[4] == 0
+    assert float(w[labels].mean()) == pytest.approx(1.0)
+    w_half = class_weights(labels, 5, 0.5)
+    assert float(w_half[0] / w_half[1]) == pytest.approx(math.sqrt(45), rel=1e-5)
+    # The weighted loss is torch's weighted cross-entropy: sum_i w_yi * ce_i / sum_i w_yi.
+    logits = torch.randn(100, 5)
+    ce = torch.nn.functional.cross_entropy(logits, labels, reduction="none")
+    assert torch.allclose(_bc_loss(logits, labels, w), (w[labels] * ce).sum() / w[labels].sum())
+
+
+def test_class_balanced_dagger_raises_the_rare_actions_probability():
+    """The same DAgger run with ``imitation_class_balance`` 1 gives the lane changes the expert
+    chose more probability on their states than plain cross-entropy does."""
+    probs = {}
+    for balance in (0.0, 1.0):
+        cfg = TrainConfig(
+            **TINY,
+            imitation_iterations=3,
+            imitation_class_balance=balance,
+            scenario="highway",
+            env={"action_type": "meta"},
+        )
+        runner = SelfPlayRunner(make_env(cfg), cfg, None, log=lambda _: None)
+        runner.alg.train_mode()
+        dagger(runner, log=lambda _: None)
+        torch.manual_seed(0)
+        venv = make_env(cfg.replace(num_worlds=64, seed=1)).venv
+        obs = venv.reset(seed=1)
+        rare = []
+        for _ in range(60):
+            lab = venv.scripted_actions()
+            with torch.no_grad():
+                p = torch.softmax(runner.alg.actor.actor_output(obs), -1)
+            rare.append(p[lab != 1].gather(1, lab[lab != 1].unsqueeze(1)))
+            obs = venv.step(lab)[0]
+        probs[balance] = float(torch.cat(rare).mean())
+    assert probs[1.0] > probs[0.0]
+
+
+def test_dagger_resets_the_worlds_every_n_policy_iterations():
+    cfg = TrainConfig(
+        **TINY, imitation_iterations=5, imitation_reset_interval=2, scenario="highway", env={"action_type": "meta"}
+    )
+    runner = SelfPlayRunner(make_env(cfg), cfg, None, log=lambda _: None)
+    runner.alg.train_mode()
+    seeds = []
+    reset = runner.env.reset
+    runner.env.reset = lambda seed: (seeds.append(seed), reset(seed))[1]
+    records = dagger(runner, log=lambda _: None)
+    assert seeds == [cfg.seed + RESET_SEED_OFFSET + 2, cfg.seed + RESET_SEED_OFFSET + 4]
+    assert all(math.isfinite(r["bc_loss"]) for r in records)
+    # The iterations after a reset start from every car's first step.
+    assert runner.env.episode_length_buf.max() <= cfg.num_steps_per_env
 
 
 def test_training_with_imitation_is_recorded_and_not_repeated_on_resume(tmp_path):

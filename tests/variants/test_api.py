@@ -121,3 +121,23 @@ def test_bad_config_values_name_the_key():
         mazone.vector_env("intersection", carintersect_features=["hull_position", "sonar"])
     with pytest.raises(ValueError, match=r"unknown term.*valid terms"):
         mazone.vector_env("highway", reward={"speed_ex": 1.0, "fun": 2.0})
+
+
+def test_meta_target_speeds_are_configurable_and_validated():
+    env = mazone.vector_env("highway", num_worlds=2, num_learned=2, action_type="meta", meta_target_speeds=[10, 15, 20])
+    env.reset(seed=0)
+    assert env.config.meta_target_speeds == (10.0, 15.0, 20.0)
+    raw = env.raw_observation()[:, env.feature_names.index("command_target_speed")]
+    assert set(raw.tolist()) <= {10.0, 15.0, 20.0}  # a new car's target: the nearest to its speed
+    for _ in range(3):
+        env.step(torch.full((4,), 4))  # SLOWER x3: at the slowest target
+    assert bool((env.raw_observation()[:, env.feature_names.index("command_target_speed")] == 10.0).all())
+    default = mazone.vector_env("highway", num_worlds=1, action_type="meta")
+    assert default.variant.actions.speeds.tolist() == [20.0, 25.0, 30.0]  # highway-env's defaults
+    for bad in ([20, 10], [15], [0, 200], "fast", [1, float("nan")], [True, 3]):
+        with pytest.raises(ValueError, match="meta_target_speeds"):
+            mazone.vector_env("highway", meta_target_speeds=bad)
+    parallel_api_test(
+        highway_v0.parallel_env(num_learned=2, action_type="meta", meta_target_speeds=[5, 15, 25], max_steps=30),
+        num_cycles=40,
+    )

@@ -108,3 +108,37 @@ def test_observation_sets_are_batched_over_worlds():
     obs = venv.observation()
     assert raw.shape == obs.shape == (6, len(venv.feature_names))
     assert torch.isfinite(raw).all() and obs.abs().max() <= 1.0
+
+
+@pytest.mark.parametrize("observation", ["default", "highway_paper", "vector+bev"])
+def test_meta_actions_show_their_command_state(observation):
+    """``meta``: FASTER / SLOWER / LANE_* act on a target speed and lane the observation must show
+    (the ``"command"`` group, last); stateless action types have no such group."""
+    import mazone
+
+    kw = {"bev_size": 16} if "bev" in observation else {}
+    env = mazone.vector_env("highway", num_worlds=2, num_learned=2, action_type="meta", observation=observation, **kw)
+    env.reset(seed=0)
+    names = env.feature_names
+    assert env.observation_layout["command"] == slice(len(names) - 2, len(names))
+    assert names[-2:] == ("command_target_speed", "command_lane_change")
+    speeds = env.variant.actions.speeds
+    start = env.raw_observation()[:, -2].clone()
+    assert set(start.tolist()) <= set(speeds.tolist())
+    ids = env.vehicle_ids()
+    obs, *_ = env.step(torch.full((4,), 3))  # FASTER
+    raw = env.raw_observation()
+    assert torch.equal(env.vehicle_ids(), ids)  # no car finished in its first step
+    expect = torch.tensor([speeds[min(int((speeds == s).nonzero()) + 1, len(speeds) - 1)] for s in start])
+    assert torch.equal(raw[:, -2], expect)
+    vec = obs["vector"] if isinstance(obs, dict) else obs
+    lo, hi = 0.0, float(speeds.max())
+    assert torch.allclose(vec[:, -2], 2 * (expect - lo) / (hi - lo) - 1)
+    env.step(torch.full((4,), 0))  # LANE_LEFT: rows with a lane on the left start a change
+    change = env.raw_observation()[:, -1]
+    has_left = env.raw_observation()[:, names.index("road_lane_left")] if "road_lane_left" in names else None
+    assert set(change.tolist()) <= {-1.0, 0.0} and (change == -1).any()
+    if has_left is not None:
+        assert bool((change[has_left == 0] == 0).all())
+    plain = mazone.vector_env("highway", num_worlds=1, num_learned=1, observation=observation, **kw)
+    assert "command" not in plain.observation_layout
