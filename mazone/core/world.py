@@ -459,10 +459,9 @@ class World:
 
         Simultaneous spawns in one world draw from disjoint spawn cells (so they never overlap each
         other); each slot tries ``candidates`` cells and takes the first one clear of the cars
-        already on the road: no car within 10 m, none on its path from ``max(12 m, 5 m + 1 s x its
-        speed)`` (plus 1.5 s of closing speed) behind to ``max(14 m, 5 m + 1 s x entry speed)``
-        ahead. When none is clear the candidate with the most room is used (counted in
-        ``stats["spawn_conflicts"]``).
+        already on the road: no car within 10 m, none on its path from 12 m (plus 1.5 s of closing
+        speed) behind to ``max(14 m, 5 m + 1 s x entry speed)`` ahead. When none is clear the
+        candidate with the most room is used (counted in ``stats["spawn_conflicts"]``).
         :meth:`reset` places the learned slots one after the other, each trying every cell.
         """
         if not bool(mask.any()):
@@ -495,11 +494,11 @@ class World:
         closing = (sub.speed.unsqueeze(1) - v_new).clamp(min=0.0)
         alive = sub.alive.unsqueeze(1)
         on_path = alive & ~torch.isnan(gap)
-        # Room on the path: ahead 14 m, behind 12 m (plus 1.5 s of closing speed), or where that is
-        # more, 1 s at the follower's speed plus a car length (the highway's 20-30 m/s).
+        # Room on the path: behind 12 m (plus 1.5 s of closing speed); ahead 14 m, or 1 s at the
+        # entry speed plus a car length where that is more (the highway's 21 m/s). The same 1 s
+        # behind doubled the spawn conflicts in dense highway traffic (and the collisions after them).
         room_ahead = (5.0 + v_new).clamp(min=14.0)
-        room_behind = (5.0 + sub.speed.unsqueeze(1)).clamp(min=12.0) + 1.5 * closing
-        blocked = on_path & (gap > -room_behind) & (gap < room_ahead)
+        blocked = on_path & (gap > -(12.0 + 1.5 * closing)) & (gap < room_ahead)
         pos, _ = routes.sample(route, s0)
         dx = sub.x.unsqueeze(1) - pos[..., 0:1]
         dy = sub.y.unsqueeze(1) - pos[..., 1:2]

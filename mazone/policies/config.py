@@ -227,7 +227,6 @@ def default_config(scenario: str) -> TrainConfig:
             iterations=10,
             imitation_iterations=40,
             imitation_anchor_updates=50,
-            imitation_reset_interval=5,
             encoder_dim=32,
             hidden_dim=64,
             learning_rate=3e-4,
