@@ -313,9 +313,8 @@ class MetaActions(_LaneActions):
 
     def __init__(self, world: Any) -> None:
         super().__init__(world)
-        custom = tuple(getattr(world.cfg, "meta_target_speeds", ()))
-        if custom:
-            self.speeds = torch.tensor(custom, dtype=torch.float32, device=self.device)
+        if world.cfg.meta_target_speeds:
+            self.speeds = torch.tensor(world.cfg.meta_target_speeds, dtype=torch.float32, device=self.device)
         else:
             frac = META_SPEED_FRACTIONS.get(world.scenario.name, META_SPEED_FRACTIONS["highway"])
             top = float(world.routes.speed_limit.max())

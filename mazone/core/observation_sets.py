@@ -85,8 +85,10 @@ class ObservationSet:
         self.device = world.device
         self.image_shape: tuple[int, int, int] | None = None
         self._critic_extra_names = world.spec.critic_names[len(world.spec.names) :]
-        self._command = list(actions.command_features()) if actions is not None else []
-        """The action adapter's command features, appended to the vector as its ``"command"`` group."""
+        with_vector = actions is not None and self.kind != "image"
+        self._command = list(actions.command_features()) if with_vector else []
+        """The action adapter's command features, appended to the vector as its ``"command"`` group
+        (an image set has no vector part)."""
         lo = [f[1] for f in self._command]
         hi = [f[2] for f in self._command]
         self._cmd_low = torch.tensor(lo, device=self.device)
@@ -107,8 +109,10 @@ class ObservationSet:
         if not self._command:
             return obs, raw
         cmd = self.actions.command_state()
-        norm = ((cmd - self._cmd_low) * self._cmd_scale - 1.0).clamp(-1.0, 1.0)
-        return torch.cat([obs, norm], -1), torch.cat([raw, cmd], -1)
+        return torch.cat([obs, self._normalize_command(cmd)], -1), torch.cat([raw, cmd], -1)
+
+    def _normalize_command(self, cmd: torch.Tensor) -> torch.Tensor:
+        return ((cmd - self._cmd_low) * self._cmd_scale - 1.0).clamp(-1.0, 1.0)
 
     def _finish_spec(self, feats: list[tuple[str, float, float]], layout: dict[str, slice]) -> None:
         self.spec = self._with_command(_spec(feats, layout, self._critic_extra_names))
@@ -451,7 +455,7 @@ class HighwayPaperSet(VectorSet):
         obs, _ = self._post(self.normalize(raw).unsqueeze(0), raw.unsqueeze(0))
         if self._command:  # the command at the speed limit, no lane change
             cmd = torch.tensor([limit if f[0].endswith("speed") else 0.0 for f in self._command], device=self.device)
-            obs = torch.cat([obs, ((cmd - self._cmd_low) * self._cmd_scale - 1.0).clamp(-1, 1).unsqueeze(0)], -1)
+            obs = torch.cat([obs, self._normalize_command(cmd).unsqueeze(0)], -1)
         return obs[0]
 
     def _post(self, obs: torch.Tensor, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -610,7 +614,6 @@ class BevSet(ObservationSet):
         self.image_shape = self.raster.shape
         self.vector_spec = world.spec
         feats = [(c, 0.0, 1.0) for c in BEV_CHANNELS]
-        self._command = []  # an image carries no vector group
         self.spec = _spec(feats, {"bev": slice(0, len(BEV_CHANNELS))}, self._critic_extra_names)
 
     def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -625,7 +628,6 @@ class VectorBevSet(BevSet):
 
     def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
         super().__init__(cfg, world, actions)
-        self._command = list(actions.command_features()) if actions is not None else []
         self.spec = self._with_command(world.spec)
 
     def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -142,3 +142,5 @@ def test_meta_actions_show_their_command_state(observation):
         assert bool((change[has_left == 0] == 0).all())
     plain = mazone.vector_env("highway", num_worlds=1, num_learned=1, observation=observation, **kw)
     assert "command" not in plain.observation_layout
+    image = mazone.vector_env("highway", num_worlds=1, action_type="meta", observation="bev", bev_size=16)
+    assert "command" not in image.observation_layout  # the raster alone has no vector part
