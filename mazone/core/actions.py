@@ -365,11 +365,13 @@ class MetaActions(_LaneActions):
         """The scripted driver's decision in the current state as meta actions ``[W, L]`` (labels
         for imitation, :mod:`mazone.policies.imitation`).
 
-        Lane: MOBIL (the scripted cars' rule and parameters) evaluated for each learned car that is
-        not changing lanes; a change to the left / right lane is LANE_LEFT / LANE_RIGHT. Otherwise
-        speed: FASTER / SLOWER towards the target speed nearest to the speed the scripted command
+        Speed: FASTER / SLOWER towards the target speed nearest to the speed the scripted command
         (IDM behind the leader, emergency braking) would reach in :data:`META_EXPERT_HORIZON`
-        seconds, IDLE when the current target is that one.
+        seconds, IDLE when the current target is that one. Lane: MOBIL (the scripted cars' rule and
+        parameters) evaluated for each learned car that is not changing lanes; a change to the left /
+        right lane is LANE_LEFT / LANE_RIGHT, except where the speed decision is SLOWER: braking
+        comes first, so a policy that misses the lane change still brakes behind a slower car (the
+        expert's own trips are as safe and as fast either way; docs/training.md).
         """
         w, n_l = self.world, self.num_learned
         st = w.state
@@ -387,8 +389,9 @@ class MetaActions(_LaneActions):
         active = torch.zeros_like(st.alive)
         active[:, :n_l] = steady
         choice = traffic.mobil(st, w.routes, self.lane_neighbors, p, w.nb, active)[:, :n_l]
-        label = torch.where(choice == self.lane_neighbors[route, 0], 0, label)
-        label = torch.where(choice == self.lane_neighbors[route, 1], 2, label)
+        brake = label == 4
+        label = torch.where((choice == self.lane_neighbors[route, 0]) & ~brake, 0, label)
+        label = torch.where((choice == self.lane_neighbors[route, 1]) & ~brake, 2, label)
         return label
 
 

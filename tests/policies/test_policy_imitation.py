@@ -204,6 +204,30 @@ def test_meta_expert_drives_the_highway_safely():
     assert {1, 3}.issubset(seen)
 
 
+def test_meta_expert_brakes_before_it_changes_lanes():
+    """Where the expert's speed decision is SLOWER it says SLOWER, even when MOBIL wants a lane
+    change (a policy that misses the change still brakes); lane changes happen elsewhere. The cars
+    are driven by a policy that always presses FASTER, so that they close in on slower cars."""
+    import mazone
+    from mazone.core.actions import META_EXPERT_HORIZON
+
+    env = mazone.vector_env("highway", num_worlds=32, num_learned=4, action_type="meta")
+    env.reset(seed=5)
+    adapter, world = env.variant.actions, env.world
+    changes = brakes = 0
+    for _ in range(200):
+        label = env.scripted_actions()
+        reach = world.state.speed[:, :4] + META_EXPERT_HORIZON * world.ctl.accel[:, :4]
+        goal = (reach.unsqueeze(-1) - adapter.speeds).abs().argmin(-1).reshape(-1)
+        slower = goal < adapter.speed_idx.reshape(-1)
+        alive = world.state.alive[:, :4].reshape(-1)
+        assert bool((label[slower & alive] == 4).all())
+        changes += int(((label == 0) | (label == 2)).sum())
+        brakes += int((slower & alive).sum())
+        env.step(torch.full_like(label, 3))
+    assert changes > 0 and brakes > 0, (changes, brakes)
+
+
 def test_yield_violation_counts_running_a_hold_and_never_the_scripted_driver():
     import mazone
 
