@@ -5,7 +5,9 @@ Figures:
 - ``vector_env``: learned-agent-steps/s and vehicle-steps/s (alive vehicles x steps / wall s) of
   ``mazone.vector_env`` with random actions, for both scenarios at several ``num_worlds``
   (observations and rewards included, ``final_observation`` off as in training).
-- ``pettingzoo``: env steps/s of the single-world ``parallel_env`` (4 learned + 8 scripted).
+- ``pettingzoo``: env steps/s of the single-world ``parallel_env`` (4 learned + 8 scripted), eager
+  and with the engine's ``compile`` key (``build_s``: building, the first reset and step,
+  which include the compilation).
 - ``memory``: peak resident memory growth for building and stepping 4096 intersection worlds.
 - ``reference``: highway-env's ``intersection-v1`` with 4 controlled cars (random continuous
   actions), and mazone's simulated agent-seconds per wall second divided by highway-env's.
@@ -60,18 +62,29 @@ def bench_vector(scenario: str, num_worlds: int, num_learned: int, steps: int, s
     }
 
 
-def bench_pettingzoo(scenario: str, steps: int, seed: int = 0) -> dict[str, Any]:
-    """Env steps/s of the single-world PettingZoo env with 4 learned and 8 scripted slots."""
+def bench_pettingzoo(scenario: str, steps: int, seed: int = 0, compile: bool = False) -> dict[str, Any]:  # noqa: A002
+    """Env steps/s of the single-world PettingZoo env with 4 learned and 8 scripted slots
+    (``compile``: the engine's ``compile`` key; ``build_s`` includes the compilation)."""
     from mazone.envs.driving import DrivingParallelEnv
 
-    env = DrivingParallelEnv(scenario, num_learned=4, num_scripted=8, respawn=True, max_steps=100_000)
+    start = time.perf_counter()
+    env = DrivingParallelEnv(scenario, num_learned=4, num_scripted=8, respawn=True, max_steps=100_000, compile=compile)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
+    env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})  # the first step compiles
+    build = time.perf_counter() - start
     start = time.perf_counter()
     for _ in range(steps):
         env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
     wall = time.perf_counter() - start
-    return {"scenario": scenario, "env_steps_per_s": steps / wall, "steps": steps, "wall_s": wall}
+    return {
+        "scenario": scenario,
+        "compile": compile,
+        "env_steps_per_s": steps / wall,
+        "steps": steps,
+        "wall_s": wall,
+        "build_s": build,
+    }
 
 
 def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
@@ -100,7 +113,10 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
                 f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
                 file=sys.stderr,
             )
-    out["pettingzoo"] = [bench_pettingzoo(s, 100 if not quick else 20) for s in ("intersection", "highway")]
+    modes = (False, True) if not quick else (False,)  # --quick skips the one-off compilation
+    out["pettingzoo"] = [
+        bench_pettingzoo(s, 300 if not quick else 20, compile=c) for c in modes for s in ("intersection", "highway")
+    ]
     from mazone.bench_reference import measure_highway_env
 
     ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
@@ -141,7 +157,8 @@ def main(args: argparse.Namespace) -> int:
                 f"{r['vehicle_steps_per_s']:10.0f} vehicle-steps/s"
             )
         for r in res["pettingzoo"]:
-            print(f"pettingzoo {r['scenario']:12s}: {r['env_steps_per_s']:.0f} env steps/s")
+            mode = "compile" if r["compile"] else "eager"
+            print(f"pettingzoo {r['scenario']:12s} {mode:7s}: {r['env_steps_per_s']:.0f} env steps/s")
         ref = res["reference_highway_env"]
         print(
             f"highway-env intersection-v1 (4 agents): {ref['sim_agent_seconds_per_wall_s']:.1f} sim agent-s per wall s"

@@ -137,6 +137,14 @@ def _neighbor_collisions_k_first(
     dx, dy = take(x) - x, take(y) - y
     reach = take(radius) + radius
     cand = valid & (dx * dx + dy * dy < reach * reach)
+    if torch.compiler.is_compiling():
+        # A compiled engine tests every pair (fixed shapes; the same predicate per pair).
+        box = torch.stack([x, y, heading, length, width], -1)
+        partners = box.reshape(-1, 5).index_select(0, flat).view(k, w_n, v_n, 5)
+        hit_ij = cand & boxes_overlap(box.expand(k, w_n, v_n, 5), partners)
+        hit_f = hit_ij.float()
+        partner = torch.zeros(w_n * v_n, device=x.device).index_add_(0, flat, hit_f.reshape(-1))
+        return (hit_f.amax(0) > 0) | (partner.view(w_n, v_n) > 0)
     kk, wi, i = cand.nonzero(as_tuple=True)
     hit = torch.zeros(w_n, v_n, dtype=torch.bool, device=x.device)
     if wi.numel() == 0:

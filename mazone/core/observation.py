@@ -21,6 +21,16 @@ from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
 from mazone.core.traffic import as_float, fmask, self_infinity, smallest
 
+
+def stack_into(tensors: list[torch.Tensor], out: torch.Tensor) -> torch.Tensor:
+    """``torch.stack(tensors, -1)`` written into ``out`` (a view of a larger buffer; no
+    concatenation copy in eager mode). ``torch.compile`` cannot trace ``out=`` into a
+    non-contiguous view, so a compiled engine stacks and copies (the same values)."""
+    if torch.compiler.is_compiling():
+        return out.copy_(torch.stack(tensors, -1))
+    return torch.stack(tensors, -1, out=out)
+
+
 NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
 """Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
 ego frame (x forward, y right), relative heading, whether it is a learned car."""
@@ -200,7 +210,7 @@ class Observer:
         # The raw vector is written block by block into one buffer (no concatenation copies).
         lay = self.spec.layout
         raw = torch.empty(*x.shape, self.spec.size, device=x.device)
-        torch.stack(
+        stack_into(
             [
                 v,
                 st.accel[:, sl],
@@ -211,8 +221,7 @@ class Observer:
                 limit,
                 (st.goal_s[:, sl] - s).clamp(min=0.0),
             ],
-            -1,
-            out=raw[..., lay["ego"]],
+            raw[..., lay["ego"]],
         )
         pts, _ = routes.sample(route.unsqueeze(-1).expand(*route.shape, self.look.numel()), s.unsqueeze(-1) + self.look)
         rx, ry = pts[..., 0] - x.unsqueeze(-1), pts[..., 1] - y.unsqueeze(-1)
@@ -220,7 +229,7 @@ class Observer:
         ly = -rx * sn.unsqueeze(-1) + ry * c.unsqueeze(-1)
         kind = routes.kind[route]
         r0, n_look = lay["route"].start, self.look.numel()
-        torch.stack([lx, ly], -1, out=raw[..., r0 : r0 + 2 * n_look].unflatten(-1, (n_look, 2)))
+        stack_into([lx, ly], raw[..., r0 : r0 + 2 * n_look].unflatten(-1, (n_look, 2)))
         raw[..., r0 + 2 * n_look : lay["route"].stop].copy_(torch.stack([(kind == 1), (kind == 0), (kind == 2)], -1))
         stop = stop_s[:, sl]
         has_stop = torch.isfinite(stop)
@@ -231,9 +240,7 @@ class Observer:
             lane_l, lane_r = (nb[..., 0] >= 0).float(), (nb[..., 1] >= 0).float()
         else:
             lane_l = lane_r = torch.zeros_like(s)
-        torch.stack(
-            [to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], -1, out=raw[..., lay["road"]]
-        )
+        stack_into([to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], raw[..., lay["road"]])
         idx, valid = self.neighbors(st)
         gx, gy = st.x.gather(1, idx.flatten(1)).view_as(idx), st.y.gather(1, idx.flatten(1)).view_as(idx)
         gh, gv = st.heading.gather(1, idx.flatten(1)).view_as(idx), st.speed.gather(1, idx.flatten(1)).view_as(idx)
@@ -253,7 +260,7 @@ class Observer:
         n0 = lay["neighbor_0"].start
         nb_raw = raw[..., n0:].unflatten(-1, (self.k, len(NEIGHBOR_FEATURES)))
         feats = [valid_f, nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned]
-        torch.stack(feats, -1, out=nb_raw).mul_(keep)
+        stack_into(feats, nb_raw).mul_(keep)
         obs = self.normalize(raw)
         nb_obs = obs[..., n0:].unflatten(-1, nb_raw.shape[-2:])
         nb_obs.mul_(keep)
@@ -268,7 +275,7 @@ class Observer:
         g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
         g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
         critic = torch.empty(*x.shape, 5 + 3 * self.k, device=x.device)
-        torch.stack(
+        stack_into(
             [
                 2 * (x - xmin) / (xmax - xmin) - 1,
                 2 * (y - ymin) / (ymax - ymin) - 1,
@@ -276,9 +283,8 @@ class Observer:
                 sn,
                 (st.age[:, sl].float() / 500.0).clamp(max=1.0),
             ],
-            -1,
-            out=critic[..., :5],
+            critic[..., :5],
         )
-        torch.stack([g_to_stop, g_yield, g_kind], -1, out=critic[..., 5:].unflatten(-1, (self.k, 3))).mul_(keep)
+        stack_into([g_to_stop, g_yield, g_kind], critic[..., 5:].unflatten(-1, (self.k, 3))).mul_(keep)
         critic.clamp_(-1, 1)
         return obs, raw, critic, ids

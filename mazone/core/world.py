@@ -130,7 +130,24 @@ class World:
         self._learned_count = (self.scenario.learned_routes >= 0).sum(1)
         self._tick = 0
         self._lc_phase = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
+        self._collisions = neighbor_collisions
+        if cfg.compile:
+            self._compile()
         self.ctl = self.scripted_control()
+
+    def _compile(self) -> None:
+        """``compile``: the graph-break-free parts of a step become inductor kernels: the
+        scripted controller (about 40 % of a single-world step in eager mode), the observation
+        (about 20 %), the dynamics with the route projection, and the collision test over every
+        neighbour pair. Their inputs keep fixed shapes, so each compiles once per world (the
+        dynamics twice: with and without learned commands)."""
+        # Inductor's vectorized C++ for bool -> float casts does not build with torch 2.13 on
+        # this code; for the small batches compile is for, scalar loops lose nothing.
+        opts = {"cpp.simdlen": 1}
+        self.scripted_control = torch.compile(self.scripted_control, dynamic=False, options=opts)  # type: ignore[method-assign]
+        self.observer.observe = torch.compile(self.observer.observe, dynamic=False, options=opts)  # type: ignore[method-assign]
+        self._move = torch.compile(self._move, dynamic=False, options=opts)  # type: ignore[method-assign]
+        self._collisions = torch.compile(neighbor_collisions, dynamic=False, options=opts)
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -212,9 +229,22 @@ class World:
     # ------------------------------------------------------------------ step
     def _advance(self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
         """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]``."""
-        st, routes, dt = self.state, self.routes, self.dt
         self._tick += 1
-        accel, steer = self.ctl.accel, self.ctl.steer
+        self._move(self.ctl.accel, self.ctl.steer, learned_cmd)
+        if self.scenario.lane_neighbors is not None:
+            self._lane_changes()
+        st, nb = self.state, self.nb
+        alive_j = nb.gather(st.alive)  # fresh: spawns happened since
+        valid = nb.valid & nb.row(st.alive) & alive_j
+        self.hit = self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
+        return self.hit
+
+    def _move(
+        self, accel: torch.Tensor, steer: torch.Tensor, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None
+    ) -> None:
+        """Dynamics of every alive car with the scripted commands (the learned slots' own where
+        given), waiting times, projection onto the routes (in place)."""
+        st, routes, dt = self.state, self.routes, self.dt
         if learned_cmd is not None and self.num_learned:
             la, ls = learned_cmd
             pad = self.num_slots - self.num_learned
@@ -236,20 +266,16 @@ class World:
         waiting = alive & (st.speed < 0.5) & (front < routes.stop_s[st.route] - 0.5)
         st.wait.copy_(torch.where(waiting, st.wait + dt, torch.where(front > routes.stop_s[st.route], 0.0, st.wait)))
         self._project()
-        if self.scenario.lane_neighbors is not None:
-            self._lane_changes()
-        nb = self.nb
-        alive_j = nb.gather(st.alive)  # fresh: spawns happened since
-        valid = nb.valid & nb.row(st.alive) & alive_j
-        self.hit = neighbor_collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
-        return self.hit
 
     def _project(self) -> None:
         st, routes = self.state, self.routes
         pos = torch.stack([st.x, st.y], -1)
-        # The window only needs to cover the distance driven in one step.
-        v_max = float(st.speed.abs().max()) if st.speed.numel() else 0.0
-        ahead = min(self.proj_ahead, int(math.ceil(v_max * self.dt / routes.ds)) + 2)
+        # The window only needs to cover the distance driven in one step (a compiled engine takes
+        # the widest window, a fixed shape, instead of reading the top speed back).
+        ahead = self.proj_ahead
+        if not torch.compiler.is_compiling():
+            v_max = float(st.speed.abs().max()) if st.speed.numel() else 0.0
+            ahead = min(ahead, int(math.ceil(v_max * self.dt / routes.ds)) + 2)
         s, lat, rh = routes.project(st.route, pos, st.s, back=2, ahead=ahead)
         st.s.copy_(torch.where(st.alive, s, st.s))
         st.lateral.copy_(torch.where(st.alive, lat, st.lateral))

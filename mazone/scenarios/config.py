@@ -108,6 +108,13 @@ class ScenarioConfig:
         "target_speeds); empty: highway-env's defaults, [20, 25, 30] on a 30 m/s highway (fractions "
         "of the top speed limit)",
     )
+    compile: bool = _f(
+        False,
+        "compile the scripted controller and the observation with torch.compile (inductor, no SIMD): "
+        "several times faster for small batches such as the single-world PettingZoo env, after a "
+        "one-off compile when the world is built (seconds with inductor's on-disk cache, about a "
+        "minute without); equal to the eager engine up to float rounding, not bit for bit",
+    )
     bev_size: int = _f(84, "side of the 'bev' raster [px]", range=(16, 256))
     bev_resolution: float = _f(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))
 

@@ -1,0 +1,44 @@
+"""The engine's ``compile`` key: the PettingZoo API tests pass, episodes are deterministic, and the
+compiled engine follows the eager one up to float rounding."""
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test
+
+from mazone.envs import highway_v0, intersection_v0
+
+
+def _trace(env, seed, steps):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [(dict(obs), {}, {})]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        act = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, info = env.step(act)
+        out.append((dict(obs), rew, {a: info[a]["event"] for a in info}))
+    return out
+
+
+@pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
+def test_compiled_engine_matches_eager_and_is_deterministic(mod):
+    compiled = mod.parallel_env(num_learned=3, compile=True)
+    eager = mod.parallel_env(num_learned=3)
+    got, want = _trace(compiled, 7, 60), _trace(eager, 7, 60)
+    assert len(got) == len(want) > 20
+    for (o_c, r_c, e_c), (o_e, r_e, e_e) in zip(got, want, strict=True):
+        assert o_c.keys() == o_e.keys() and e_c == e_e
+        for agent in o_e:
+            assert compiled.observation_space(agent).contains(o_c[agent])
+            np.testing.assert_allclose(o_c[agent], o_e[agent], atol=1e-4)
+        for agent in r_e:
+            assert r_c[agent] == pytest.approx(r_e[agent], abs=1e-4)
+    again = _trace(compiled, 7, 60)
+    for (o_a, r_a, e_a), (o_b, r_b, e_b) in zip(again, got, strict=True):
+        assert e_a == e_b and r_a == r_b
+        assert all(np.array_equal(o_a[k], o_b[k]) for k in o_b)
+
+
+def test_compiled_env_passes_the_parallel_api_test():
+    parallel_api_test(intersection_v0.parallel_env(num_learned=2, compile=True), num_cycles=60)
