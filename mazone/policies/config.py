@@ -100,6 +100,21 @@ class TrainConfig:
         range=(0, 100_000),
     )
     imitation_buffer: int = _f(8, "DAgger: most recent iterations whose labelled states are kept", range=(1, 10_000))
+    # validation (checkpoint selection on held-out trips)
+    validation_episodes: int = _f(
+        0,
+        "after DAgger and every validation_interval PPO iterations, evaluate the deterministic policy "
+        "on this many trips (mazone eval --backend vector) and keep the best by success rate as "
+        "OUT/best.pt (0: off)",
+        range=(0, 1_000_000),
+    )
+    validation_interval: int = _f(1, "PPO iterations between validations", range=(1, 1_000_000))
+    validation_seed: int = _f(
+        900_001,
+        "seed of the validation trips; keep it apart from the seeds figures are reported on "
+        "(mazone eval uses 0 by default)",
+        range=(0, 2**31 - 1),
+    )
     # network
     network: str = _f("residual_set", "actor/critic network", choices=NETWORKS)
     encoder_dim: int = _f(16, "residual_set: width of each part encoder", range=(1, 4096))
@@ -227,6 +242,7 @@ def default_config(scenario: str) -> TrainConfig:
             iterations=10,
             imitation_iterations=40,
             imitation_anchor_updates=50,
+            validation_episodes=500,
             encoder_dim=32,
             hidden_dim=64,
             learning_rate=3e-4,

@@ -12,8 +12,9 @@ worlds but are hidden from rsl-rl by :class:`~mazone.policies.rsl_adapter.Mazone
 are never trained on.
 
 Run layout (``out_dir``): ``config.toml`` (the resolved :class:`TrainConfig`), ``last.pt``,
-``model_<iteration>.pt``, ``policy.pt`` (inference-only final policy), ``history.json`` (one
-record per iteration) and ``tb/`` (tensorboard).
+``model_<iteration>.pt``, ``policy.pt`` (inference-only final policy), ``best.pt`` (with
+``validation_episodes``: the inference policy that did best on the held-out validation trips),
+``history.json`` (one record per iteration) and ``tb/`` (tensorboard).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
 
 LAST = "last.pt"
 FINAL_POLICY = "policy.pt"
+BEST_POLICY = "best.pt"
 
 
 def make_env(cfg: TrainConfig) -> MazoneVecEnv:
@@ -229,6 +231,8 @@ class SelfPlayRunner(OnPolicyRunner):
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self.imitation_history: list[dict[str, float]] = []
+        self.best_validation: dict[str, float] | None = None
+        """The best :meth:`validate` figures so far (``iteration``, ``validation_*``)."""
         self.anchor = None
         if cfg.imitation_anchor_updates:
             from mazone.policies.imitation import Anchor
@@ -259,6 +263,8 @@ class SelfPlayRunner(OnPolicyRunner):
             from mazone.policies.imitation import dagger
 
             self.imitation_history = dagger(self, log=self.log_fn)
+            if cfg.validation_episodes:
+                self.validate()
         anchor = self.anchor
         obs = self.env.get_observations().to(self.device)
         end = self.iteration + num_learning_iterations
@@ -289,6 +295,8 @@ class SelfPlayRunner(OnPolicyRunner):
             self.iteration += 1
             self.current_learning_iteration = self.iteration
             self._record(losses, collect, learn, end)
+            if cfg.validation_episodes and self.iteration % cfg.validation_interval == 0:
+                self.validate()
             if self.out_dir is not None:
                 if self.iteration % cfg.save_interval == 0 or self.iteration == end:
                     self._save_snapshot()
@@ -321,6 +329,63 @@ class SelfPlayRunner(OnPolicyRunner):
         self.log_fn(f"recorded {out} ({summary.steps} steps)")
         return out
 
+    def validate(self) -> dict[str, float]:
+        """Evaluate the current policy on ``validation_episodes`` held-out trips (deterministic
+        actions, :func:`mazone.policies.eval.evaluate_vector` with ``validation_seed``).
+
+        The best policy so far by success rate (ties: the earlier one) is kept in
+        :attr:`best_validation` and, with a run folder, written to ``OUT/best.pt`` (atomically).
+        The figures go into the latest history record (``validation_*``), the log and tensorboard.
+        The torch RNG is restored afterwards: validation does not change the training curve.
+        """
+        from mazone.policies.eval import evaluate_vector
+
+        cfg = self.train_config
+        rng = torch.get_rng_state()
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / BEST_POLICY
+            self.export_policy(path)
+            policy = load_policy(str(path), cfg.scenario)
+            res = evaluate_vector(
+                policy,
+                cfg.scenario,
+                episodes=cfg.validation_episodes,
+                seed=cfg.validation_seed,
+                num_learned=cfg.num_learned,
+            )
+            figures = {
+                "iteration": float(self.iteration),
+                **{
+                    f"validation_{k}": float(res[k])
+                    for k in ("success_rate", "collision_rate", "off_road_rate", "timeout_rate", "mean_speed_mps")
+                },
+            }
+            best = self.best_validation
+            improved = best is None or figures["validation_success_rate"] > best["validation_success_rate"]
+            if improved:
+                self.best_validation = figures
+                if self.out_dir is not None:
+                    self.export_policy(self.out_dir / BEST_POLICY)
+        torch.set_rng_state(rng)
+        records = self.history if self.iteration else self.imitation_history  # iteration 0: after DAgger
+        if records:
+            records[-1].update({k: v for k, v in figures.items() if k != "iteration"})
+        if self.out_dir is not None and self.history:
+            _write_text_atomic(self.out_dir / "history.json", json.dumps(self.history, indent=1))
+        if self.writer is not None:
+            for key, value in figures.items():
+                if key != "iteration":
+                    self.writer.add_scalar(f"Validation/{key[11:]}", value, self.iteration)
+        f = {k[11:]: v for k, v in figures.items() if k.startswith("validation_")}
+        self.log_fn(
+            f"validation after iteration {self.iteration} | {cfg.validation_episodes} trips, seed "
+            f"{cfg.validation_seed} | success {f['success_rate']:6.1%} | collision {f['collision_rate']:6.1%} | "
+            f"off-road {f['off_road_rate']:6.1%} | timeout {f['timeout_rate']:6.1%} | speed "
+            f"{f['mean_speed_mps']:.2f} m/s | best: iteration {int(self.best_validation['iteration'])}"
+            + (" (new)" if improved else "")
+        )
+        return figures
+
     def save(self, path: str | Path, infos: dict | None = None) -> None:
         """Write the full training state to ``path`` atomically."""
         save_checkpoint(path, self.checkpoint_payload(training=True, infos=infos))
@@ -347,6 +412,7 @@ class SelfPlayRunner(OnPolicyRunner):
         self.current_learning_iteration = self.iteration
         self.history = list(data["history"])
         self.imitation_history = list(data.get("imitation_history", []))
+        self.best_validation = data.get("best_validation")
         torch.set_rng_state(data["rng_state"])
         if data["env_state"] is not None:
             self.env.load_state_dict(data["env_state"])
@@ -392,6 +458,7 @@ class SelfPlayRunner(OnPolicyRunner):
             "actor_state_dict": self.alg.get_policy().state_dict(),
             "history": [dict(h) for h in self.history],
             "imitation_history": [dict(h) for h in self.imitation_history],
+            "best_validation": dict(self.best_validation) if self.best_validation is not None else None,
         }
         if training:
             payload.update(

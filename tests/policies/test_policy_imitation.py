@@ -164,6 +164,30 @@ def test_training_with_imitation_is_recorded_and_not_repeated_on_resume(tmp_path
     assert sum(line.startswith("it ") for line in more) == 1
 
 
+def test_validation_keeps_the_best_policy_and_leaves_the_curve_alone(tmp_path):
+    from mazone.policies.eval import evaluate_vector
+    from mazone.policies.loader import load_policy
+
+    base = TrainConfig(**TINY, imitation_iterations=1, iterations=2, save_interval=1)
+    plain = train(base, tmp_path / "a", log=lambda _: None)
+    val = base.replace(validation_episodes=16)
+    lines = []
+    run = train(val, tmp_path / "b", log=lines.append)
+    keys = ("mean_return", "loss_value", "loss_surrogate")
+    assert [[h[k] for k in keys] for h in plain.history] == [[h[k] for k in keys] for h in run.history]
+    assert not (tmp_path / "a" / "best.pt").exists()
+    # Validated after DAgger (iteration 0) and after each PPO iteration; the best is kept.
+    assert sum(line.startswith("validation") for line in lines) == 3
+    rates = [run.imitation_history[-1]["validation_success_rate"]] + [h["validation_success_rate"] for h in run.history]
+    best = run.best_validation
+    assert best["validation_success_rate"] == max(rates) and int(best["iteration"]) == rates.index(max(rates))
+    # best.pt is that policy: evaluating it again gives the recorded figure.
+    policy = load_policy(str(tmp_path / "b" / "best.pt"), "intersection")
+    again = evaluate_vector(policy, "intersection", episodes=16, seed=val.validation_seed, num_learned=2)
+    assert again["success_rate"] == best["validation_success_rate"]
+    assert read_checkpoint(tmp_path / "b" / LAST)["best_validation"] == best
+
+
 def test_same_seed_same_imitation():
     cfg = TrainConfig(**TINY, imitation_iterations=2)
     out = []
