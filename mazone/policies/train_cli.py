@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run training; returns the process exit code."""
-    from mazone.policies.train import FINAL_POLICY, train
+    from mazone.policies.train import BEST_POLICY, FINAL_POLICY, train
 
     if args.threads is not None:
         if args.threads < 1:
@@ -73,4 +73,11 @@ def main(args: argparse.Namespace) -> int:
         )
         return 130
     print(f"final policy: {args.out}/{FINAL_POLICY} (iteration {runner.iteration})")
+    best = runner.best_validation
+    if best is not None:
+        print(
+            f"best validated policy: {args.out}/{BEST_POLICY} (iteration {int(best['iteration'])}, success "
+            f"{best['validation_success_rate']:.1%}, collision {best['validation_collision_rate']:.1%} on the "
+            f"validation trips)"
+        )
     return 0

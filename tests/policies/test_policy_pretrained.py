@@ -34,3 +34,13 @@ def test_pretrained_intersection_policy_crosses_without_crashing():
     result = evaluate_vector(load_policy("pretrained", "intersection"), "intersection", episodes=160, seed=5)
     assert result["episodes"] == 160
     assert result["success_rate"] >= 0.85 and result["collision_rate"] <= 0.05, result
+
+
+def test_pretrained_highway_policy_drives_dense_traffic_without_crashing():
+    """The shipped highway (``meta``) policy: 200 trips (seeded) with few collisions at the
+    scripted cars' speed (the README's 500-trip figures: see docs/training.md)."""
+    from mazone.policies.eval import evaluate_vector
+
+    result = evaluate_vector(load_policy("pretrained", "highway"), "highway", episodes=200, seed=5)
+    assert result["episodes"] == 200
+    assert result["collision_rate"] <= 0.05 and result["mean_speed_mps"] > 20.5, result
