@@ -2,8 +2,9 @@
 faster / slower) and a pool of frozen opponents.
 
 The default config first imitates the scripted driver's meta decisions (40 DAgger iterations,
-``MetaActions.expert``), then runs anchored PPO; on the highway, long PPO fine-tuning raised the
-collision rate (docs/training.md), so ``--iterations`` small keeps closer to the imitation policy.
+``MetaActions.expert``), then runs anchored PPO, validating the policy on 500 held-out trips after
+DAgger and after every PPO iteration: the collision rate moves a lot from one PPO iteration to the
+next (docs/training.md), so the validated pick ``best.pt`` is the policy to use.
 
 Run:  python examples/train_highway.py [--iterations 10] [--out runs/example_highway]
 
@@ -32,11 +33,12 @@ cfg = default_config("highway").replace(
     opponent_fraction=0.25,
     save_interval=10,  # a new pool snapshot every 10 iterations
 )
-runner = train(cfg, args.out)  # writes checkpoints, history.json, tensorboard logs, policy.pt
+runner = train(cfg, args.out)  # writes checkpoints, history.json, tensorboard logs, policy.pt, best.pt
 
 # The trained policy is evaluated with its own env config (meta actions); the scripted baseline
 # drives with continuous commands, so its env keeps the default action type.
-policy = load_policy(f"{args.out}/policy.pt", "highway")
+print("best validated iteration:", runner.best_validation)
+policy = load_policy(f"{args.out}/best.pt", "highway")
 scripted = load_policy("scripted", "highway")
 baseline_env = {k: v for k, v in cfg.env.items() if k != "action_type"}
 for name, p, env_config in (("trained", policy, cfg.env), ("scripted", scripted, baseline_env)):
