@@ -138,9 +138,10 @@ class World:
     def _compile(self) -> None:
         """``compile``: the graph-break-free parts of a step become inductor kernels: the
         scripted controller (about 40 % of a single-world step in eager mode), the observation
-        (about 20 %), the dynamics with the route projection, and the collision test over every
-        neighbour pair. Their inputs keep fixed shapes, so each compiles once per world (the
-        dynamics twice: with and without learned commands)."""
+        (about 20 %), the dynamics with the route projection, the collision test over every
+        neighbour pair, and the learned cars' lane assignment (multi-lane roads). Their inputs
+        keep fixed shapes, so each compiles once per world (the dynamics twice: with and without
+        learned commands)."""
         # Inductor's vectorized C++ for bool -> float casts does not build with torch 2.13 on
         # this code; for the small batches compile is for, scalar loops lose nothing.
         opts = {"cpp.simdlen": 1}
@@ -148,6 +149,7 @@ class World:
         self.observer.observe = torch.compile(self.observer.observe, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._move = torch.compile(self._move, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._collisions = torch.compile(neighbor_collisions, dynamic=False, options=opts)
+        self._learned_lanes = torch.compile(self._learned_lanes, dynamic=False, options=opts)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -309,6 +311,13 @@ class World:
             st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
             st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
             st.route.copy_(choice)
+        self._learned_lanes()
+
+    def _learned_lanes(self) -> None:
+        """Learned cars drive on the lane they are closest to (route switch past half a lane
+        width, then a fresh projection); ``prev_route`` records a lane they straddle."""
+        st, routes, nb = self.state, self.routes, self.scenario.lane_neighbors
+        assert nb is not None
         half_w = 0.5 * routes.gather(routes.width, st.route, routes.point_index(st.s))
         lane_nb = nb[st.route]
         go_right = st.learned & (st.lateral > half_w) & (lane_nb[..., 1] >= 0)
