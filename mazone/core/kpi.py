@@ -79,6 +79,11 @@ class KpiTracker:
         )
         self.sums.add_(torch.where(alive_before.unsqueeze(0), step, 0.0))
 
+    def step(self, heading_before: torch.Tensor, alive_before: torch.Tensor) -> dict[str, torch.Tensor]:
+        """:meth:`update` then :meth:`values` (one kernel with the engine's ``compile``)."""
+        self.update(heading_before, alive_before)
+        return self.values()
+
     def values(self) -> dict[str, torch.Tensor]:
         """KPIs ``[W, L]`` of the cars now (or just finished) in each slot, flags as bool tensors."""
         st, n_l = self.world.state, self.n_l

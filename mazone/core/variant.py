@@ -17,6 +17,7 @@ from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation_sets import make_observation_set
+from mazone.core.world import COMPILE_OPTIONS
 from mazone.scenarios.roundabout import RingYield
 
 
@@ -43,6 +44,9 @@ class Variant:
         self.term_names = reward_mod.BASE_TERMS + self.extra
         self._need_rss = "overtaking" in self.extra
         self.kpis = KpiTracker(world)
+        self._kpi_step = self.kpis.step
+        if world.cfg.compile:  # see World._compile
+            self._kpi_step = torch.compile(self.kpis.step, dynamic=False, options=COMPILE_OPTIONS)
         self.obs_set = make_observation_set(cfg, world, self.actions)
         self.last_kpis: dict[str, torch.Tensor] = {}
         self.ring = RingYield(world) if world.scenario.name == "roundabout" else None
@@ -79,8 +83,7 @@ class Variant:
             res.reward = reward_mod.combine(res.terms, self.weights)
         if self.ring is not None:
             self.ring.apply()
-        self.kpis.update(before.heading, before.alive)
-        self.last_kpis = self.kpis.values()
+        self.last_kpis = self._kpi_step(before.heading, before.alive)
         self.obs_set.after_step()
         return res
 

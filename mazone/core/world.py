@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -49,6 +50,13 @@ class StepResult:
     episode_length: torch.Tensor
     vid: torch.Tensor
     speed: torch.Tensor
+
+
+COMPILE_OPTIONS = {"cpp.simdlen": 1, "size_asserts": False}
+"""Inductor options of the ``compile`` key. Scalar C++ loops: inductor's vectorized code for the
+engine's bool-to-int casts does not build with torch 2.13 (AVX512 and AVX2), and for the small
+batches compile is for they lose nothing. No size asserts in the generated code: dynamo's guards
+already check every input's shape and strides (``dynamic=False``)."""
 
 
 def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:
@@ -142,14 +150,13 @@ class World:
         neighbour pair, and the learned cars' lane assignment (multi-lane roads). Their inputs
         keep fixed shapes, so each compiles once per world (the dynamics twice: with and without
         learned commands)."""
-        # Inductor's vectorized C++ for bool -> float casts does not build with torch 2.13 on
-        # this code; for the small batches compile is for, scalar loops lose nothing.
-        opts = {"cpp.simdlen": 1}
+        opts = COMPILE_OPTIONS
         self.scripted_control = torch.compile(self.scripted_control, dynamic=False, options=opts)  # type: ignore[method-assign]
         self.observer.observe = torch.compile(self.observer.observe, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._move = torch.compile(self._move, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._collisions = torch.compile(neighbor_collisions, dynamic=False, options=opts)
         self._learned_lanes = torch.compile(self._learned_lanes, dynamic=False, options=opts)  # type: ignore[method-assign]
+        self._outcome = torch.compile(self._outcome, dynamic=False, options=opts)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -341,10 +348,25 @@ class World:
         Learned slots that finish (collision, off road, arrival, timeout) are left dead; the caller
         decides whether to respawn them (:meth:`spawn_learned`).
         """
+        n_l = self.num_learned
+        s_before = self.state.s[:, :n_l].clone()
+        hit = self._advance((accel, steer))
+        fields, counts = self._outcome(s_before, hit)
+        result = StepResult(**fields)
+        collided_s, exited, exited_60 = counts.tolist()
+        self.stats["scripted_collisions"] += collided_s
+        self.stats["scripted_exited"] += exited
+        self.stats["scripted_exited_60s"] += exited_60
+        self._refresh_control()
+        self._spawn_scripted()
+        return result
+
+    def _outcome(self, s_before: torch.Tensor, hit: torch.Tensor) -> tuple[dict[str, Any], torch.Tensor]:
+        """Events, reward terms and reward of the learned slots (the :class:`StepResult` fields);
+        removes finished cars (learned: their event; scripted: crashed or past their route end).
+        Also returns the step's counts of scripted collisions, exits and exits within 60 s."""
         st, routes = self.state, self.routes
         n_l = self.num_learned
-        s_before = st.s[:, :n_l].clone()
-        hit = self._advance((accel, steer))
         sl = slice(0, n_l)
         alive_l = st.alive[:, sl]
         collided = hit[:, sl] & alive_l
@@ -366,29 +388,31 @@ class World:
             "off_road": off_road.float(),
             "comfort": torch.where(alive_l, (st.accel[:, sl] / 5.0) ** 2 + (jerk / 50.0) ** 2, 0.0),
         }
-        result = StepResult(
-            event=event,
-            terms=terms,
-            reward=reward_mod.combine(terms, self.weights),
-            terminated=terminated,
-            truncated=truncated,
-            episode_length=st.age[:, sl].clone(),
-            vid=st.vid[:, sl].clone(),
-            speed=st.speed[:, sl].clone(),
-        )
+        fields = {
+            "event": event,
+            "terms": terms,
+            "reward": reward_mod.combine(terms, self.weights),
+            "terminated": terminated,
+            "truncated": truncated,
+            "episode_length": st.age[:, sl].clone(),
+            "vid": st.vid[:, sl].clone(),
+            "speed": st.speed[:, sl].clone(),
+        }
         # Scripted cars: crashed ones are removed, those past their route end leave.
         scripted = st.alive & ~st.learned
         crash_s = hit & scripted
         exit_s = scripted & (st.s >= routes.end_s[st.route])
-        self.stats["scripted_collisions"] += int((hit & scripted & ~(hit & st.learned).any(1, keepdim=True)).sum())
-        self.stats["scripted_exited"] += int(exit_s.sum())
-        self.stats["scripted_exited_60s"] += int((exit_s & (st.age.float() * self.dt <= 60.0)).sum())
+        counts = torch.stack(
+            [
+                (hit & scripted & ~(hit & st.learned).any(1, keepdim=True)).sum(),
+                exit_s.sum(),
+                (exit_s & (st.age.float() * self.dt <= 60.0)).sum(),
+            ]
+        )
         st.alive.copy_(st.alive & ~crash_s & ~exit_s)
         done = terminated | truncated
         st.alive[:, sl] &= ~done
-        self._refresh_control()
-        self._spawn_scripted()
-        return result
+        return fields, counts
 
     # ------------------------------------------------------------------ spawning
     def _spawn_scripted(self, rate: float = 1.0) -> None:
