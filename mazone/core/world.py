@@ -139,6 +139,7 @@ class World:
         self._tick = 0
         self._lc_phase = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
         self._collisions = neighbor_collisions
+        self._fused = None
         if cfg.compile:
             self._compile()
         self.ctl = self.scripted_control()
@@ -157,6 +158,8 @@ class World:
         self._collisions = torch.compile(neighbor_collisions, dynamic=False, options=opts)
         self._learned_lanes = torch.compile(self._learned_lanes, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._outcome = torch.compile(self._outcome, dynamic=False, options=opts)  # type: ignore[method-assign]
+        if self.scenario.lane_neighbors is None:  # MOBIL (data-dependent world selection) splits the step
+            self._fused = torch.compile(self._core, dynamic=False, options=opts)
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -242,11 +245,26 @@ class World:
         self._move(self.ctl.accel, self.ctl.steer, learned_cmd)
         if self.scenario.lane_neighbors is not None:
             self._lane_changes()
+        self.hit = self._hits()
+        return self.hit
+
+    def _hits(self) -> torch.Tensor:
+        """``[W, V]`` slots overlapping one of their (alive) control neighbours."""
         st, nb = self.state, self.nb
         alive_j = nb.gather(st.alive)  # fresh: spawns happened since
         valid = nb.valid & nb.row(st.alive) & alive_j
-        self.hit = self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
-        return self.hit
+        return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
+
+    def _core(
+        self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor
+    ) -> tuple[dict[str, Any], torch.Tensor]:
+        """A step up to the spawns on roads without lane changes (one kernel with ``compile``):
+        dynamics, collisions, outcome, the next scripted commands."""
+        self._move(self.ctl.accel, self.ctl.steer, (accel, steer))
+        self.hit = self._hits()
+        out = self._outcome(s_before, self.hit)
+        self.ctl = self.scripted_control()
+        return out
 
     def _move(
         self, accel: torch.Tensor, steer: torch.Tensor, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None
@@ -350,14 +368,19 @@ class World:
         """
         n_l = self.num_learned
         s_before = self.state.s[:, :n_l].clone()
-        hit = self._advance((accel, steer))
-        fields, counts = self._outcome(s_before, hit)
+        if self._fused is not None:
+            self._tick += 1
+            fields, counts = self._fused(accel, steer, s_before)
+        else:
+            hit = self._advance((accel, steer))
+            fields, counts = self._outcome(s_before, hit)
         result = StepResult(**fields)
         collided_s, exited, exited_60 = counts.tolist()
         self.stats["scripted_collisions"] += collided_s
         self.stats["scripted_exited"] += exited
         self.stats["scripted_exited_60s"] += exited_60
-        self._refresh_control()
+        if self._fused is None:
+            self._refresh_control()
         self._spawn_scripted()
         return result
 
