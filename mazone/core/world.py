@@ -139,7 +139,6 @@ class World:
         self._tick = 0
         self._lc_phase = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
         self._collisions = neighbor_collisions
-        self._fused = None
         if cfg.compile:
             self._compile()
         self.ctl = self.scripted_control()
@@ -148,9 +147,10 @@ class World:
         """``compile``: the graph-break-free parts of a step become inductor kernels: the
         scripted controller (about 40 % of a single-world step in eager mode), the observation
         (about 20 %), the dynamics with the route projection, the collision test over every
-        neighbour pair, and the learned cars' lane assignment (multi-lane roads). Their inputs
-        keep fixed shapes, so each compiles once per world (the dynamics twice: with and without
-        learned commands)."""
+        neighbour pair, the learned cars' lane assignment, the step's outcome and, on roads
+        without lane changes, the whole step up to the spawns (:meth:`_core`). Their inputs keep
+        fixed shapes, so each compiles once per world. The compiled functions are instance
+        attributes, which the engine's ``state_dict`` skips (they hold no state)."""
         opts = COMPILE_OPTIONS
         self.scripted_control = torch.compile(self.scripted_control, dynamic=False, options=opts)  # type: ignore[method-assign]
         self.observer.observe = torch.compile(self.observer.observe, dynamic=False, options=opts)  # type: ignore[method-assign]
@@ -159,7 +159,7 @@ class World:
         self._learned_lanes = torch.compile(self._learned_lanes, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._outcome = torch.compile(self._outcome, dynamic=False, options=opts)  # type: ignore[method-assign]
         if self.scenario.lane_neighbors is None:  # MOBIL (data-dependent world selection) splits the step
-            self._fused = torch.compile(self._core, dynamic=False, options=opts)
+            self._core = torch.compile(self._core, dynamic=False, options=opts)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -258,9 +258,11 @@ class World:
     def _core(
         self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor
     ) -> tuple[dict[str, Any], torch.Tensor]:
-        """A step up to the spawns on roads without lane changes (one kernel with ``compile``):
-        dynamics, collisions, outcome, the next scripted commands."""
+        """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
+        commands (with ``compile``, one kernel on roads without lane changes)."""
         self._move(self.ctl.accel, self.ctl.steer, (accel, steer))
+        if self.scenario.lane_neighbors is not None:
+            self._lane_changes()
         self.hit = self._hits()
         out = self._outcome(s_before, self.hit)
         self.ctl = self.scripted_control()
@@ -368,19 +370,13 @@ class World:
         """
         n_l = self.num_learned
         s_before = self.state.s[:, :n_l].clone()
-        if self._fused is not None:
-            self._tick += 1
-            fields, counts = self._fused(accel, steer, s_before)
-        else:
-            hit = self._advance((accel, steer))
-            fields, counts = self._outcome(s_before, hit)
+        self._tick += 1
+        fields, counts = self._core(accel, steer, s_before)
         result = StepResult(**fields)
         collided_s, exited, exited_60 = counts.tolist()
         self.stats["scripted_collisions"] += collided_s
         self.stats["scripted_exited"] += exited
         self.stats["scripted_exited_60s"] += exited_60
-        if self._fused is None:
-            self._refresh_control()
         self._spawn_scripted()
         return result
 

@@ -42,3 +42,18 @@ def test_compiled_engine_matches_eager_and_is_deterministic(mod):
 
 def test_compiled_env_passes_the_parallel_api_test():
     parallel_api_test(intersection_v0.parallel_env(num_learned=2, compile=True), num_cycles=60)
+
+
+def test_compiled_engine_state_has_the_eager_layout():
+    """The compiled functions hold no state: a compiled engine saves and loads the same state
+    entries as an eager one (exact resume works across the two)."""
+    import mazone
+
+    eager = mazone.vector_env("intersection", num_worlds=2, num_learned=2)
+    compiled = mazone.vector_env("intersection", num_worlds=2, num_learned=2, compile=True)
+    eager.reset(seed=1)
+    compiled.reset(seed=2)
+    state = eager.state_dict()
+    assert state.keys() == compiled.state_dict().keys()
+    compiled.load_state_dict(state)
+    assert np.array_equal(compiled.observation().numpy(), eager.observation().numpy())
