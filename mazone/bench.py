@@ -105,7 +105,14 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     torch.set_num_threads(threads)
     worlds = [64, 256, 1024] if not quick else [16, 64]
     steps = 30 if not quick else 10
-    out: dict[str, Any] = {"torch_threads": torch.get_num_threads(), "vector_env": []}
+    out: dict[str, Any] = {"torch_threads": torch.get_num_threads()}
+    # The single-world env first: after the large vector_env batches the same process runs small
+    # ops slower (measured: compiled intersection 1,000 -> 413 env steps/s, eager highway 240 -> 191).
+    modes = (False, True) if not quick else (False,)  # --quick skips the one-off compilation
+    out["pettingzoo"] = [
+        bench_pettingzoo(s, 300 if not quick else 20, compile=c) for c in modes for s in ("intersection", "highway")
+    ]
+    out["vector_env"] = []
     for scenario in ("intersection", "highway"):
         for w in worlds:
             out["vector_env"].append(bench_vector(scenario, w, 8, steps))
@@ -113,10 +120,6 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
                 f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
                 file=sys.stderr,
             )
-    modes = (False, True) if not quick else (False,)  # --quick skips the one-off compilation
-    out["pettingzoo"] = [
-        bench_pettingzoo(s, 300 if not quick else 20, compile=c) for c in modes for s in ("intersection", "highway")
-    ]
     from mazone.bench_reference import measure_highway_env
 
     ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
