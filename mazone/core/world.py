@@ -177,6 +177,7 @@ class World:
         self._lc_phase = (self._rand(self.num_worlds) * 1e6).long()
         self._refresh_control()
         for _ in range(int(round(warmup_s / self.dt))):
+            self._tick += 1
             self._advance(None)
             self._refresh_control()
             self._spawn_scripted(rate=3.0)
@@ -240,8 +241,10 @@ class World:
 
     # ------------------------------------------------------------------ step
     def _advance(self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
-        """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]``."""
-        self._tick += 1
+        """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]``.
+
+        The caller advances ``_tick`` (a Python int: inside a compiled :meth:`_core` it would be a
+        guard that fails every step)."""
         self._move(self.ctl.accel, self.ctl.steer, learned_cmd)
         if self.scenario.lane_neighbors is not None:
             self._lane_changes()
@@ -260,12 +263,8 @@ class World:
     ) -> tuple[dict[str, Any], torch.Tensor]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
         commands (with ``compile``, one kernel on roads without lane changes)."""
-        self._move(self.ctl.accel, self.ctl.steer, (accel, steer))
-        if self.scenario.lane_neighbors is not None:
-            self._lane_changes()
-        self.hit = self._hits()
-        out = self._outcome(s_before, self.hit)
-        self.ctl = self.scripted_control()
+        out = self._outcome(s_before, self._advance((accel, steer)))
+        self._refresh_control()
         return out
 
     def _move(

@@ -343,7 +343,7 @@ class SelfPlayRunner(OnPolicyRunner):
         cfg = self.train_config
         rng = torch.get_rng_state()
         with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / BEST_POLICY
+            path = Path(tmp) / FINAL_POLICY  # the current policy, exported to be loaded as mazone eval would
             self.export_policy(path)
             policy = load_policy(str(path), cfg.scenario)
             res = evaluate_vector(
