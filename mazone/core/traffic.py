@@ -336,6 +336,7 @@ def _path_positions_nb(
     float 0 / 1 masks; every blend ``x * 1 + y * 0`` of finite values is exact)."""
     # The per-neighbour lookups that do not depend on route_q: shared by the calls that pass the
     # same coords on the same nb (MOBIL asks for several candidate routes).
+    cached = cached and not torch.compiler.is_compiling()  # the compiler merges the repeats itself
     key = ("path_positions", id(lane))
     hit = nb._cache.get(key) if cached else None
     if hit is not None and hit[0] is lane:
@@ -579,6 +580,7 @@ def mobil(
     p: IDMParams,
     nb: Neighbors,
     active: torch.Tensor,
+    dense: bool = False,
 ) -> torch.Tensor:
     """MOBIL lane-change decision (highway-env's ``IDMVehicle.mobil``), batched over cars.
 
@@ -586,6 +588,8 @@ def mobil(
         lane_neighbors: ``[R, 2]`` route of the lane to the left / right of each route (-1: none).
         nb: neighbour lists (leaders and followers are searched among them).
         active: ``[W, V]`` bool, cars allowed to decide this step.
+        dense: evaluate both candidate lanes without first checking (a host sync) whether any
+            car can use them (for ``torch.compile``; the same decisions).
 
     Returns:
         ``[W, V]`` the route each car drives on after the decision.
@@ -601,7 +605,7 @@ def mobil(
     for side in range(2):  # the two candidate lanes, not a loop over vehicles
         cand = lane_neighbors[st.route, side]
         ok = active & (cand >= 0)
-        if not bool(ok.any()):
+        if not dense and not bool(ok.any()):
             continue
         cand_c = cand.clamp(min=0)
         d_nf, k_nf, d_nr, k_nr = leaders(nb.valid_f, path_positions(st, routes, cand_c, nb, coords), st.s, nb.dim)
@@ -616,7 +620,7 @@ def mobil(
         clear = (d_nf > st.length + 2.0) & (d_nr > st.length + 2.0)
         # A car two lanes over could merge into the same gap in the same step: keep clear of it.
         far = lane_neighbors[cand_c, side]
-        if bool((far >= 0).any()):
+        if dense or bool((far >= 0).any()):
             s_far = path_positions(st, routes, far.clamp(min=0), nb, coords) - nb.row(st.s)
             beside = nb.valid & (s_far.abs() < nb.row(st.length) + 8.0)
             clear &= ~(beside.any(nb.dim) & (far >= 0))

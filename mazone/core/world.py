@@ -158,8 +158,7 @@ class World:
         self._collisions = torch.compile(neighbor_collisions, dynamic=False, options=opts)
         self._learned_lanes = torch.compile(self._learned_lanes, dynamic=False, options=opts)  # type: ignore[method-assign]
         self._outcome = torch.compile(self._outcome, dynamic=False, options=opts)  # type: ignore[method-assign]
-        if self.scenario.lane_neighbors is None:  # MOBIL (data-dependent world selection) splits the step
-            self._core = torch.compile(self._core, dynamic=False, options=opts)  # type: ignore[method-assign]
+        self._core = torch.compile(self._core, dynamic=False, options=opts)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -178,7 +177,7 @@ class World:
         self._refresh_control()
         for _ in range(int(round(warmup_s / self.dt))):
             self._tick += 1
-            self._advance(None)
+            self._advance(None)  # eager lane changes (they count themselves)
             self._refresh_control()
             self._spawn_scripted(rate=3.0)
         if spawn_learned and self.num_learned:
@@ -240,16 +239,20 @@ class World:
         return torch.stack([a, s], -1)
 
     # ------------------------------------------------------------------ step
-    def _advance(self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
-        """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]``.
+    def _advance(
+        self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None, tick: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]`` and
+        the number of lane changes when :meth:`_lane_changes` did not count them itself.
 
         The caller advances ``_tick`` (a Python int: inside a compiled :meth:`_core` it would be a
-        guard that fails every step)."""
+        guard that fails every step; there the tick comes as the tensor ``tick``)."""
         self._move(self.ctl.accel, self.ctl.steer, learned_cmd)
+        changes = None
         if self.scenario.lane_neighbors is not None:
-            self._lane_changes()
+            changes = self._lane_changes(tick)
         self.hit = self._hits()
-        return self.hit
+        return self.hit, changes
 
     def _hits(self) -> torch.Tensor:
         """``[W, V]`` slots overlapping one of their (alive) control neighbours."""
@@ -259,13 +262,17 @@ class World:
         return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
 
     def _core(
-        self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor
+        self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor, tick: torch.Tensor
     ) -> tuple[dict[str, Any], torch.Tensor]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
-        commands (with ``compile``, one kernel on roads without lane changes)."""
-        out = self._outcome(s_before, self._advance((accel, steer)))
+        commands (with ``compile``, one compiled graph). Returns the :class:`StepResult` fields
+        and the step's counts (scripted collisions, exits, exits within 60 s[, lane changes])."""
+        hit, changes = self._advance((accel, steer), tick)
+        fields, counts = self._outcome(s_before, hit)
         self._refresh_control()
-        return out
+        if changes is not None:
+            counts = torch.cat([counts, changes.view(1).to(counts.dtype)])
+        return fields, counts
 
     def _move(
         self, accel: torch.Tensor, steer: torch.Tensor, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None
@@ -309,8 +316,12 @@ class World:
         st.lateral.copy_(torch.where(st.alive, lat, st.lateral))
         st.heading_err.copy_(torch.where(st.alive, wrap_to_pi(st.heading - rh), st.heading_err))
 
-    def _lane_changes(self) -> None:
-        """MOBIL for scripted cars; learned cars are assigned the lane they are closest to."""
+    def _lane_changes(self, tick: torch.Tensor | None = None) -> torch.Tensor | None:
+        """MOBIL for scripted cars; learned cars are assigned the lane they are closest to.
+
+        Eager: MOBIL runs on the worlds that decide this step and the lane changes are added to
+        ``stats``. Compiled: on every world, masked (no data-dependent selection), and the
+        number of lane changes is returned (the same decisions)."""
         st, routes, p = self.state, self.routes, self.params
         nb = self.scenario.lane_neighbors
         assert nb is not None
@@ -324,7 +335,17 @@ class World:
         # Each world decides once per lane-change delay, worlds in turn (a random phase each), so
         # that one step only runs MOBIL on a fraction of the worlds.
         period = max(1, int(round(p.lane_change_delay / self.dt)))
-        active &= ((self._tick + self._lc_phase) % period == 0).unsqueeze(1)
+        active &= (((self._tick if tick is None else tick) + self._lc_phase) % period == 0).unsqueeze(1)
+        if torch.compiler.is_compiling():
+            # Every world; a fresh Neighbors: the state moved since the lists were made.
+            cand = traffic.Neighbors(idx=self.nb.idx, valid=self.nb.valid, k_first=self.nb.k_first)
+            choice = traffic.mobil(st, routes, nb, p, cand, active, dense=True)
+            changed = choice != st.route
+            st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
+            st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
+            st.route.copy_(choice)
+            self._learned_lanes()
+            return changed.sum()
         wsel = active.any(1).nonzero().flatten()
         if wsel.numel():
             sub = VehicleState(**{k: v[wsel] for k, v in vars(st).items()})
@@ -338,6 +359,7 @@ class World:
             st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
             st.route.copy_(choice)
         self._learned_lanes()
+        return None
 
     def _learned_lanes(self) -> None:
         """Learned cars drive on the lane they are closest to (route switch past half a lane
@@ -370,12 +392,14 @@ class World:
         n_l = self.num_learned
         s_before = self.state.s[:, :n_l].clone()
         self._tick += 1
-        fields, counts = self._core(accel, steer, s_before)
+        fields, counts = self._core(accel, steer, s_before, torch.tensor(self._tick, device=self.device))
         result = StepResult(**fields)
-        collided_s, exited, exited_60 = counts.tolist()
+        collided_s, exited, exited_60, *changes = counts.tolist()
         self.stats["scripted_collisions"] += collided_s
         self.stats["scripted_exited"] += exited
         self.stats["scripted_exited_60s"] += exited_60
+        if changes:
+            self.stats["lane_changes"] += changes[0]
         self._spawn_scripted()
         return result
 

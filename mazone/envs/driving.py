@@ -94,10 +94,15 @@ class DrivingParallelEnv(ParallelEnv):
         mask = self.variant.action_mask()
         m = mask[0].numpy().astype(np.int8) if mask is not None else None
 
+        def host(x: Any) -> Any:  # world 0 as numpy, once (views)
+            return {k: host(v) for k, v in x.items()} if isinstance(x, dict) else x[0].numpy()
+
         def one(x: Any, s: int) -> Any:
             if isinstance(x, dict):
                 return {k: one(v, s) for k, v in x.items()}
-            return x[0, s].numpy().astype(np.float32, copy=True)
+            return x[s].astype(np.float32, copy=True)
+
+        obs = host(obs)
 
         def row(s: int) -> Any:
             o = one(obs, s)
@@ -171,22 +176,28 @@ class DrivingParallelEnv(ParallelEnv):
         env_over = self.config.respawn and self._t >= self.config.max_steps
         stepped: dict[str, int] = {}
         finished: list[int] = []
+        # The [1, L] results as Python lists once (not one tensor index per agent and field).
+        event, reward = res.event[0].tolist(), res.reward[0].tolist()
+        term_l, trunc_l = res.terminated[0].tolist(), res.truncated[0].tolist()
+        speed, vid = res.speed[0].tolist(), res.vid[0].tolist()
+        term_vals = {k: v[0].tolist() for k, v in res.terms.items()}
+        live = set(self.agents)
         for s, name in enumerate(self._slot_agent):
-            if name is None or name not in self.agents:
+            if name is None or name not in live:
                 continue
             stepped[name] = s
-            code = int(res.event[0, s])
-            term, trunc = bool(res.terminated[0, s]), bool(res.truncated[0, s])
+            code = event[s]
+            term, trunc = bool(term_l[s]), bool(trunc_l[s])
             if env_over and not term:
                 trunc = True
                 code = code or EVENT_NAMES.index("timeout")
-            rewards[name] = float(res.reward[0, s])
+            rewards[name] = reward[s]
             terms[name], truncs[name] = term, trunc
             infos[name] = {
-                "reward_terms": {k: float(v[0, s]) for k, v in res.terms.items()},
+                "reward_terms": {k: v[s] for k, v in term_vals.items()},
                 "event": EVENT_NAMES[code] if code else None,
-                "speed": float(res.speed[0, s]),
-                "vehicle_id": int(res.vid[0, s]),
+                "speed": speed[s],
+                "vehicle_id": vid[s],
             }
             if term or trunc:
                 finished.append(s)
@@ -195,10 +206,11 @@ class DrivingParallelEnv(ParallelEnv):
                 }
         # Observe before any respawn: finished cars' slots still hold their last state.
         row, ids = self._rows()
+        ids_l = ids[0].tolist()
         obs = {}
         for name, s in stepped.items():
             obs[name] = row(s)
-            infos[name]["neighbor_ids"] = ids[0, s].tolist()
+            infos[name]["neighbor_ids"] = ids_l[s]
         done_names = {self._slot_agent[s] for s in finished}
         self.agents = [a for a in self.agents if a not in done_names]
         if env_over:

@@ -57,3 +57,23 @@ def test_compiled_engine_state_has_the_eager_layout():
     assert state.keys() == compiled.state_dict().keys()
     compiled.load_state_dict(state)
     assert np.array_equal(compiled.observation().numpy(), eager.observation().numpy())
+
+
+def test_compiled_highway_makes_the_eager_lane_changes():
+    """On the highway the compiled step runs MOBIL on every world, masked (no data-dependent world
+    selection): the same lane changes, counts and observations as the eager engine."""
+    import torch
+
+    import mazone
+
+    runs = []
+    for compile in (False, True):  # noqa: A001
+        env = mazone.vector_env("highway", num_worlds=4, num_learned=4, compile=compile)
+        env.reset(seed=3)
+        gen = torch.Generator().manual_seed(0)
+        obs = [env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)[0].clone() for _ in range(300)]
+        runs.append((dict(env.world.stats), torch.stack(obs)))
+    (stats_e, obs_e), (stats_c, obs_c) = runs
+    assert stats_e["lane_changes"] > 10
+    assert stats_c == stats_e
+    torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
