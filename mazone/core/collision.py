@@ -39,8 +39,12 @@ def boxes_overlap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         ],
         -2,
     )  # [..., 4 axes, 2]
-    pa = torch.einsum("...kd,...ad->...ak", ca, axes)  # [..., 4 axes, 4 corners]
-    pb = torch.einsum("...kd,...ad->...ak", cb, axes)
+    if torch.compiler.is_compiling():  # elementwise (fused), not a batched matmul of 4 x 2 blocks
+        pa = (ca.unsqueeze(-3) * axes.unsqueeze(-2)).sum(-1)
+        pb = (cb.unsqueeze(-3) * axes.unsqueeze(-2)).sum(-1)
+    else:
+        pa = torch.einsum("...kd,...ad->...ak", ca, axes)  # [..., 4 axes, 4 corners]
+        pb = torch.einsum("...kd,...ad->...ak", cb, axes)
     separated = (pa.amax(-1) <= pb.amin(-1)) | (pb.amax(-1) <= pa.amin(-1))
     return ~separated.any(-1)
 

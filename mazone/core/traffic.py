@@ -32,11 +32,17 @@ def fmask(
 
 def as_float(mask: torch.Tensor) -> torch.Tensor:
     """A bool mask as float32 0 / 1 (through ``uint8``: about 7x faster than ``mask.float()`` on CPU)."""
-    return mask.view(torch.uint8).to(torch.float32) if mask.dtype == torch.bool else mask
+    if mask.dtype != torch.bool:
+        return mask
+    if torch.compiler.is_compiling():  # the compiler fuses the cast (no byte view: see COMPILE_OPTIONS)
+        return mask.to(torch.float32)
+    return mask.view(torch.uint8).to(torch.float32)
 
 
 def any_along(mask: torch.Tensor, dim: int) -> torch.Tensor:
     """``mask.any(dim)`` for a bool mask, as the ``amax`` of its bytes (several times faster on CPU)."""
+    if torch.compiler.is_compiling():
+        return mask.any(dim)
     return mask.view(torch.uint8).amax(dim).view(torch.bool)
 
 
@@ -50,11 +56,14 @@ def amin_first(x: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     n = x.shape[dim]
     d = dim % x.dim()
     key = (n, d, x.dim(), x.device)
-    w = _DESCENDING.get(key)
+    compiling = torch.compiler.is_compiling()  # compiled: a constant of the graph (no cache guard)
+    w = None if compiling else _DESCENDING.get(key)
     if w is None:
         shape = [1] * x.dim()
         shape[d] = n
-        w = _DESCENDING[key] = torch.arange(n, 0, -1, dtype=torch.float32, device=x.device).view(shape)
+        w = torch.arange(n, 0, -1, dtype=torch.float32, device=x.device).view(shape)
+        if not compiling:
+            _DESCENDING[key] = w
     first = n - (fmask(torch.eq, x, m, x) * w).amax(dim).long()
     return m.squeeze(d), first
 
@@ -245,6 +254,8 @@ _SELF_INFINITY: dict = {}
 
 def self_infinity(v_n: int, device: torch.device) -> torch.Tensor:
     """``[V, V]``: ``inf`` on the diagonal, 0 elsewhere (cached)."""
+    if torch.compiler.is_compiling():  # a constant of the graph (a cache lookup would be a guard)
+        return torch.diag(torch.full((v_n,), float("inf"), device=device))
     key = (v_n, device)
     if key not in _SELF_INFINITY:
         _SELF_INFINITY[key] = torch.diag(torch.full((v_n,), float("inf"), device=device))
@@ -474,7 +485,7 @@ def right_of_way(
     # yield or hold: on large batches the pair logic runs on that compact list (the same
     # elementwise arithmetic, and any / min over a car's pairs do not depend on their order);
     # small batches keep the pair layout (fewer ops).
-    compact = exists.numel() >= 4096
+    compact = exists.numel() >= 4096 and not torch.compiler.is_compiling()  # compiled: no data-dependent sizes
     if compact:
         sel = exists.reshape(-1).nonzero().squeeze(1)
         k = nb.idx.shape[nb.dim]

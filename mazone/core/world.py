@@ -53,10 +53,11 @@ class StepResult:
 
 
 COMPILE_OPTIONS = {"cpp.simdlen": 1, "size_asserts": False}
-"""Inductor options of the ``compile`` key. Scalar C++ loops: inductor's vectorized code for the
-engine's bool-to-int casts does not build with torch 2.13 (AVX512 and AVX2), and for the small
-batches compile is for they lose nothing. No size asserts in the generated code: dynamo's guards
-already check every input's shape and strides (``dynamic=False``)."""
+"""Inductor options of the ``compile`` key. Scalar C++ loops: for the small batches compile is
+for, the vectorized build measured no faster (1 to 256 worlds), and it only builds because the
+eager code's byte views of bool masks are off under compile (inductor 2.13's vectorized bool
+casts do not compile). No size asserts in the generated code: dynamo's guards already check every
+input's shape and strides (``dynamic=False``)."""
 
 
 def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:

@@ -77,3 +77,26 @@ def test_compiled_highway_makes_the_eager_lane_changes():
     assert stats_e["lane_changes"] > 10
     assert stats_c == stats_e
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "highway"])
+def test_compiled_engine_compiles_once_on_large_batches(scenario):
+    """Batches big enough for the eager engine's compact pair lists (nonzero: data-dependent sizes)
+    and its cached constants must not break the compiled graphs or recompile them step by step."""
+    import torch
+    from torch._dynamo.utils import counters
+
+    import mazone
+
+    counters.clear()
+    env = mazone.vector_env(scenario, num_worlds=64, num_learned=4, compile=True)
+    env.reset(seed=0)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    graphs = counters["stats"]["unique_graphs"]
+    assert not counters["graph_break"], dict(counters["graph_break"])
+    with torch.compiler.set_stance("fail_on_recompile"):
+        for _ in range(30):
+            env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    assert counters["stats"]["unique_graphs"] == graphs
