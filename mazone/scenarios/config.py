@@ -110,8 +110,10 @@ class ScenarioConfig:
     )
     compile: bool = _f(
         False,
-        "compile the scripted controller and the observation with torch.compile (inductor, no SIMD): "
-        "several times faster for small batches such as the single-world PettingZoo env, after a "
+        "compile the step (dynamics, lane changes, collisions, outcome, scripted controller), the "
+        "observation and the KPI update with torch.compile (inductor, scalar loops): several times "
+        "faster for small batches such as the single-world PettingZoo env (up to about 16 worlds; "
+        "from 64 worlds on the eager engine is as fast or faster), after a "
         "one-off compile when the world is built (seconds with inductor's on-disk cache, about a "
         "minute without); equal to the eager engine up to float rounding, not bit for bit",
     )
