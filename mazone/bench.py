@@ -12,7 +12,8 @@ Figures:
 - ``reference``: highway-env's ``intersection-v1`` with 4 controlled cars (random continuous
   actions), and mazone's simulated agent-seconds per wall second divided by highway-env's.
 
-Timings on shared machines are noisy: compare ratios measured in one run.
+Every rate is the median of 3 timed blocks (each block's figure is reported too). Timings on
+shared machines are noisy: compare ratios measured in one run.
 """
 
 from __future__ import annotations
@@ -33,8 +34,15 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench_vector(scenario: str, num_worlds: int, num_learned: int, steps: int, seed: int = 0) -> dict[str, Any]:
-    """Time ``steps`` random-action steps of ``vector_env``."""
+def _median(xs: list[float]) -> float:
+    return float(np.median(xs))
+
+
+def bench_vector(
+    scenario: str, num_worlds: int, num_learned: int, steps: int, seed: int = 0, repeats: int = 3
+) -> dict[str, Any]:
+    """Time ``repeats`` blocks of ``steps`` random-action steps of ``vector_env``; the rates are the
+    medians over the blocks (``blocks_agent_steps_per_s``: every block's figure)."""
     import mazone
 
     env = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, final_observation=False)
@@ -42,29 +50,45 @@ def bench_vector(scenario: str, num_worlds: int, num_learned: int, steps: int, s
     gen = torch.Generator().manual_seed(seed)
     for _ in range(3):
         env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
-    vehicles = 0
-    start = time.perf_counter()
-    for _ in range(steps):
-        env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
-        vehicles += int(env.world.state.alive.sum())
-    wall = time.perf_counter() - start
+    walls, veh_rates, vehicles_all = [], [], 0
+    for _ in range(repeats):
+        vehicles = 0
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+            vehicles += int(env.world.state.alive.sum())
+        wall = time.perf_counter() - start
+        walls.append(wall)
+        veh_rates.append(vehicles / wall)
+        vehicles_all += vehicles
+    rates = [steps * env.num_envs / w for w in walls]
+    agent = _median(rates)
     return {
         "scenario": scenario,
         "num_worlds": num_worlds,
         "num_learned": num_learned,
         "steps": steps,
-        "wall_s": wall,
-        "steps_per_s": steps / wall,
-        "agent_steps_per_s": steps * env.num_envs / wall,
-        "vehicle_steps_per_s": vehicles / wall,
-        "mean_vehicles_per_world": vehicles / steps / num_worlds,
-        "sim_agent_seconds_per_wall_s": steps * env.num_envs * env.dt / wall,
+        "repeats": repeats,
+        "wall_s": sum(walls),
+        "steps_per_s": agent / env.num_envs,
+        "agent_steps_per_s": agent,
+        "blocks_agent_steps_per_s": rates,
+        "vehicle_steps_per_s": _median(veh_rates),
+        "mean_vehicles_per_world": vehicles_all / (steps * repeats) / num_worlds,
+        "sim_agent_seconds_per_wall_s": agent * env.dt,
     }
 
 
-def bench_pettingzoo(scenario: str, steps: int, seed: int = 0, compile: bool = False) -> dict[str, Any]:  # noqa: A002
-    """Env steps/s of the single-world PettingZoo env with 4 learned and 8 scripted slots
-    (``compile``: the engine's ``compile`` key; ``build_s`` includes the compilation)."""
+def bench_pettingzoo(
+    scenario: str,
+    steps: int,
+    seed: int = 0,
+    compile: bool = False,  # noqa: A002
+    repeats: int = 3,
+) -> dict[str, Any]:
+    """Env steps/s of the single-world PettingZoo env with 4 learned and 8 scripted slots: the
+    median of ``repeats`` blocks of ``steps`` steps (``blocks_env_steps_per_s``: every block's
+    figure; ``compile``: the engine's ``compile`` key; ``build_s`` includes the compilation)."""
     from mazone.envs.driving import DrivingParallelEnv
 
     start = time.perf_counter()
@@ -73,16 +97,21 @@ def bench_pettingzoo(scenario: str, steps: int, seed: int = 0, compile: bool = F
     rng = np.random.default_rng(seed)
     env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})  # the first step compiles
     build = time.perf_counter() - start
-    start = time.perf_counter()
-    for _ in range(steps):
-        env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
-    wall = time.perf_counter() - start
+    walls = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
+        walls.append(time.perf_counter() - start)
+    rates = [steps / w for w in walls]
     return {
         "scenario": scenario,
         "compile": compile,
-        "env_steps_per_s": steps / wall,
+        "env_steps_per_s": _median(rates),
+        "blocks_env_steps_per_s": rates,
         "steps": steps,
-        "wall_s": wall,
+        "repeats": repeats,
+        "wall_s": sum(walls),
         "build_s": build,
     }
 
@@ -110,12 +139,14 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     # ops slower (measured: compiled intersection 1,000 -> 413 env steps/s, eager highway 240 -> 191).
     modes = (False, True) if not quick else (False,)  # --quick skips the one-off compilation
     out["pettingzoo"] = [
-        bench_pettingzoo(s, 300 if not quick else 20, compile=c) for c in modes for s in ("intersection", "highway")
+        bench_pettingzoo(s, 200 if not quick else 20, compile=c, repeats=3 if not quick else 1)
+        for c in modes
+        for s in ("intersection", "highway")
     ]
     out["vector_env"] = []
     for scenario in ("intersection", "highway"):
         for w in worlds:
-            out["vector_env"].append(bench_vector(scenario, w, 8, steps))
+            out["vector_env"].append(bench_vector(scenario, w, 8, steps, repeats=3 if not quick else 1))
             print(
                 f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
                 file=sys.stderr,

@@ -5,6 +5,7 @@ from mazone import bench
 
 def test_bench_vector_reports_consistent_figures():
     r = bench.bench_vector("intersection", num_worlds=4, num_learned=2, steps=3)
+    assert sorted(r["blocks_agent_steps_per_s"])[1] == r["agent_steps_per_s"]
     assert r["agent_steps_per_s"] > 0 and r["vehicle_steps_per_s"] >= r["agent_steps_per_s"] * 0.5
     assert abs(r["sim_agent_seconds_per_wall_s"] - r["agent_steps_per_s"] * 0.1) < 1e-6 * r["agent_steps_per_s"]
 
@@ -12,3 +13,5 @@ def test_bench_vector_reports_consistent_figures():
 def test_bench_pettingzoo_runs():
     r = bench.bench_pettingzoo("highway", steps=3)
     assert r["steps"] == 3 and r["env_steps_per_s"] > 0
+    blocks = r["blocks_env_steps_per_s"]
+    assert len(blocks) == r["repeats"] == 3 and sorted(blocks)[1] == r["env_steps_per_s"]
