@@ -7,7 +7,7 @@ Figures:
   (observations and rewards included, ``final_observation`` off as in training).
 - ``pettingzoo``: env steps/s of the single-world ``parallel_env`` (4 learned + 8 scripted), eager
   and with the engine's ``compile`` key (``build_s``: building, the first reset and step,
-  which include the compilation).
+  which include the compilation), each in a fresh process.
 - ``memory``: peak resident memory growth for building and stepping 4096 intersection worlds.
 - ``reference``: highway-env's ``intersection-v1`` with 4 controlled cars (random continuous
   actions), and mazone's simulated agent-seconds per wall second divided by highway-env's.
@@ -116,6 +116,25 @@ def bench_pettingzoo(
     }
 
 
+def bench_pettingzoo_fresh(scenario: str, steps: int, compile: bool, repeats: int, threads: int) -> dict[str, Any]:  # noqa: A002
+    """:func:`bench_pettingzoo` in a fresh Python process: in one process the figures of an env
+    depend on what ran before (after the 1,024-world batches small ops ran 1.3-2.4x slower; a
+    compiled highway env after a compiled intersection env 10-15 % slower)."""
+    import subprocess
+
+    code = (
+        "import json, sys, torch\n"
+        f"torch.set_num_threads({int(threads)})\n"
+        "from mazone.bench import bench_pettingzoo\n"
+        f"res = bench_pettingzoo({scenario!r}, {int(steps)}, compile={bool(compile)}, repeats={int(repeats)})\n"
+        "print(json.dumps(res))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"single-world benchmark of {scenario!r} (compile={compile}) failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
     """Peak RSS growth [MiB] of building and stepping ``num_worlds`` intersection worlds."""
     import mazone
@@ -135,11 +154,10 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     worlds = [64, 256, 1024] if not quick else [16, 64]
     steps = 30 if not quick else 10
     out: dict[str, Any] = {"torch_threads": torch.get_num_threads()}
-    # The single-world env first: after the large vector_env batches the same process runs small
-    # ops slower (measured: compiled intersection 1,000 -> 413 env steps/s, eager highway 240 -> 191).
+    # The single-world env in fresh processes (see bench_pettingzoo_fresh).
     modes = (False, True) if not quick else (False,)  # --quick skips the one-off compilation
     out["pettingzoo"] = [
-        bench_pettingzoo(s, 200 if not quick else 20, compile=c, repeats=3 if not quick else 1)
+        bench_pettingzoo_fresh(s, 200 if not quick else 20, c, 3 if not quick else 1, threads)
         for c in modes
         for s in ("intersection", "highway")
     ]

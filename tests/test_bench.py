@@ -15,3 +15,8 @@ def test_bench_pettingzoo_runs():
     assert r["steps"] == 3 and r["env_steps_per_s"] > 0
     blocks = r["blocks_env_steps_per_s"]
     assert len(blocks) == r["repeats"] == 3 and sorted(blocks)[1] == r["env_steps_per_s"]
+
+
+def test_bench_pettingzoo_in_a_fresh_process():
+    r = bench.bench_pettingzoo_fresh("intersection", steps=3, compile=False, repeats=1, threads=1)
+    assert r["scenario"] == "intersection" and not r["compile"] and r["env_steps_per_s"] > 0
