@@ -17,7 +17,7 @@ from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation_sets import make_observation_set
-from mazone.core.world import COMPILE_OPTIONS
+from mazone.core.world import compile_fn
 from mazone.scenarios.roundabout import RingYield
 
 
@@ -46,7 +46,7 @@ class Variant:
         self.kpis = KpiTracker(world)
         self._kpi_step = self.kpis.step
         if world.cfg.compile:  # see World._compile
-            self._kpi_step = torch.compile(self.kpis.step, dynamic=False, options=COMPILE_OPTIONS)
+            self._kpi_step = compile_fn(self.kpis.step)
         self.obs_set = make_observation_set(cfg, world, self.actions)
         self.last_kpis: dict[str, torch.Tensor] = {}
         self.ring = RingYield(world) if world.scenario.name == "roundabout" else None

@@ -60,6 +60,18 @@ casts do not compile). No size asserts in the generated code: dynamo's guards al
 input's shape and strides (``dynamic=False``)."""
 
 
+def compile_fn(fn: Any) -> Any:
+    """``torch.compile(fn)`` with inductor and :data:`COMPILE_OPTIONS` (fixed shapes). The options
+    are applied while compiling only: passed as ``options=``, dynamo patches inductor's config
+    around every call of the compiled function (about 16 us each, 3-4 calls per step)."""
+    from torch._inductor.compile_fx import compile_fx
+
+    def backend(gm: Any, example_inputs: Any) -> Any:
+        return compile_fx(gm, example_inputs, config_patches=COMPILE_OPTIONS)
+
+    return torch.compile(fn, dynamic=False, backend=backend)
+
+
 def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:
     """Compile the road and routes of ``cfg``'s scenario."""
     from mazone.scenarios import highway, intersection, merge, roundabout
@@ -145,21 +157,19 @@ class World:
         self.ctl = self.scripted_control()
 
     def _compile(self) -> None:
-        """``compile``: the graph-break-free parts of a step become inductor kernels: the
-        scripted controller (about 40 % of a single-world step in eager mode), the observation
-        (about 20 %), the dynamics with the route projection, the collision test over every
-        neighbour pair, the learned cars' lane assignment, the step's outcome and, on roads
-        without lane changes, the whole step up to the spawns (:meth:`_core`). Their inputs keep
-        fixed shapes, so each compiles once per world. The compiled functions are instance
-        attributes, which the engine's ``state_dict`` skips (they hold no state)."""
-        opts = COMPILE_OPTIONS
-        self.scripted_control = torch.compile(self.scripted_control, dynamic=False, options=opts)  # type: ignore[method-assign]
-        self.observer.observe = torch.compile(self.observer.observe, dynamic=False, options=opts)  # type: ignore[method-assign]
-        self._move = torch.compile(self._move, dynamic=False, options=opts)  # type: ignore[method-assign]
-        self._collisions = torch.compile(neighbor_collisions, dynamic=False, options=opts)
-        self._learned_lanes = torch.compile(self._learned_lanes, dynamic=False, options=opts)  # type: ignore[method-assign]
-        self._outcome = torch.compile(self._outcome, dynamic=False, options=opts)  # type: ignore[method-assign]
-        self._core = torch.compile(self._core, dynamic=False, options=opts)  # type: ignore[method-assign]
+        """``compile``: the step up to the spawns (:meth:`_core`: dynamics with the route
+        projection, lane changes, collisions, outcome, the next scripted commands) and the
+        observation become inductor graphs; the parts are compiled on their own too, for the
+        eager callers (reset's warm-up, spawns). Their inputs keep fixed shapes, so each compiles
+        once per world. The compiled functions are instance attributes, which the engine's
+        ``state_dict`` skips (they hold no state)."""
+        self.scripted_control = compile_fn(self.scripted_control)  # type: ignore[method-assign]
+        self.observer.observe = compile_fn(self.observer.observe)  # type: ignore[method-assign]
+        self._move = compile_fn(self._move)  # type: ignore[method-assign]
+        self._collisions = compile_fn(neighbor_collisions)
+        self._learned_lanes = compile_fn(self._learned_lanes)  # type: ignore[method-assign]
+        self._outcome = compile_fn(self._outcome)  # type: ignore[method-assign]
+        self._core = compile_fn(self._core)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
