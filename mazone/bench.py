@@ -42,7 +42,8 @@ def bench_vector(
     scenario: str, num_worlds: int, num_learned: int, steps: int, seed: int = 0, repeats: int = 3
 ) -> dict[str, Any]:
     """Time ``repeats`` blocks of ``steps`` random-action steps of ``vector_env``; the rates are the
-    medians over the blocks (``blocks_agent_steps_per_s``: every block's figure)."""
+    medians over the blocks, each rate on its own (``blocks_agent_steps_per_s``: every block's
+    figure)."""
     import mazone
 
     env = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, final_observation=False)
@@ -132,7 +133,10 @@ def bench_pettingzoo_fresh(scenario: str, steps: int, compile: bool, repeats: in
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"single-world benchmark of {scenario!r} (compile={compile}) failed:\n{proc.stderr[-2000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    lines = proc.stdout.strip().splitlines()
+    if not lines:
+        raise RuntimeError(f"single-world benchmark of {scenario!r} (compile={compile}) printed nothing")
+    return json.loads(lines[-1])
 
 
 def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:

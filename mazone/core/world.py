@@ -60,16 +60,19 @@ casts do not compile). No size asserts in the generated code: dynamo's guards al
 input's shape and strides (``dynamic=False``)."""
 
 
+def _inductor_backend(gm: Any, example_inputs: Any) -> Any:
+    """Inductor with :data:`COMPILE_OPTIONS` (one module-level function: dynamo reuses compiled
+    graphs across engines only for the same backend object)."""
+    from torch._inductor.compile_fx import compile_fx
+
+    return compile_fx(gm, example_inputs, config_patches=COMPILE_OPTIONS)
+
+
 def compile_fn(fn: Any) -> Any:
     """``torch.compile(fn)`` with inductor and :data:`COMPILE_OPTIONS` (fixed shapes). The options
     are applied while compiling only: passed as ``options=``, dynamo patches inductor's config
     around every call of the compiled function (about 16 us each, 3-4 calls per step)."""
-    from torch._inductor.compile_fx import compile_fx
-
-    def backend(gm: Any, example_inputs: Any) -> Any:
-        return compile_fx(gm, example_inputs, config_patches=COMPILE_OPTIONS)
-
-    return torch.compile(fn, dynamic=False, backend=backend)
+    return torch.compile(fn, dynamic=False, backend=_inductor_backend)
 
 
 def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:
@@ -273,7 +276,7 @@ class World:
         return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
 
     def _core(
-        self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor, tick: torch.Tensor
+        self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor, tick: torch.Tensor | None
     ) -> tuple[dict[str, Any], torch.Tensor]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
         commands (with ``compile``, one compiled graph). Returns the :class:`StepResult` fields
@@ -403,7 +406,8 @@ class World:
         n_l = self.num_learned
         s_before = self.state.s[:, :n_l].clone()
         self._tick += 1
-        fields, counts = self._core(accel, steer, s_before, torch.tensor(self._tick, device=self.device))
+        tick = torch.tensor(self._tick, device=self.device) if self.cfg.compile else None
+        fields, counts = self._core(accel, steer, s_before, tick)
         result = StepResult(**fields)
         collided_s, exited, exited_60, *changes = counts.tolist()
         self.stats["scripted_collisions"] += collided_s

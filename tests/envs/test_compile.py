@@ -75,11 +75,13 @@ def test_compiled_highway_makes_the_eager_lane_changes():
         runs.append((dict(env.world.stats), torch.stack(obs)))
     (stats_e, obs_e), (stats_c, obs_c) = runs
     assert stats_e["lane_changes"] > 10
+    # Exact: the masked decisions take the same comparisons on values equal to float rounding; a
+    # tie within rounding of a MOBIL threshold would show here first.
     assert stats_c == stats_e
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("scenario", ["intersection", "highway"])
+@pytest.mark.parametrize("scenario", ["intersection", "highway", "merge"])
 def test_compiled_engine_compiles_once_on_large_batches(scenario):
     """Batches big enough for the eager engine's compact pair lists (nonzero: data-dependent sizes)
     and its cached constants must not break the compiled graphs or recompile them step by step."""
@@ -96,7 +98,24 @@ def test_compiled_engine_compiles_once_on_large_batches(scenario):
         env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
     graphs = counters["stats"]["unique_graphs"]
     assert not counters["graph_break"], dict(counters["graph_break"])
+    assert not counters["unimplemented"], dict(counters["unimplemented"])  # e.g. a fallback to eager
     with torch.compiler.set_stance("fail_on_recompile"):
         for _ in range(30):
             env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
     assert counters["stats"]["unique_graphs"] == graphs
+
+
+def test_compiled_engines_share_their_graphs():
+    """Engines with the same shapes reuse the compiled graphs: the ninth compiled env of a process
+    must not hit dynamo's recompile limit (8) and fall back to the eager engine."""
+    from torch._dynamo.utils import counters
+
+    counters.clear()
+    graphs = None
+    for i in range(10):
+        env = intersection_v0.parallel_env(num_learned=2, compile=True)
+        _trace(env, i, 3)
+        if graphs is None:
+            graphs = counters["stats"]["unique_graphs"]
+    assert counters["stats"]["unique_graphs"] == graphs
+    assert not counters["unimplemented"], dict(counters["unimplemented"])
