@@ -60,6 +60,18 @@ casts do not compile). No size asserts in the generated code: dynamo's guards al
 input's shape and strides (``dynamic=False``)."""
 
 
+_SPAWN_FIELDS = ("alive", "x", "y", "speed", "length", "route", "prev_route", "s")
+"""The state fields the spawn checks read (:func:`mazone.core.traffic.path_positions` and the gaps)."""
+
+
+def _select_worlds(st: VehicleState, idx: torch.Tensor) -> VehicleState:
+    """The rows ``idx`` of the spawn fields of ``st`` (a partial state: copies, not views)."""
+    sub = object.__new__(VehicleState)
+    for name in _SPAWN_FIELDS:
+        setattr(sub, name, getattr(st, name)[idx])
+    return sub
+
+
 def _inductor_backend(gm: Any, example_inputs: Any) -> Any:
     """Inductor with :data:`COMPILE_OPTIONS` (one module-level function: dynamo reuses compiled
     graphs across engines only for the same backend object)."""
@@ -486,7 +498,7 @@ class World:
         if wsel.numel() == 0:
             return
         arrive, u = arrive[wsel], u[:, wsel]
-        sub = VehicleState(**{k: v[wsel] for k, v in vars(st).items()})
+        sub = _select_worlds(st, wsel)
         pick = (u[1] * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
         route = sd.entry_routes[torch.arange(e_n, device=self.device).expand_as(pick), pick]
         s0 = routes.spawn_s[route]
@@ -543,7 +555,10 @@ class World:
 
         def put(field: torch.Tensor, value: torch.Tensor | float) -> None:
             if flat is None:  # small batches: one op per field
-                field.copy_(torch.where(mask, value, field))
+                if isinstance(value, torch.Tensor):
+                    field.copy_(torch.where(mask, value, field))
+                else:
+                    field.masked_fill_(mask, value)
             elif isinstance(value, torch.Tensor):
                 field.view(-1).index_copy_(0, flat, value.reshape(-1).index_select(0, flat).to(field.dtype))
             else:
@@ -599,8 +614,7 @@ class World:
         pick = (self._rand(*cell.shape) * cnt).long().clamp(max=sd.learned_routes.shape[1] - 1)
         route = sd.learned_routes[entry, pick]
         # Clearance against the cars on the road (excluding the slots being refilled).
-        sub = VehicleState(**{k: v[w_idx] for k, v in vars(st).items()})
-        sub.alive = sub.alive.clone()
+        sub = _select_worlds(st, w_idx)
         sub.alive[torch.arange(len(w_idx), device=self.device), l_idx] = False
         s_j = traffic.path_positions(sub, routes, route)  # [P, M, V]
         gap = s_j - s0.unsqueeze(-1)
