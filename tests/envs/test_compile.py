@@ -119,3 +119,30 @@ def test_compiled_engines_share_their_graphs():
             graphs = counters["stats"]["unique_graphs"]
     assert counters["stats"]["unique_graphs"] == graphs
     assert not counters["unimplemented"], dict(counters["unimplemented"])
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"reward": {"progress": 3.0, "arrived": 1.0, "collision": -10.0, "off_road": -10.0, "comfort": -0.5}},
+        {"traffic_params": {"acc_max": 3.0}},
+    ],
+)
+def test_shared_graphs_keep_each_engines_constants(config):
+    """Compiled graphs are shared between engines of one process: an engine with other reward
+    weights or controller constants must not run the graphs specialised to the first one."""
+    import torch
+
+    import mazone
+
+    def run(compile, **kw):  # noqa: A002
+        env = mazone.vector_env("intersection", num_worlds=4, num_learned=2, compile=compile, **kw)
+        env.reset(seed=1)
+        gen = torch.Generator().manual_seed(0)
+        out = [env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1) for _ in range(40)]
+        return torch.stack([o[1] for o in out]), torch.stack([o[0] for o in out])
+
+    run(True)  # the default config compiles first
+    (rew_c, obs_c), (rew_e, obs_e) = run(True, **config), run(False, **config)
+    torch.testing.assert_close(rew_c, rew_e, atol=1e-4, rtol=0)
+    torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
