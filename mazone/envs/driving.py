@@ -222,6 +222,12 @@ class DrivingParallelEnv(ParallelEnv):
             self.world.spawn_learned(mask)
             self._name_slots(finished)
             new_obs, new_infos = self._observe()
+            # The cars that go on see the new cars too (as the vector env's rows do): the state
+            # they act on next.
+            for name in self.agents:
+                if name in stepped:
+                    obs[name] = new_obs[name]
+                    infos[name]["neighbor_ids"] = new_infos[name]["neighbor_ids"]
             for s in finished:
                 name = self._slot_agent[s]
                 assert name is not None

@@ -115,3 +115,27 @@ def test_scripted_learned_cars_arrive():
         _, _, term, trunc, infos = env.step(env.scripted_actions())
         events.update({a: infos[a]["event"] for a in term if term[a] or trunc[a]})
     assert list(events.values()).count("arrived") >= 3, events
+
+
+@pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
+def test_observations_after_a_respawn_are_of_the_current_state(mod):
+    """On a step where finished cars are replaced, every live agent's observation (and its
+    neighbour ids) is of the state after the respawn: the cars that go on see the new cars, as
+    the vector env's rows do."""
+    env = mod.parallel_env(num_learned=4, respawn=True, max_steps=200)
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    respawns = 0
+    for _ in range(200):
+        if not env.agents:
+            break
+        before = set(env.agents)
+        obs, _, _, _, infos = env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
+        if not set(env.agents) - before:
+            continue
+        respawns += 1
+        fresh, fresh_infos = env.unwrapped._observe()
+        for a in env.agents:
+            np.testing.assert_array_equal(obs[a], fresh[a])
+            assert infos[a]["neighbor_ids"] == fresh_infos[a]["neighbor_ids"]
+    assert respawns >= 3
