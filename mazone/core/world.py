@@ -362,29 +362,29 @@ class World:
         # that one step only runs MOBIL on a fraction of the worlds.
         period = max(1, int(round(p.lane_change_delay / self.dt)))
         active &= (((self._tick if tick is None else tick) + self._lc_phase) % period == 0).unsqueeze(1)
-        if torch.compiler.is_compiling():
+        compiling = torch.compiler.is_compiling()
+        if compiling:
             # Every world; a fresh Neighbors: the state moved since the lists were made.
             cand = traffic.Neighbors(idx=self.nb.idx, valid=self.nb.valid, k_first=self.nb.k_first)
             choice = traffic.mobil(st, routes, nb, p, cand, active, dense=True)
-            changed = choice != st.route
-            st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
-            st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
-            st.route.copy_(choice)
-            self._learned_lanes()
-            return changed.sum()
-        wsel = active.any(1).nonzero().flatten()
-        if wsel.numel():
+        else:
+            wsel = active.any(1).nonzero().flatten()
+            if not wsel.numel():
+                self._learned_lanes()
+                return None
             sub = VehicleState(**{k: v[wsel] for k, v in vars(st).items()})
             # The state moved since the neighbour lists were made: gather afresh (no cache).
             cand = self.nb.select(wsel)
             choice = st.route.clone()
             choice[wsel] = traffic.mobil(sub, routes, nb, p, cand, active[wsel])
-            changed = choice != st.route
-            self.stats["lane_changes"] += int(changed.sum())
-            st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
-            st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
-            st.route.copy_(choice)
+        changed = choice != st.route
+        st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
+        st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
+        st.route.copy_(choice)
         self._learned_lanes()
+        if compiling:
+            return changed.sum()
+        self.stats["lane_changes"] += int(changed.sum())
         return None
 
     def _learned_lanes(self) -> None:
