@@ -60,6 +60,9 @@ casts do not compile). No size asserts in the generated code: dynamo's guards al
 input's shape and strides (``dynamic=False``)."""
 
 
+SPAWN_CANDIDATES = 4
+"""Spawn cells a respawning learned car tries (:meth:`World.spawn_learned`)."""
+
 _SPAWN_FIELDS = ("alive", "x", "y", "speed", "length", "route", "prev_route", "s")
 """The state fields the spawn checks read (:func:`mazone.core.traffic.path_positions` and the gaps)."""
 
@@ -170,6 +173,8 @@ class World:
         if cfg.compile:
             self._compile()
         self.ctl = self.scripted_control()
+        if cfg.compile:
+            self._precompile_spawns()
 
     def _compile(self) -> None:
         """``compile``: the step up to the spawns (:meth:`_core`: dynamics with the route
@@ -185,6 +190,8 @@ class World:
         self._learned_lanes = compile_fn(self._learned_lanes)  # type: ignore[method-assign]
         self._outcome = compile_fn(self._outcome)  # type: ignore[method-assign]
         self._core = compile_fn(self._core)  # type: ignore[method-assign]
+        self._spawn_learned_dense = compile_fn(self._spawn_learned_rows)
+        self._spawn_scripted_rows = compile_fn(self._spawn_scripted_rows)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ random helpers
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -213,7 +220,7 @@ class World:
             for slot in range(self.num_learned):
                 mask = torch.zeros(self.num_worlds, self.num_learned, dtype=torch.bool, device=self.device)
                 mask[:, slot] = True
-                self.spawn_learned(mask, candidates=n_cells)
+                self.spawn_learned(mask, candidates=n_cells, dense=False)
         self._refresh_control()
 
     # ------------------------------------------------------------------ control
@@ -486,18 +493,40 @@ class World:
     # ------------------------------------------------------------------ spawning
     def _spawn_scripted(self, rate: float = 1.0) -> None:
         """Poisson arrivals at every entry (``traffic_density`` per second); an arrival enters when
-        its entry is clear and a scripted slot is free. Only worlds with an arrival are examined."""
-        st, routes, sd = self.state, self.routes, self.scenario
+        its entry is clear and a scripted slot is free. Eager, only worlds with an arrival are
+        examined; with ``compile``, every world in one compiled graph (when any has an arrival)."""
         n_s = self.num_slots - self.num_learned
         if n_s == 0 or self.cfg.traffic_density <= 0:
             return
-        w_n, e_n = self.num_worlds, sd.entry_routes.shape[0]
+        w_n, e_n = self.num_worlds, self.scenario.entry_routes.shape[0]
         u = self._rand(4, w_n, e_n)
         arrive = u[0] < self.cfg.traffic_density * self.dt * rate
-        wsel = arrive.any(1).nonzero().flatten()
-        if wsel.numel() == 0:
-            return
-        arrive, u = arrive[wsel], u[:, wsel]
+        if self.cfg.compile:
+            if not bool(arrive.any()):
+                return
+            worlds = torch.arange(w_n, device=self.device)
+            spawned, mask = self._spawn_scripted_rows(worlds, arrive, u, dense=True)
+            spawned = int(spawned)
+            if spawned:  # the lane-change phases, drawn where the eager engine draws them
+                phase = self._rand(w_n, self.num_slots) * self.params.lane_change_delay
+                self.state.lc_timer.copy_(torch.where(mask, phase, self.state.lc_timer))
+        else:
+            wsel = arrive.any(1).nonzero().flatten()
+            if wsel.numel() == 0:
+                return
+            spawned = int(self._spawn_scripted_rows(wsel, arrive[wsel], u[:, wsel], dense=False)[0])
+        self.stats["scripted_spawned"] += spawned
+
+    def _spawn_scripted_rows(
+        self, wsel: torch.Tensor, arrive: torch.Tensor, u: torch.Tensor, dense: bool
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_spawn_scripted` in the worlds ``wsel`` (``arrive [A, E]``, random numbers
+        ``u [4, A, E]``); returns the number of cars placed and their slots ``[W, V]``. ``dense``
+        (the compiled call, on every world): no data-dependent early exit, and the lane-change
+        phases of the new cars are left to the caller (drawn only when a car enters, as eager).
+        The semantics do not depend on whether the call runs compiled (dynamo may run it eager)."""
+        st, routes, sd = self.state, self.routes, self.scenario
+        e_n = sd.entry_routes.shape[0]
         sub = _select_worlds(st, wsel)
         pick = (u[1] * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
         route = sd.entry_routes[torch.arange(e_n, device=self.device).expand_as(pick), pick]
@@ -506,7 +535,7 @@ class World:
         alive = sub.alive.unsqueeze(1) & ~torch.isnan(gap)
         v_lim = routes.gather(routes.speed_limit, route, routes.point_index(s0))
         near = alive & (gap > -12.0) & (gap < 12.0 + 1.5 * v_lim.unsqueeze(-1))
-        arrive &= ~near.any(-1)
+        arrive = arrive & ~near.any(-1)
         d_lead, j_lead = torch.where(alive & (gap > 0), gap, 1e6).min(-1)
         v_lead = sub.speed.gather(1, j_lead)
         spread = self.cfg.behavior_randomization
@@ -517,8 +546,8 @@ class World:
         empty[:, : self.num_learned] = False
         rank = torch.cumsum(empty.long(), 1) - 1
         take = empty & (rank < arrive.sum(1, keepdim=True))
-        if not bool(take.any()):
-            return
+        if not dense and not bool(take.any()):
+            return take.sum(), take
         entry = torch.argsort((~arrive).to(torch.int8), dim=1, stable=True).gather(1, rank.clamp(0, e_n - 1))
 
         def full(t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -529,9 +558,16 @@ class World:
         mask = torch.zeros_like(st.alive)
         mask[wsel] = take
         self._place(
-            mask, full(route, st.route), full(s0, st.s), full(speed, st.speed), full(v0, st.v0), full(tw, st.v0), None
+            mask,
+            full(route, st.route),
+            full(s0, st.s),
+            full(speed, st.speed),
+            full(v0, st.v0),
+            full(tw, st.v0),
+            None,
+            phases=not dense,
         )
-        self.stats["scripted_spawned"] += int(take.sum())
+        return take.sum(), mask
 
     def _place(
         self,
@@ -542,8 +578,12 @@ class World:
         v0: torch.Tensor,
         time_wanted: torch.Tensor,
         goal: torch.Tensor | None,
+        lc_u: torch.Tensor | None = None,
+        phases: bool = True,
     ) -> None:
-        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``)."""
+        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``; ``lc_u``: the
+        lane-change timers' random phases in [0, 1), ``None``: drawn here; ``phases=False``: the
+        timers are left to the caller)."""
         st, routes = self.state, self.routes
         pos, head = routes.sample(route, s0)
         new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
@@ -551,7 +591,8 @@ class World:
 
         # The slots written, as flat indices: index_copy_ / index_fill_ there write the same
         # values as field.copy_(torch.where(mask, value, field)), without a pass over every slot.
-        flat = mask.reshape(-1).nonzero().squeeze(1) if mask.numel() >= 4096 else None
+        big = mask.numel() >= 4096 and not torch.compiler.is_compiling()
+        flat = mask.reshape(-1).nonzero().squeeze(1) if big else None
 
         def put(field: torch.Tensor, value: torch.Tensor | float) -> None:
             if flat is None:  # small batches: one op per field
@@ -571,7 +612,8 @@ class World:
         for f in (st.accel, st.prev_accel, st.steer, st.lateral, st.heading_err, st.wait, st.odometer):
             put(f, 0.0)
         # Random phase of the lane-change decisions, so that neighbours do not decide in lockstep.
-        put(st.lc_timer, self._rand(*mask.shape) * self.params.lane_change_delay)
+        if phases:
+            put(st.lc_timer, (self._rand(*mask.shape) if lc_u is None else lc_u) * self.params.lane_change_delay)
         put(st.route, route)
         put(st.prev_route, route)
         put(st.s, s0)
@@ -585,7 +627,7 @@ class World:
         st.alive.copy_(st.alive | mask)
         self._zero_control(mask)
 
-    def spawn_learned(self, mask: torch.Tensor, candidates: int = 4) -> None:
+    def spawn_learned(self, mask: torch.Tensor, candidates: int = SPAWN_CANDIDATES, dense: bool | None = None) -> None:
         """Place new learned cars into the learned slots ``mask [W, L]``.
 
         Simultaneous spawns in one world draw from disjoint spawn cells (so they never overlap each
@@ -594,24 +636,83 @@ class World:
         speed) behind to ``max(14 m, 5 m + 1 s x entry speed)`` ahead. When none is clear the
         candidate with the most room is used (counted in ``stats["spawn_conflicts"]``).
         :meth:`reset` places the learned slots one after the other, each trying every cell.
+
+        Eager, the checks run on the slots in ``mask`` only; with ``compile`` (or ``dense=True``),
+        on every learned slot (fixed shapes, one compiled graph) with the eager engine's random
+        numbers: the same cars. Reset's placements run eager (another candidate count would
+        compile a second graph).
         """
         if not bool(mask.any()):
             return
+        n_c, w_n, n_l = self.scenario.learned_cells.shape[0], self.num_worlds, self.num_learned
+        perm_u = self._rand(w_n, n_c)
+        if self.cfg.compile if dense is None else dense:
+            # The eager draws ([spawns, candidates] each), placed at the rows of their slots.
+            flat = mask.reshape(-1)
+            n_p = int(flat.sum())
+            u = torch.zeros(2, w_n * n_l, candidates, device=self.device)
+            u[0, flat] = self._rand(n_p, candidates)
+            u[1, flat] = self._rand(n_p, candidates)
+            conflicts = self._spawn_learned_all(mask, perm_u, u, self._rand(w_n, self.num_slots))
+        else:
+            w_idx, l_idx = mask.nonzero(as_tuple=True)
+            u_s0 = self._rand(len(w_idx), candidates)
+            conflicts = self._spawn_learned_rows(mask, w_idx, l_idx, perm_u, u_s0, self._rand(*u_s0.shape), None)
+        self.stats["spawn_conflicts"] += int(conflicts)
+
+    def _spawn_learned_all(
+        self, mask: torch.Tensor, perm_u: torch.Tensor, u: torch.Tensor, lc_u: torch.Tensor
+    ) -> torch.Tensor:
+        """:meth:`_spawn_learned_rows` on every learned slot (compiled with ``compile``)."""
+        rows = torch.arange(self.num_worlds * self.num_learned, device=self.device)
+        w_idx, l_idx = rows // self.num_learned, rows % self.num_learned
+        rows_fn = self._spawn_learned_dense if self.cfg.compile else self._spawn_learned_rows
+        return rows_fn(mask, w_idx, l_idx, perm_u, u[0], u[1], lc_u)
+
+    def _precompile_spawns(self) -> None:
+        """``compile``: build the spawn graphs now (with nothing to place: no state changes), not
+        at the first arrival or respawn, which would take seconds inside a step."""
+        w_n, n_l, v_n = self.num_worlds, self.num_learned, self.num_slots
+        if n_l:
+            mask = torch.zeros(w_n, n_l, dtype=torch.bool, device=self.device)
+            n_c = self.scenario.learned_cells.shape[0]
+            perm_u = torch.zeros(w_n, n_c, device=self.device)
+            u = torch.zeros(2, w_n * n_l, SPAWN_CANDIDATES, device=self.device)
+            self._spawn_learned_all(mask, perm_u, u, perm_u.new_zeros(w_n, v_n))
+        if v_n > n_l and self.cfg.traffic_density > 0:
+            e_n = self.scenario.entry_routes.shape[0]
+            u = torch.zeros(4, w_n, e_n, device=self.device)
+            arrive = torch.zeros(w_n, e_n, dtype=torch.bool, device=self.device)
+            self._spawn_scripted_rows(torch.arange(w_n, device=self.device), arrive, u, dense=True)
+
+    def _spawn_learned_rows(
+        self,
+        mask: torch.Tensor,
+        w_idx: torch.Tensor,
+        l_idx: torch.Tensor,
+        perm_u: torch.Tensor,
+        u_s0: torch.Tensor,
+        u_pick: torch.Tensor,
+        lc_u: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """:meth:`spawn_learned` on the rows ``(w_idx, l_idx)`` (the slots of ``mask``, or every
+        learned slot: rows outside ``mask`` are computed and dropped). ``perm_u [W, C]``,
+        ``u_s0``/``u_pick [P, M]`` and ``lc_u`` (``None``: drawn here) are its random numbers;
+        returns the number of spawns without a clear candidate."""
         st, routes, sd = self.state, self.routes, self.scenario
-        w_idx, l_idx = mask.nonzero(as_tuple=True)
         n_c = sd.learned_cells.shape[0]
-        perm = torch.argsort(self._rand(self.num_worlds, n_c), dim=1)[w_idx]  # [P, C]
+        perm = torch.argsort(perm_u, dim=1)[w_idx]  # [P, C]
         rank = (torch.cumsum(mask.long(), 1) - 1)[w_idx, l_idx]
         n_sp = mask.long().sum(1)[w_idx]
-        m = torch.arange(candidates, device=self.device)
+        m = torch.arange(u_s0.shape[1], device=self.device)
         c_idx = rank.unsqueeze(1) + n_sp.unsqueeze(1) * m  # [P, M]
         c_ok = c_idx < n_c
-        cell = perm.gather(1, c_idx.clamp(max=n_c - 1))
+        cell = perm.gather(1, c_idx.clamp(0, n_c - 1))
         info = sd.learned_cells[cell]  # [P, M, 3]
         entry = info[..., 0].long()
-        s0 = info[..., 1] + (info[..., 2] - info[..., 1]) * self._rand(*cell.shape)
+        s0 = info[..., 1] + (info[..., 2] - info[..., 1]) * u_s0
         cnt = self._learned_count[entry]
-        pick = (self._rand(*cell.shape) * cnt).long().clamp(max=sd.learned_routes.shape[1] - 1)
+        pick = (u_pick * cnt).long().clamp(max=sd.learned_routes.shape[1] - 1)
         route = sd.learned_routes[entry, pick]
         # Clearance against the cars on the road (excluding the slots being refilled).
         sub = _select_worlds(st, w_idx)
@@ -638,7 +739,7 @@ class World:
         # When no candidate is clear, take the one whose nearest car is farthest away.
         room = torch.where(c_ok, dist2.amin(-1), -1.0)
         first = torch.where(clear.any(1), clear.float().argmax(1), room.argmax(1))
-        self.stats["spawn_conflicts"] += int((~clear.any(1)).sum())
+        conflicts = (~clear.any(1) & mask[w_idx, l_idx]).sum()
         sel = first.unsqueeze(1)
         route_p, s0_p = route.gather(1, sel).squeeze(1), s0.gather(1, sel).squeeze(1)
         ahead = torch.where(alive & ~torch.isnan(gap) & (gap > 0), gap, torch.full_like(gap, 1e6))
@@ -647,7 +748,7 @@ class World:
         v_lim = routes.gather(routes.speed_limit, route_p, routes.point_index(s0_p))
         speed = torch.where(d_lead < 40.0, torch.minimum(v_lead, 0.7 * v_lim), 0.7 * v_lim)
         full = torch.zeros_like(st.alive)
-        full[w_idx, l_idx] = True
+        full[:, : mask.shape[1]] = mask
 
         def scatter(vals: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
             out = torch.zeros_like(like)
@@ -663,7 +764,9 @@ class World:
             torch.ones_like(st.v0),
             torch.full_like(st.time_wanted, TIME_WANTED),
             scatter(goal, st.goal_s),
+            lc_u,
         )
+        return conflicts
 
     # ------------------------------------------------------------------ observation
     def observe(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -71,3 +71,34 @@ def test_yield_to_a_car_with_priority():
     assert w.stats["scripted_exited"] == 2
     assert yielded and entered[1] < entered[0]  # the main-road car went first
     assert min_gap > 4.0
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "highway"])
+def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
+    """The compiled engine's respawn checks every learned slot (fixed shapes) and drops the rows
+    outside the mask; with the same random numbers it must place exactly the eager engine's cars."""
+    from mazone.core import snapshot
+
+    cfg = make_config(scenario, num_learned=4)
+    base = World(cfg, num_worlds=6, seed=2)
+    base.reset(seed=2)
+    for _ in range(20):
+        base.step(torch.zeros(6, 4), torch.zeros(6, 4))
+    saved = snapshot.state_dict(base)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        mask = torch.rand(6, 4, generator=gen) < 0.4
+        mask[0, :] = True  # every slot of one world at once (disjoint cells)
+        worlds = []
+        for dense in (False, True):
+            w = World(cfg, num_worlds=6, seed=2)
+            snapshot.load_state_dict(w, saved)
+            w.state.alive[:, :4] &= ~mask
+            w.spawn_learned(mask, dense=dense)
+            worlds.append(w)
+        sparse, dense_w = worlds
+        for name, value in vars(sparse.state).items():
+            assert torch.equal(value, getattr(dense_w.state, name)), name
+        assert torch.equal(sparse.next_vid, dense_w.next_vid)
+        assert sparse.stats == dense_w.stats
+        assert bool(dense_w.state.alive[:, :4][mask].all())

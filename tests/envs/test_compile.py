@@ -96,6 +96,13 @@ def test_compiled_engine_compiles_once_on_large_batches(scenario):
     gen = torch.Generator().manual_seed(0)
     for _ in range(3):
         env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    respawned = 0
+    for _ in range(100):  # until a learned car has respawned (its placement is a graph of its own)
+        _, _, terminated, truncated, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+        respawned += int((terminated | truncated).sum())
+        if respawned:
+            break
+    assert respawned
     graphs = counters["stats"]["unique_graphs"]
     assert not counters["graph_break"], dict(counters["graph_break"])
     assert not counters["unimplemented"], dict(counters["unimplemented"])  # e.g. a fallback to eager
