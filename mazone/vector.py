@@ -52,8 +52,10 @@ def baseline_observation(world: World, variant: Variant, kind: str = "empty_road
             f"the 'empty_road' baseline exists for observation 'default' and 'highway_paper' "
             f"(this env has {cfg.observation!r}); use 'zeros'"
         )
-    raw = np.zeros(spec.size, dtype=np.float32)
-    names = list(spec.names)
+    obs_set = variant.obs_set
+    command = list(getattr(obs_set, "_command", []))  # the action adapter's command group, appended last
+    names = list(spec.names)[: spec.size - len(command)]
+    raw = np.zeros(len(names), dtype=np.float32)
     limit = float(world.routes.speed_limit.max())
     raw[names.index("ego_speed")] = limit
     raw[names.index("ego_speed_limit")] = limit
@@ -70,6 +72,9 @@ def baseline_observation(world: World, variant: Variant, kind: str = "empty_road
         sl = spec.layout[f"neighbor_{j}"]
         obs[sl] = 0.0
         obs[sl.start] = -1.0
+    if command:  # the command at the speed limit, no lane change (as the highway paper's baseline)
+        cmd = torch.tensor([limit if f[0].endswith("speed") else 0.0 for f in command], device=world.device)
+        obs = torch.cat([obs, obs_set._normalize_command(cmd)])
     return obs
 
 

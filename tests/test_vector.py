@@ -60,8 +60,11 @@ def test_scripted_only_traffic_runs():
     assert env.world.state.alive.any()
 
 
-def test_empty_road_baseline():
-    env = mazone.vector_env("highway", num_worlds=1, num_learned=1)
+@pytest.mark.parametrize("action_type", ["continuous", "meta"])
+def test_empty_road_baseline(action_type):
+    """Also with the ``meta`` actions' command group appended to the vector (the shipped highway
+    policy's observation): the baseline has the observation's size."""
+    env = mazone.vector_env("highway", num_worlds=1, num_learned=1, action_type=action_type)
     b = env.baseline_observation("empty_road")
     lay = env.observation_layout
     assert b.shape == (env.obs_dim,)
@@ -69,3 +72,6 @@ def test_empty_road_baseline():
     raw = env.feature_low + (b.numpy() + 1) / 2 * (env.feature_high - env.feature_low)
     names = env.feature_names
     assert raw[names.index("ego_speed")] == pytest.approx(raw[names.index("ego_speed_limit")]) == pytest.approx(30.0)
+    if action_type == "meta":  # the command: the speed limit, no lane change
+        assert raw[names.index("command_target_speed")] == pytest.approx(30.0)
+        assert raw[names.index("command_lane_change")] == pytest.approx(0.0)

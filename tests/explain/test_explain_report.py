@@ -162,6 +162,18 @@ def test_cli_real_engine(tmp_path, monkeypatch, capsys):
     assert stats["misnormalized_inputs"] == [] and stats["dead_inputs"] == []
 
 
+def test_cli_shipped_highway_policy(tmp_path, capsys):
+    """DESIGN's example: the shipped highway policy (``meta`` actions: the observation ends with
+    the command group) with the default ``empty_road`` baseline."""
+    assert cli.main(_args(tmp_path, checkpoint="pretrained", scenario="highway", steps=32)) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["samples"] == 60
+    summary = json.loads((tmp_path / "out" / "stats.json").read_text())["summary"]
+    assert summary["baseline"] == "empty_road"
+    # IG's completeness gap on the trained network (50 steps measured: mean 0.005 of 0.72).
+    assert summary["delta_abs_mean"] < 0.05 * summary["target_abs_mean"]
+
+
 def test_cli_rejects_bad_arguments(tmp_path, monkeypatch, capsys):
     import mazone.policies.loader as loader
 
