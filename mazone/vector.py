@@ -108,9 +108,9 @@ class VectorEnv:
         self.variant = Variant(self.world)
         self._seed = seed
         self.device = self.world.device
-        self.num_worlds = num_worlds
+        self.num_worlds = self.world.num_worlds
         self.num_learned = self.config.num_learned
-        self.num_envs = num_worlds * self.num_learned
+        self.num_envs = self.num_worlds * self.num_learned
         obs_set = self.variant.obs_set
         spec = obs_set.spec
         self.observation_kind = obs_set.kind

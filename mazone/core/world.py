@@ -9,6 +9,7 @@ despawn and spawn. The world owns its random generator; front-ends own episode b
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -75,6 +76,17 @@ def _select_worlds(st: VehicleState, idx: torch.Tensor) -> VehicleState:
     return sub
 
 
+def _device(device: str | torch.device) -> torch.device:
+    """``torch.device(device)``; ``ValueError`` naming the value for an unknown or absent device."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda' (got {device!r}): {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: CUDA is not available on this machine (use 'cpu')")
+    return dev
+
+
 def _inductor_backend(gm: Any, example_inputs: Any) -> Any:
     """Inductor with :data:`COMPILE_OPTIONS` (one module-level function: dynamo reuses compiled
     graphs across engines only for the same backend object)."""
@@ -114,10 +126,11 @@ class World:
     """
 
     def __init__(self, cfg: ScenarioConfig, num_worlds: int, device: str | torch.device = "cpu", seed: int = 0) -> None:
-        if num_worlds < 1:
-            raise ValueError(f"num_worlds must be >= 1 (got {num_worlds})")
+        if isinstance(num_worlds, bool) or not isinstance(num_worlds, numbers.Integral) or num_worlds < 1:
+            raise ValueError(f"num_worlds must be an integer >= 1 (got {num_worlds!r})")
+        num_worlds = int(num_worlds)
         self.cfg = cfg
-        self.device = torch.device(device)
+        self.device = _device(device)
         self.num_worlds = num_worlds
         self.num_learned = cfg.num_learned
         self.num_slots = cfg.num_learned + cfg.num_scripted

@@ -9,6 +9,9 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from mazone.envs.driving import DrivingParallelEnv
 
+AEC_ATTRIBUTES = ("feature_names", "observation_layout", "feature_low", "feature_high", "action_names", "world")
+"""Attributes of the parallel env that the AEC env (``env()``) exposes too."""
+
 
 def make_functions(scenario: str) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
     """``(raw_env, parallel_env, env)`` for ``scenario``."""
@@ -20,7 +23,13 @@ def make_functions(scenario: str) -> tuple[Callable[..., Any], Callable[..., Any
         return raw_env(num_learned=num_learned, render_mode=render_mode, **config)
 
     def env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> Any:
-        return parallel_to_aec(raw_env(num_learned=num_learned, render_mode=render_mode, **config))
+        raw = raw_env(num_learned=num_learned, render_mode=render_mode, **config)
+        aec = parallel_to_aec(raw)
+        # PettingZoo's parallel_to_aec wrapper does not forward attributes to the parallel env:
+        # expose the observation metadata on it (the outer wrappers forward to it).
+        for name in AEC_ATTRIBUTES:
+            setattr(aec.env if hasattr(aec, "env") else aec, name, getattr(raw, name))
+        return aec
 
     raw_env.__doc__ = f"The raw ParallelEnv of the {scenario} scenario (see :class:`DrivingParallelEnv`)."
     parallel_env.__doc__ = f"PettingZoo ParallelEnv of the {scenario} scenario."

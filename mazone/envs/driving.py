@@ -36,10 +36,13 @@ class DrivingParallelEnv(ParallelEnv):
     def __init__(self, scenario: Any, num_learned: int = 4, render_mode: str | None = None, **config: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array' (got {render_mode!r})")
-        if num_learned < 1:
-            raise ValueError(f"num_learned must be >= 1 for a PettingZoo env (got {num_learned})")
+        number = isinstance(num_learned, (int, float)) and not isinstance(num_learned, bool)
+        if number and num_learned < 1:  # other types: the config check names them
+            raise ValueError(f"num_learned must be >= 1 for a PettingZoo env (got {num_learned!r})")
+        if render_mode is not None:  # else the config's (a scenario file or config object may set it)
+            config["render_mode"] = render_mode
         self.config = resolve_config(scenario, num_learned=num_learned, **config)
-        self.render_mode = render_mode
+        self.render_mode = self.config.render_mode
         self.world = World(self.config, 1, "cpu", seed=0)
         self.variant = Variant(self.world)
         spec = self.variant.obs_set.spec

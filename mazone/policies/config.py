@@ -288,13 +288,20 @@ _CLI_SKIP = {"env", "mlp_hidden_dims", "opponent_checkpoints"}
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """Add one ``--flag`` per :class:`TrainConfig` field (default ``None`` = not given)."""
     group = parser.add_argument_group("training config (overrides the scenario defaults and --config)")
+    per_scenario = {sc: default_config(sc) for sc in SCENARIOS}
     for fld in fields(TrainConfig):
         if fld.name in _CLI_SKIP or fld.name == "scenario":
             continue
         default = _default(fld)
         flag = "--" + fld.name.replace("_", "-")
         extra = fld.metadata.get("range") or fld.metadata.get("choices")
-        help_text = f"{fld.metadata['doc']} (default {default!r}" + (f"; valid {extra})" if extra else ")")
+        # The default the run gets: the scenario's default config where it sets the key.
+        values = {sc: getattr(c, fld.name) for sc, c in per_scenario.items()}
+        if all(v == default for v in values.values()):
+            shown = repr(default)
+        else:
+            shown = ", ".join(f"{sc} {v!r}" for sc, v in values.items())
+        help_text = f"{fld.metadata['doc']} (default {shown}" + (f"; valid {extra})" if extra else ")")
         if isinstance(default, bool):
             group.add_argument(
                 flag,

@@ -85,7 +85,10 @@ def evaluate(
         raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
     config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
     env = make_parallel_env(scenario, num_learned, config)
-    dt = float(env.unwrapped.config.dt)
+    raw_env = env.unwrapped
+    for p in (policy, *opponents):
+        p.check_env(raw_env.config.action_type, raw_env.variant.obs_set.spec.size)
+    dt = float(raw_env.config.dt)
     rng = np.random.default_rng(seed)
     records: list[dict[str, Any]] = []
     speed_sum, speed_steps = 0.0, 0
@@ -171,6 +174,8 @@ def evaluate_vector(
         num_worlds += 1
     config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
     venv = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, **config)
+    for p in (policy, *opponents):
+        p.check_env(venv.config.action_type, venv.obs_dim)
     obs = venv.reset(seed=seed)
     g = torch.Generator().manual_seed(seed)
     perm = torch.randperm(rows, generator=g)

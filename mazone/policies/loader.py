@@ -82,6 +82,23 @@ class Policy:
     def is_scripted(self) -> bool:
         return self.model is None
 
+    def check_env(self, action_type: str, obs_dim: int) -> None:
+        """``ValueError`` when this policy cannot drive an env with ``action_type`` actions and
+        ``obs_dim`` observations (e.g. a config override that changes them); the scripted policy
+        drives any."""
+        if self.model is None:
+            return
+        if action_type != self.action_type:
+            raise ValueError(
+                f"policy {self.source} outputs action_type {self.action_type!r} actions, but the env has "
+                f"action_type {action_type!r} (drop the action_type override or use a matching checkpoint)"
+            )
+        if obs_dim != self.model.obs_dim:
+            raise ValueError(
+                f"policy {self.source} takes {self.model.obs_dim} observation features, but the env gives "
+                f"{obs_dim} (the observation config differs from the one it was trained on)"
+            )
+
     def act(
         self,
         obs: torch.Tensor | Mapping[str, Any],

@@ -496,12 +496,16 @@ class SelfPlayRunner(OnPolicyRunner):
             **summary,
         }
         self.history.append(record)
-        rate = lambda event: summary.get(OUTCOME_KEYS[event], math.nan)  # noqa: E731
+
+        def fmt(value: float, spec: str, width: int) -> str:  # "-" where no episode finished (nan)
+            return format(value, spec) if math.isfinite(value) else "-".rjust(width)
+
+        rate = lambda event: fmt(summary.get(OUTCOME_KEYS[event], math.nan), "6.1%", 6)  # noqa: E731
         self.log_fn(
             f"it {self.iteration:>5}/{end} | {record['agent_steps_per_s']:>9,.0f} agent-steps/s | "
-            f"return {summary['mean_return']:8.3f} | success {rate('arrived'):6.1%} | "
-            f"collision {rate('collision'):6.1%} | off-road {rate('off_road'):6.1%} | "
-            f"timeout {rate('timeout'):6.1%} | episodes {int(summary['episodes']):>6} | "
+            f"return {fmt(summary['mean_return'], '8.3f', 8)} | success {rate('arrived')} | "
+            f"collision {rate('collision')} | off-road {rate('off_road')} | "
+            f"timeout {rate('timeout')} | episodes {int(summary['episodes']):>6} | "
             f"lr {self.alg.learning_rate:.1e} | std {std:.3f}"
         )
         if self.writer is not None:

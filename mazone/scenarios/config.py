@@ -117,6 +117,11 @@ class ScenarioConfig:
         "one-off compile when the world is built (seconds with inductor's on-disk cache, about a "
         "minute without); equal to the eager engine up to float rounding, not bit for bit",
     )
+    render_mode: Any = _f(
+        None,
+        "PettingZoo envs: None or 'rgb_array' (env.render() returns a top-down image); vector_env ignores it",
+        choices=(None, "rgb_array"),
+    )
     bev_size: int = _f(84, "side of the 'bev' raster [px]", range=(16, 256))
     bev_resolution: float = _f(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))
 

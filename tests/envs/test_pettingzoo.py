@@ -95,6 +95,39 @@ def test_bad_config_names_key_and_range():
         intersection_v0.parallel_env(bogus=1)
     with pytest.raises(ValueError, match="right_of_way"):
         intersection_v0.parallel_env(right_of_way="left_hand")
+    for bad in ("2", None, 0):
+        with pytest.raises(ValueError, match="num_learned"):
+            intersection_v0.parallel_env(num_learned=bad)
+    with pytest.raises(ValueError, match="render_mode"):
+        intersection_v0.parallel_env(render_mode="human")
+
+
+def test_bad_vector_env_arguments_raise_value_errors():
+    import mazone
+
+    for bad in (1.5, "2", None, True, 0):
+        with pytest.raises(ValueError, match="num_worlds"):
+            mazone.vector_env("intersection", num_worlds=bad)
+    with pytest.raises(ValueError, match="device"):
+        mazone.vector_env("intersection", device="bogus")
+    with pytest.raises(ValueError, match="render_mode"):
+        mazone.vector_env("intersection", render_mode="human")
+    assert mazone.vector_env("intersection", num_worlds=np.int64(2)).num_envs == 8
+
+
+def test_render_mode_is_a_config_key(tmp_path):
+    """DESIGN: every scenario accepts ``render_mode`` as a config key (a scenario file may set it;
+    ``vector_env`` accepts and ignores it)."""
+    import mazone
+    from mazone.envs import from_config
+
+    path = tmp_path / "s.toml"
+    path.write_text('scenario = "intersection"\nrender_mode = "rgb_array"\nnum_learned = 2\n')
+    env = from_config(path)
+    env.reset(seed=0)
+    assert env.render_mode == "rgb_array" and env.render().ndim == 3
+    assert mazone.vector_env(str(path), num_worlds=2).num_envs == 4
+    assert intersection_v0.parallel_env(render_mode=None).render_mode is None
 
 
 def test_episode_always_ends():
@@ -139,3 +172,12 @@ def test_observations_after_a_respawn_are_of_the_current_state(mod):
             np.testing.assert_array_equal(obs[a], fresh[a])
             assert infos[a]["neighbor_ids"] == fresh_infos[a]["neighbor_ids"]
     assert respawns >= 3
+
+
+def test_aec_env_exposes_the_observation_metadata():
+    """``env()`` (AEC) names the features as ``parallel_env()`` does (PettingZoo's conversion
+    wrapper does not forward attributes on its own)."""
+    aec, par = intersection_v0.env(num_learned=2), intersection_v0.parallel_env(num_learned=2)
+    assert aec.feature_names == par.feature_names
+    assert aec.observation_layout == par.observation_layout
+    assert np.array_equal(aec.feature_low, par.feature_low) and aec.action_names == par.action_names

@@ -44,3 +44,20 @@ def test_pretrained_highway_policy_drives_dense_traffic_without_crashing():
     result = evaluate_vector(load_policy("pretrained", "highway"), "highway", episodes=200, seed=5)
     assert result["episodes"] == 200
     assert result["collision_rate"] <= 0.05 and result["mean_speed_mps"] > 20.5, result
+
+
+@pytest.mark.parametrize("backend", ["pettingzoo", "vector"])
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [({"action_type": "discrete5"}, "action_type 'discrete5'"), ({"num_neighbors": 4}, "observation features")],
+)
+def test_eval_refuses_an_env_the_policy_cannot_drive(backend, override, message):
+    """A config override that changes the action type or the observation size: a ValueError that
+    says so (not an action-shape error from the env after the first step)."""
+    from mazone.policies.eval import evaluate, evaluate_vector, policy_env_config
+
+    policy = load_policy("pretrained", "intersection")
+    config = {**policy_env_config(policy, None), **override}
+    run = evaluate if backend == "pettingzoo" else evaluate_vector
+    with pytest.raises(ValueError, match=message):
+        run(policy, "intersection", episodes=1, env_config=config)

@@ -49,6 +49,14 @@ def test_smoke_training_has_finite_losses_and_logs(tmp_path, discrete):
     assert data["train_config"]["num_worlds"] == 8
 
 
+def test_log_line_without_finished_episodes_shows_dashes(tmp_path):
+    """An iteration in which no episode finished logs "-" for the rates and the return, not nan."""
+    runner, lines = _runner(tmp_path, num_steps_per_env=1, num_mini_batches=1)  # one step: nobody finishes
+    runner.learn(1)
+    assert runner.history[0]["episodes"] == 0
+    assert "nan" not in lines[0] and "success      - |" in lines[0] and "return        - |" in lines[0]
+
+
 def test_resume_continues_exactly(tmp_path):
     full, _ = _runner(tmp_path / "a")
     full.learn(4)
