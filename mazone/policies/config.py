@@ -175,7 +175,16 @@ class TrainConfig:
         names = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(names))
         if unknown:
-            raise ValueError(f"unknown training config key(s) {unknown}{where}; valid keys: {sorted(names)}")
+            from mazone.scenarios.config import ScenarioConfig
+
+            scenario_keys = sorted(set(unknown) & set(ScenarioConfig.keys()))
+            hint = (
+                f" ({scenario_keys} are scenario config keys: put them in the file's [env] table, or pass "
+                "--env KEY=VALUE)"
+                if scenario_keys
+                else ""
+            )
+            raise ValueError(f"unknown training config key(s) {unknown}{where}{hint}; valid keys: {sorted(names)}")
         kw = {}
         for name, v in values.items():
             default = _default(names[name])

@@ -41,6 +41,8 @@ def test_bad_values_name_the_key(tmp_path):
         TrainConfig(schedule="cosine")
     with pytest.raises(ValueError, match=r"unknown training config key\(s\) \['learning_rat'\]"):
         TrainConfig.from_dict({"learning_rat": 1e-3}, source="f.toml")
+    with pytest.raises(ValueError, match=r"scenario config keys: put them in the file's \[env\] table"):
+        TrainConfig.from_dict({"traffic_density": 0.2}, source="f.toml")
     with pytest.raises(ValueError, match="opponent_fraction"):
         TrainConfig(opponents="pool", num_worlds=1, num_learned=1, opponent_fraction=0.1)
     with pytest.raises(ValueError, match="num_learned"):
