@@ -112,8 +112,8 @@ class ScenarioConfig:
         False,
         "compile the step (dynamics, lane changes, collisions, outcome, scripted controller), the "
         "observation and the KPI update with torch.compile (inductor, scalar loops): several times "
-        "faster for small batches such as the single-world PettingZoo env (up to about 16 worlds; "
-        "from 64 worlds on the eager engine is as fast or faster), after a "
+        "faster for small batches such as the single-world PettingZoo env (up to about 64 worlds; "
+        "from 256 worlds on the eager engine is faster), after a "
         "one-off compile when the world is built (seconds with inductor's on-disk cache, about a "
         "minute without); equal to the eager engine up to float rounding, not bit for bit",
     )
