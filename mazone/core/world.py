@@ -684,7 +684,8 @@ class World:
 
     def _precompile_spawns(self) -> None:
         """``compile``: build the spawn graphs now (with nothing to place: no state changes), not
-        at the first arrival or respawn, which would take seconds inside a step."""
+        at the first arrival or respawn, which would take seconds inside some later step (the step's
+        own graphs compile at the first reset and step)."""
         w_n, n_l, v_n = self.num_worlds, self.num_learned, self.num_slots
         if n_l:
             mask = torch.zeros(w_n, n_l, dtype=torch.bool, device=self.device)

@@ -175,9 +175,10 @@ class TrainConfig:
         names = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(names))
         if unknown:
-            from mazone.scenarios.config import ScenarioConfig
+            from mazone.scenarios.config import CONFIGS
 
-            scenario_keys = sorted(set(unknown) & set(ScenarioConfig.keys()))
+            every_key = {k for c in CONFIGS.values() for k in c.keys()}  # any scenario's (lanes, routes, ...)
+            scenario_keys = sorted(set(unknown) & every_key)
             hint = (
                 f" ({scenario_keys} are scenario config keys: put them in the file's [env] table, or pass "
                 "--env KEY=VALUE)"

@@ -567,7 +567,8 @@ def config_to_toml(cfg: TrainConfig) -> str:
     data = cfg.to_dict()
     env = data.pop("env")
     lines = [f"{key} = {_toml_value(value)}" for key, value in data.items()]
-    lines += ["", "[env]"] + [f"{key} = {_toml_value(value)}" for key, value in env.items()]
+    # TOML has no null: a key set to None (render_mode, the default) is left out, which reads back the same.
+    lines += ["", "[env]"] + [f"{key} = {_toml_value(value)}" for key, value in env.items() if value is not None]
     return "\n".join(lines) + "\n"
 
 

@@ -96,19 +96,21 @@ def test_compiled_engine_compiles_once_on_large_batches(scenario):
     gen = torch.Generator().manual_seed(0)
     for _ in range(3):
         env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
-    respawned = 0
-    for _ in range(100):  # until a learned car has respawned (its placement is a graph of its own)
-        _, _, terminated, truncated, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
-        respawned += int((terminated | truncated).sum())
-        if respawned:
-            break
-    assert respawned
     graphs = counters["stats"]["unique_graphs"]
     assert not counters["graph_break"], dict(counters["graph_break"])
     assert not counters["unimplemented"], dict(counters["unimplemented"])  # e.g. a fallback to eager
+    respawned = 0
+    # Nothing compiles from here on: not the steps, and not the first learned respawn (its
+    # placement is a graph of its own, built with the engine).
     with torch.compiler.set_stance("fail_on_recompile"):
+        for _ in range(100):
+            _, _, terminated, truncated, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+            respawned += int((terminated | truncated).sum())
+            if respawned:
+                break
         for _ in range(30):
             env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    assert respawned
     assert counters["stats"]["unique_graphs"] == graphs
 
 
@@ -153,3 +155,34 @@ def test_shared_graphs_keep_each_engines_constants(config):
     (rew_c, obs_c), (rew_e, obs_e) = run(True, **config), run(False, **config)
     torch.testing.assert_close(rew_c, rew_e, atol=1e-4, rtol=0)
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
+
+
+def test_compiled_spawns_place_the_eager_cars():
+    """From one snapshot, a compiled engine's learned respawns and scripted arrivals (graphs over
+    every slot / world) leave exactly the eager engine's state; building the spawn graphs with the
+    engine changes nothing."""
+    import torch
+
+    from mazone.core import snapshot
+    from mazone.core.world import World
+    from mazone.scenarios.config import make_config
+
+    eager, compiled = (World(make_config("intersection", num_learned=2, compile=c), 4, seed=5) for c in (False, True))
+    assert all(torch.equal(v, getattr(compiled.state, k)) for k, v in vars(eager.state).items())
+    eager.reset(seed=5)
+    for _ in range(10):
+        eager.step(torch.zeros(4, 2), torch.zeros(4, 2))
+    saved = snapshot.state_dict(eager)
+    snapshot.load_state_dict(compiled, saved)
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(4):
+        mask = torch.rand(4, 2, generator=gen) < 0.5
+        mask[0] = True
+        for w in (eager, compiled):
+            w.state.alive[:, :2] &= ~mask
+            w.spawn_learned(mask)
+            w._spawn_scripted(rate=3.0)
+        for name, value in vars(eager.state).items():
+            assert torch.equal(value, getattr(compiled.state, name)), name
+        assert torch.equal(eager.next_vid, compiled.next_vid) and eager.stats == compiled.stats
+        assert torch.equal(eager.gen.get_state(), compiled.gen.get_state())

@@ -43,6 +43,8 @@ def test_bad_values_name_the_key(tmp_path):
         TrainConfig.from_dict({"learning_rat": 1e-3}, source="f.toml")
     with pytest.raises(ValueError, match=r"scenario config keys: put them in the file's \[env\] table"):
         TrainConfig.from_dict({"traffic_density": 0.2}, source="f.toml")
+    with pytest.raises(ValueError, match=r"\['lanes'\] are scenario config keys"):  # a highway-only key
+        TrainConfig.from_dict({"lanes": 3}, source="f.toml")
     with pytest.raises(ValueError, match="opponent_fraction"):
         TrainConfig(opponents="pool", num_worlds=1, num_learned=1, opponent_fraction=0.1)
     with pytest.raises(ValueError, match="num_learned"):
@@ -57,3 +59,16 @@ def test_bad_values_name_the_key(tmp_path):
         config_from_args(_parse("--env", "traffic_density"))
     with pytest.raises(ValueError, match="scenario"):
         default_config("roundabout")
+
+
+def test_training_toml_leaves_out_none_values(tmp_path):
+    """``render_mode = None`` in the env table (TOML has no null) is left out of config.toml and
+    reads back as the same config."""
+    from mazone.policies.config import default_config, load_toml
+
+    cfg = default_config("intersection")
+    cfg = cfg.replace(env={**cfg.env, "render_mode": None})
+    path = tmp_path / "c.toml"
+    path.write_text(config_to_toml(cfg))
+    back = TrainConfig.from_dict(load_toml(path))
+    assert "render_mode" not in back.env and {k: v for k, v in cfg.env.items() if v is not None} == back.env
