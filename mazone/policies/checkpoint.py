@@ -30,6 +30,30 @@ FORMAT_VERSION = 1
 REQUIRED_KEYS = ("scenario", "spaces", "rsl_cfg", "actor_state_dict", "iteration", "train_config")
 
 
+ALLOWED_CLASSES = frozenset(
+    {
+        "mazone.policies.networks:ResidualSetModel",
+        "mazone.policies.networks:MLPPolicyModel",
+        "mazone.policies.distributions:MaskedCategorical",
+        "rsl_rl.modules.distribution:GaussianDistribution",
+        "rsl_rl.algorithms:PPO",
+    }
+)
+"""The ``class_name`` values a checkpoint's ``rsl_cfg`` may hold (the ones ``mazone train`` writes).
+Loading resolves and calls them, so any other name (``os:system``, ...) is refused: a checkpoint
+is data, it must not choose the code that runs."""
+
+
+def _class_names(value: Any) -> list[Any]:
+    """Every ``class_name`` value in a nested config."""
+    if isinstance(value, dict):
+        found = [value["class_name"]] if "class_name" in value else []
+        return found + [n for v in value.values() for n in _class_names(v)]
+    if isinstance(value, (list, tuple)):
+        return [n for v in value for n in _class_names(v)]
+    return []
+
+
 class CheckpointError(ValueError):
     """A checkpoint file is missing, truncated, not a mazone checkpoint, or for another setup."""
 
@@ -90,7 +114,10 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
         ) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {str(path)!r} is not a mazone policy checkpoint (written by 'mazone train')")
-    if int(data.get("format_version", -1)) > FORMAT_VERSION:
+    version = data.get("format_version", -1)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise CheckpointError(f"checkpoint {str(path)!r} has an invalid format version {version!r}")
+    if version > FORMAT_VERSION:
         raise CheckpointError(
             f"checkpoint {str(path)!r} has format version {data.get('format_version')}; "
             f"this mazone reads versions <= {FORMAT_VERSION}"
@@ -98,6 +125,14 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks the entries {missing}")
+    if not isinstance(data["rsl_cfg"], dict):
+        raise CheckpointError(f"checkpoint {str(path)!r} has no valid rsl_cfg (the network configuration)")
+    foreign = sorted({repr(n) for n in _class_names(data["rsl_cfg"]) if n not in ALLOWED_CLASSES})
+    if foreign:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} names classes that mazone does not build ({', '.join(foreign)}); "
+            f"allowed: {sorted(ALLOWED_CLASSES)}"
+        )
     if scenario is not None and data["scenario"] != scenario:
         raise CheckpointError(
             f"checkpoint {str(path)!r} was trained on scenario {data['scenario']!r}, not {scenario!r}"

@@ -141,3 +141,30 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
         load_policy(str(tmp_path / "policy.pt"), "highway")
     with pytest.raises(CheckpointError, match="no training state"):
         runner.load(tmp_path / "policy.pt")
+
+
+def test_a_checkpoint_cannot_name_the_code_that_runs(tmp_path):
+    """A plain-data checkpoint (it loads with weights_only=True) whose rsl_cfg names another
+    callable (here os:spawnve, which would run a shell command) is refused before anything is
+    resolved, for every reader (load_policy, opponents, resume)."""
+    from mazone.policies.checkpoint import read_checkpoint as read
+    from mazone.policies.loader import pretrained_path
+
+    data = torch.load(pretrained_path("intersection"), weights_only=True)
+    marker = tmp_path / "MARKER"
+    data["rsl_cfg"]["actor"]["distribution_cfg"] = {
+        "class_name": "os:spawnve",
+        "file": "/bin/sh",
+        "args": ["sh", "-c", f"echo x > {marker}"],
+        "env": {},
+    }
+    torch.save(data, tmp_path / "gadget.pt")
+    with pytest.raises(CheckpointError, match="names classes that mazone does not build.*os:spawnve"):
+        load_policy(str(tmp_path / "gadget.pt"), "intersection")
+    with pytest.raises(CheckpointError, match="os:spawnve"):
+        read(tmp_path / "gadget.pt")
+    assert not marker.exists()
+    data["format_version"] = "abc"
+    torch.save(data, tmp_path / "version.pt")
+    with pytest.raises(CheckpointError, match="invalid format version"):
+        read(tmp_path / "version.pt")
