@@ -27,8 +27,21 @@ def make_functions(scenario: str) -> tuple[Callable[..., Any], Callable[..., Any
         aec = parallel_to_aec(raw)
         # PettingZoo's parallel_to_aec wrapper does not forward attributes to the parallel env:
         # expose the observation metadata on it (the outer wrappers forward to it).
+        inner = aec.env if hasattr(aec, "env") else aec
         for name in AEC_ATTRIBUTES:
-            setattr(aec.env if hasattr(aec, "env") else aec, name, getattr(raw, name))
+            setattr(inner, name, getattr(raw, name))
+        # The conversion wrapper collects the actions until every agent has acted; check each one
+        # when it is given (else a bad action raises at a later agent's step, naming the wrong
+        # call, and stays in the buffer, so every following step raises too).
+        buffered_step = inner.step
+
+        def step(action: Any) -> None:
+            agent = inner.agent_selection
+            if action is not None and not (inner.terminations[agent] or inner.truncations[agent]):
+                raw.variant.actions.check_single(action, agent)
+            buffered_step(action)
+
+        inner.step = step
         return aec
 
     raw_env.__doc__ = f"The raw ParallelEnv of the {scenario} scenario (see :class:`DrivingParallelEnv`)."

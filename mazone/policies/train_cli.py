@@ -66,11 +66,15 @@ def main(args: argparse.Namespace) -> int:
         print(f"mazone train: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(
-            f"mazone train: interrupted; continue with: mazone train --scenario {args.scenario} "
-            f"--out {args.out} --resume",
-            file=sys.stderr,
-        )
+        from pathlib import Path
+
+        from mazone.policies.train import LAST
+
+        if (Path(args.out) / LAST).exists():
+            hint = f"continue with: mazone train --scenario {args.scenario} --out {args.out} --resume"
+        else:  # e.g. during the imitation warm start, which writes no checkpoint
+            hint = "no checkpoint was written yet (the imitation warm start writes none): start the run again"
+        print(f"mazone train: interrupted; {hint}", file=sys.stderr)
         return 130
     print(f"final policy: {args.out}/{FINAL_POLICY} (iteration {runner.iteration})")
     best = runner.best_validation

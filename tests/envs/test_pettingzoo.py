@@ -181,3 +181,15 @@ def test_aec_env_exposes_the_observation_metadata():
     assert aec.feature_names == par.feature_names
     assert aec.observation_layout == par.observation_layout
     assert np.array_equal(aec.feature_low, par.feature_low) and aec.action_names == par.action_names
+
+
+def test_aec_env_checks_each_action_when_it_is_given():
+    """The AEC form raises on the bad action's own step (naming its agent) and keeps working."""
+    aec = intersection_v0.env(num_learned=2, action_type="discrete5")
+    aec.reset(seed=0)
+    first = aec.agent_selection
+    with pytest.raises(ValueError, match=f"action of {first} = -1 is out of range"):
+        aec.step(-1)
+    assert aec.agent_selection == first
+    for _ in range(4):
+        aec.step(1)  # valid actions go through (the bad one was never buffered)

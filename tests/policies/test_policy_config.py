@@ -72,3 +72,25 @@ def test_training_toml_leaves_out_none_values(tmp_path):
     path.write_text(config_to_toml(cfg))
     back = TrainConfig.from_dict(load_toml(path))
     assert "render_mode" not in back.env and {k: v for k, v in cfg.env.items() if v is not None} == back.env
+
+
+@pytest.mark.parametrize("has_checkpoint", [False, True])
+def test_interrupted_train_says_whether_it_can_resume(tmp_path, monkeypatch, capsys, has_checkpoint):
+    """Ctrl-C before the first checkpoint (e.g. in the imitation warm start) must not suggest
+    --resume, which would fail."""
+    import argparse
+
+    import mazone.policies.train as train_mod
+    from mazone.policies import train_cli
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_mod, "train", interrupted)
+    if has_checkpoint:
+        (tmp_path / train_mod.LAST).write_bytes(b"x")
+    parser = argparse.ArgumentParser()
+    train_cli.add_arguments(parser)
+    assert train_cli.main(parser.parse_args(["--out", str(tmp_path)])) == 130
+    err = capsys.readouterr().err
+    assert ("--resume" in err) == has_checkpoint and "interrupted" in err
