@@ -49,6 +49,15 @@ def test_bad_actions():
         env.step(torch.zeros(3, 2))
     with pytest.raises(ValueError, match="NaN"):
         env.step(torch.full((4, 2), float("nan")))
+    with pytest.raises(ValueError, match="beyond float32"):  # finite in float64, inf in float32
+        env.step(torch.full((4, 2), 1e300, dtype=torch.float64))
+    for dtype in (torch.bool, torch.complex64):
+        with pytest.raises(ValueError, match="real-valued"):
+            env.step(torch.zeros(4, 2, dtype=dtype))
+    # Actions that require grad are used as values: the engine's state never joins the graph.
+    env.step(torch.zeros(4, 2, requires_grad=True))
+    env.step(torch.zeros(4, 2))
+    assert not env.world.state.x.requires_grad
 
 
 def test_scripted_only_traffic_runs():

@@ -109,6 +109,7 @@ class ActionAdapter:
         """Validate a VectorEnv batch; returns ``[rows, dim]`` float or ``[rows]`` long on the device."""
         if not isinstance(actions, torch.Tensor):
             raise ValueError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+        actions = actions.detach()  # the engine is not differentiable (a graph would leak into the state)
         if self.discrete:
             a = actions.reshape(rows) if tuple(actions.shape) in ((rows,), (rows, 1)) else None
             if a is None:
@@ -130,13 +131,18 @@ class ActionAdapter:
             return a
         if tuple(actions.shape) != (rows, self.action_dim):
             raise ValueError(f"actions must have shape ({rows}, {self.action_dim}), got {tuple(actions.shape)}")
-        if not bool(torch.isfinite(actions).all()):
-            bad = (~torch.isfinite(actions)).any(-1).nonzero().flatten()[:5].tolist()
-            raise ValueError(f"actions contain NaN or inf (rows {bad}...)")
-        return actions.to(self.device, torch.float32)
+        if actions.dtype == torch.bool or actions.is_complex():
+            raise ValueError(f"{self.name} actions must be a real-valued tensor (got {actions.dtype})")
+        a = actions.to(self.device, torch.float32)
+        if not bool(torch.isfinite(a).all()):  # after the cast: 1e300 in float64 is inf in float32
+            bad = (~torch.isfinite(a)).any(-1).nonzero().flatten()[:5].tolist()
+            raise ValueError(f"actions contain NaN or inf (or values beyond float32) in rows {bad}")
+        return a
 
     def check_single(self, action: Any, agent: str) -> np.ndarray:
         """Validate one PettingZoo agent's action; returns a float array ``[dim]`` or an int64 ``[1]``."""
+        if isinstance(action, torch.Tensor):
+            action = action.detach().cpu().numpy()
         a = np.asarray(action)
         if self.discrete:
             if a.size != 1 or a.ndim > 1:
@@ -147,12 +153,15 @@ class ActionAdapter:
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= int(v) < self.num_actions:  # type: ignore[operator]
                 raise ValueError(f"action of {agent} = {v!r} is out of range [0, {self.num_actions - 1}]")
             return np.array([int(v)], dtype=np.int64)
-        a = a.astype(np.float64)
+        if a.dtype.kind not in "iuf":
+            raise ValueError(f"action of {agent} must be real numbers, got {a!r} (dtype {a.dtype})")
         if a.shape != (self.action_dim,):
             raise ValueError(f"action of {agent} must have shape ({self.action_dim},), got {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action of {agent} contains NaN or inf: {a.tolist()}")
-        return a.astype(np.float32)
+        with np.errstate(over="ignore"):
+            f = a.astype(np.float32)
+        if not np.isfinite(f).all():  # after the cast: 1e300 is inf in float32
+            raise ValueError(f"action of {agent} contains NaN or inf (or values beyond float32): {a.tolist()}")
+        return f
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:

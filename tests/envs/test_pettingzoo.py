@@ -82,6 +82,11 @@ def test_bad_actions_raise_clear_errors():
         env.step({**good, env.agents[0]: np.zeros(3)})
     with pytest.raises(ValueError, match="NaN"):
         env.step({**good, env.agents[0]: np.array([np.nan, 0.0])})
+    with pytest.raises(ValueError, match="beyond float32"):
+        env.step({**good, env.agents[0]: np.array([1e300, 0.0])})
+    for bad in (np.array([True, False]), np.array([1 + 1j, 0]), ["a", "a"], [None, None]):
+        with pytest.raises(ValueError, match="must be real numbers"):
+            env.step({**good, env.agents[0]: bad})
     with pytest.raises(ValueError, match="not alive"):
         env.step({**good, "learned_99": np.zeros(2)})
     with pytest.raises(ValueError, match="missing"):
