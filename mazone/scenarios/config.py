@@ -242,8 +242,9 @@ def _check_traffic_params(value: Any) -> None:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
             raise ValueError(f"config key 'traffic_params.{k}' must be a finite number (got {v!r})")
         negative = k == "comfort_acc_min"
-        if (float(v) >= 0) if negative else (float(v) < 0):
-            rule = "< 0" if negative else ">= 0"
+        positive = k == "comfort_acc_max"  # IDM's desired gap divides by sqrt(comfort_acc_max * -comfort_acc_min)
+        if (float(v) >= 0) if negative else (float(v) <= 0) if positive else (float(v) < 0):
+            rule = "< 0" if negative else "> 0" if positive else ">= 0"
             raise ValueError(f"config key 'traffic_params.{k}' = {v!r} is out of range; valid range is {rule}")
 
 

@@ -105,6 +105,9 @@ def test_bad_config_names_key_and_range():
             intersection_v0.parallel_env(num_learned=bad)
     with pytest.raises(ValueError, match="render_mode"):
         intersection_v0.parallel_env(render_mode="human")
+    # 0 would divide IDM's desired gap by zero (NaN positions at the first reset)
+    with pytest.raises(ValueError, match=r"traffic_params.comfort_acc_max.*> 0"):
+        intersection_v0.parallel_env(traffic_params={"comfort_acc_max": 0.0})
 
 
 def test_bad_vector_env_arguments_raise_value_errors():
