@@ -76,6 +76,16 @@ def _select_worlds(st: VehicleState, idx: torch.Tensor) -> VehicleState:
     return sub
 
 
+def check_seed(seed: Any, what: str = "seed") -> int | None:
+    """``None`` or a non-negative integer below 2**63 (numpy integers too) as ``int``; else
+    ``ValueError`` naming the value."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= int(seed) < 2**63:
+        raise ValueError(f"{what} must be None or an integer in [0, 2**63) (got {seed!r})")
+    return int(seed)
+
+
 def _device(device: str | torch.device) -> torch.device:
     """``torch.device(device)``; ``ValueError`` naming the value for an unknown or absent device."""
     try:
@@ -126,6 +136,7 @@ class World:
     """
 
     def __init__(self, cfg: ScenarioConfig, num_worlds: int, device: str | torch.device = "cpu", seed: int = 0) -> None:
+        seed = check_seed(seed)
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, numbers.Integral) or num_worlds < 1:
             raise ValueError(f"num_worlds must be an integer >= 1 (got {num_worlds!r})")
         num_worlds = int(num_worlds)
@@ -213,6 +224,7 @@ class World:
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None = None, warmup_s: float = 8.0, spawn_learned: bool = True) -> None:
         """Empty the worlds, let scripted traffic flow in for ``warmup_s`` seconds, place learned cars."""
+        seed = check_seed(seed)
         if seed is not None:
             self.gen.manual_seed(int(seed))
         self.state = VehicleState.empty(self.num_worlds, self.num_slots, self.num_learned, self.device)

@@ -17,7 +17,7 @@ import torch
 from pettingzoo import ParallelEnv
 
 from mazone.core.variant import Variant
-from mazone.core.world import EVENT_NAMES, World
+from mazone.core.world import EVENT_NAMES, World, check_seed
 from mazone.vector import resolve_config
 
 
@@ -129,6 +129,7 @@ class DrivingParallelEnv(ParallelEnv):
 
     # ---------------------------------------------------------------- API
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        seed = check_seed(seed)
         if seed is not None:
             self._obs_space.seed(seed)
             self._act_space.seed(seed)

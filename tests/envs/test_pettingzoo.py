@@ -201,3 +201,18 @@ def test_aec_env_checks_each_action_when_it_is_given():
     assert aec.agent_selection == first
     for _ in range(4):
         aec.step(1)  # valid actions go through (the bad one was never buffered)
+
+
+def test_reset_seeds_are_checked():
+    """Seeds: None or a non-negative integer (numpy integers too); anything else a ValueError."""
+    import mazone
+
+    env, venv = intersection_v0.parallel_env(num_learned=2), mazone.vector_env("intersection", num_worlds=2)
+    a, _ = env.reset(seed=np.int64(3))
+    b, _ = env.reset(seed=3)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    for bad in (-1, 1.5, "3", True, 2**64):
+        with pytest.raises(ValueError, match="seed must be None or an integer"):
+            env.reset(seed=bad)
+        with pytest.raises(ValueError, match="seed must be None or an integer"):
+            venv.reset(seed=bad)
