@@ -532,9 +532,8 @@ class World:
             worlds = torch.arange(w_n, device=self.device)
             spawned, mask = self._spawn_scripted_rows(worlds, arrive, u, dense=True)
             spawned = int(spawned)
-            if spawned:  # the lane-change phases, drawn where the eager engine draws them
-                phase = self._rand(w_n, self.num_slots) * self.params.lane_change_delay
-                self.state.lc_timer.copy_(torch.where(mask, phase, self.state.lc_timer))
+            if spawned:  # drawn only when a car enters, as eager
+                self._lane_change_phases(mask)
         else:
             wsel = arrive.any(1).nonzero().flatten()
             if wsel.numel() == 0:
@@ -603,12 +602,11 @@ class World:
         v0: torch.Tensor,
         time_wanted: torch.Tensor,
         goal: torch.Tensor | None,
-        lc_u: torch.Tensor | None = None,
         phases: bool = True,
     ) -> None:
-        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``; ``lc_u``: the
-        lane-change timers' random phases in [0, 1), ``None``: drawn here; ``phases=False``: the
-        timers are left to the caller)."""
+        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``).
+        ``phases=False``: the lane-change timers' random phases are left to the caller
+        (:meth:`_lane_change_phases` after a compiled placement, whose graph draws nothing)."""
         st, routes = self.state, self.routes
         pos, head = routes.sample(route, s0)
         new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
@@ -638,7 +636,7 @@ class World:
             put(f, 0.0)
         # Random phase of the lane-change decisions, so that neighbours do not decide in lockstep.
         if phases:
-            put(st.lc_timer, (self._rand(*mask.shape) if lc_u is None else lc_u) * self.params.lane_change_delay)
+            self._lane_change_phases(mask)
         put(st.route, route)
         put(st.prev_route, route)
         put(st.s, s0)
@@ -678,21 +676,27 @@ class World:
             u = torch.zeros(2, w_n * n_l, candidates, device=self.device)
             u[0, flat] = self._rand(n_p, candidates)
             u[1, flat] = self._rand(n_p, candidates)
-            conflicts = self._spawn_learned_all(mask, perm_u, u, self._rand(w_n, self.num_slots))
+            conflicts = self._spawn_learned_all(mask, perm_u, u)
+            self._lane_change_phases(torch.nn.functional.pad(mask, (0, self.num_slots - n_l)))
         else:
             w_idx, l_idx = mask.nonzero(as_tuple=True)
             u_s0 = self._rand(len(w_idx), candidates)
-            conflicts = self._spawn_learned_rows(mask, w_idx, l_idx, perm_u, u_s0, self._rand(*u_s0.shape), None)
+            conflicts = self._spawn_learned_rows(mask, w_idx, l_idx, perm_u, u_s0, self._rand(*u_s0.shape), True)
         self.stats["spawn_conflicts"] += int(conflicts)
 
-    def _spawn_learned_all(
-        self, mask: torch.Tensor, perm_u: torch.Tensor, u: torch.Tensor, lc_u: torch.Tensor
-    ) -> torch.Tensor:
-        """:meth:`_spawn_learned_rows` on every learned slot (compiled with ``compile``)."""
+    def _lane_change_phases(self, mask: torch.Tensor) -> None:
+        """Random phases of the lane-change timers of the new cars in ``mask [W, V]`` (so that
+        neighbours do not decide in lockstep)."""
+        phase = self._rand(*mask.shape) * self.params.lane_change_delay
+        self.state.lc_timer.copy_(torch.where(mask, phase, self.state.lc_timer))
+
+    def _spawn_learned_all(self, mask: torch.Tensor, perm_u: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """:meth:`_spawn_learned_rows` on every learned slot (compiled with ``compile``; the
+        caller draws the lane-change phases)."""
         rows = torch.arange(self.num_worlds * self.num_learned, device=self.device)
         w_idx, l_idx = rows // self.num_learned, rows % self.num_learned
         rows_fn = self._spawn_learned_dense if self.cfg.compile else self._spawn_learned_rows
-        return rows_fn(mask, w_idx, l_idx, perm_u, u[0], u[1], lc_u)
+        return rows_fn(mask, w_idx, l_idx, perm_u, u[0], u[1], False)
 
     def _precompile_spawns(self) -> None:
         """``compile``: build the spawn graphs now (with nothing to place: no state changes), not
@@ -704,7 +708,7 @@ class World:
             n_c = self.scenario.learned_cells.shape[0]
             perm_u = torch.zeros(w_n, n_c, device=self.device)
             u = torch.zeros(2, w_n * n_l, SPAWN_CANDIDATES, device=self.device)
-            self._spawn_learned_all(mask, perm_u, u, perm_u.new_zeros(w_n, v_n))
+            self._spawn_learned_all(mask, perm_u, u)
         if v_n > n_l and self.cfg.traffic_density > 0:
             e_n = self.scenario.entry_routes.shape[0]
             u = torch.zeros(4, w_n, e_n, device=self.device)
@@ -719,12 +723,12 @@ class World:
         perm_u: torch.Tensor,
         u_s0: torch.Tensor,
         u_pick: torch.Tensor,
-        lc_u: torch.Tensor | None,
+        phases: bool,
     ) -> torch.Tensor:
         """:meth:`spawn_learned` on the rows ``(w_idx, l_idx)`` (the slots of ``mask``, or every
-        learned slot: rows outside ``mask`` are computed and dropped). ``perm_u [W, C]``,
-        ``u_s0``/``u_pick [P, M]`` and ``lc_u`` (``None``: drawn here) are its random numbers;
-        returns the number of spawns without a clear candidate."""
+        learned slot: rows outside ``mask`` are computed and dropped). ``perm_u [W, C]`` and
+        ``u_s0``/``u_pick [P, M]`` are its random numbers; ``phases`` as in :meth:`_place`.
+        Returns the number of spawns without a clear candidate."""
         st, routes, sd = self.state, self.routes, self.scenario
         n_c = sd.learned_cells.shape[0]
         perm = torch.argsort(perm_u, dim=1)[w_idx]  # [P, C]
@@ -790,7 +794,7 @@ class World:
             torch.ones_like(st.v0),
             torch.full_like(st.time_wanted, TIME_WANTED),
             scatter(goal, st.goal_s),
-            lc_u,
+            phases=phases,
         )
         return conflicts
 
