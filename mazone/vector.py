@@ -73,8 +73,7 @@ def baseline_observation(world: World, variant: Variant, kind: str = "empty_road
         obs[sl] = 0.0
         obs[sl.start] = -1.0
     if command:  # the command at the speed limit, no lane change (as the highway paper's baseline)
-        cmd = torch.tensor([limit if f[0].endswith("speed") else 0.0 for f in command], device=world.device)
-        obs = torch.cat([obs, obs_set._normalize_command(cmd)])
+        obs = torch.cat([obs, obs_set.command_baseline(limit)])
     return obs
 
 

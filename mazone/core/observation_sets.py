@@ -111,6 +111,12 @@ class ObservationSet:
         cmd = self.actions.command_state()
         return torch.cat([obs, self._normalize_command(cmd)], -1), torch.cat([raw, cmd], -1)
 
+    def command_baseline(self, speed: float) -> torch.Tensor:
+        """The normalised command group ``[C]`` of the "empty road" baseline: target speed
+        ``speed``, no lane change (empty without a command group)."""
+        cmd = torch.tensor([speed if f[0].endswith("speed") else 0.0 for f in self._command], device=self.device)
+        return self._normalize_command(cmd)
+
     def _normalize_command(self, cmd: torch.Tensor) -> torch.Tensor:
         return ((cmd - self._cmd_low) * self._cmd_scale - 1.0).clamp(-1.0, 1.0)
 
@@ -454,8 +460,7 @@ class HighwayPaperSet(VectorSet):
             raw[names.index(f"marker_{m}_lateral")] = off * lane_w
         obs, _ = self._post(self.normalize(raw).unsqueeze(0), raw.unsqueeze(0))
         if self._command:  # the command at the speed limit, no lane change
-            cmd = torch.tensor([limit if f[0].endswith("speed") else 0.0 for f in self._command], device=self.device)
-            obs = torch.cat([obs, self._normalize_command(cmd).unsqueeze(0)], -1)
+            obs = torch.cat([obs, self.command_baseline(limit).unsqueeze(0)], -1)
         return obs[0]
 
     def _post(self, obs: torch.Tensor, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
