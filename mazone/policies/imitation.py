@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -46,22 +47,63 @@ def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str,
     Returns:
         One record per iteration (rates, losses, timings).
     """
-    cfg = runner.train_config  # type: ignore[attr-defined]
-    env = runner.env  # type: ignore[attr-defined]
-    alg = runner.alg  # type: ignore[attr-defined]
-    if env.action_type not in EXPERT_ACTION_TYPES:
-        raise ValueError(
-            f"imitation_iterations > 0 needs an action type with a scripted expert {list(EXPERT_ACTION_TYPES)}; "
-            f"this run has action_type {env.action_type!r}"
-        )
-    actor, critic = alg.actor, alg.critic
-    params = list(actor.parameters()) + list(critic.parameters())
-    optimizer = torch.optim.Adam(params, lr=cfg.imitation_learning_rate)
-    steps, gamma, lam = cfg.num_steps_per_env, cfg.gamma, cfg.lam
-    buffer: list[tuple[TensorDict, torch.Tensor]] = []
-    records: list[dict[str, float]] = []
-    obs = env.get_observations()
-    for it in range(cfg.imitation_iterations):
+    return Dagger(runner).run(log)
+
+
+class Dagger:
+    """The DAgger phase as a resumable object: :meth:`run` continues from :attr:`iteration`, and
+    :meth:`state_dict` holds everything the next iteration depends on besides the runner's own
+    state (modules, engine, RNG, episode stats): the iteration count, the Adam state and the
+    labelled states of the last ``imitation_buffer`` iterations (the actor's input groups only)."""
+
+    def __init__(self, runner: object) -> None:
+        self.runner = runner
+        self.cfg = runner.train_config  # type: ignore[attr-defined]
+        self.env = env = runner.env  # type: ignore[attr-defined]
+        if env.action_type not in EXPERT_ACTION_TYPES:
+            raise ValueError(
+                f"imitation_iterations > 0 needs an action type with a scripted expert {list(EXPERT_ACTION_TYPES)}; "
+                f"this run has action_type {env.action_type!r}"
+            )
+        alg = runner.alg  # type: ignore[attr-defined]
+        self.actor, self.critic = alg.actor, alg.critic
+        self.params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.imitation_learning_rate)
+        self.buffer: list[tuple[TensorDict, torch.Tensor]] = []
+        self.iteration = 0
+        """DAgger iterations done."""
+        self.records: list[dict[str, float]] = []
+
+    @property
+    def done(self) -> bool:
+        return self.iteration >= self.cfg.imitation_iterations
+
+    def run(
+        self, log: Callable[[str], None] = print, after_iteration: Callable[[], None] | None = None
+    ) -> list[dict[str, float]]:
+        """The remaining iterations; ``after_iteration`` is called after each (e.g. a checkpoint).
+        Returns the records of the iterations this call ran."""
+        self.records = []
+        obs = self.env.get_observations()
+        while not self.done:
+            obs, record = self._iteration(obs)
+            self.iteration += 1
+            self.records.append(record)
+            rate = {e: record.get(key, math.nan) for e, key in OUTCOME_KEYS.items()}
+            log(
+                f"imitation {self.iteration:>3}/{self.cfg.imitation_iterations} | "
+                f"{'expert' if record['expert_drives'] else 'policy'} drives | "
+                f"bc {record['bc_loss']:.4f} | value {record['value_loss']:.3f} | success {rate['arrived']:6.1%} | "
+                f"collision {rate['collision']:6.1%} | off-road {rate['off_road']:6.1%} | "
+                f"episodes {int(record['episodes']):>6}"
+            )
+            if after_iteration is not None:
+                after_iteration()
+        return self.records
+
+    def _iteration(self, obs: TensorDict) -> tuple[TensorDict, dict[str, float]]:
+        cfg, env, runner, actor, critic = self.cfg, self.env, self.runner, self.actor, self.critic
+        it, steps, gamma, lam = self.iteration, cfg.num_steps_per_env, cfg.gamma, cfg.lam
         start = time.perf_counter()
         expert_drives = it == 0
         if it > 0 and cfg.imitation_reset_interval and it % cfg.imitation_reset_interval == 0:
@@ -108,11 +150,12 @@ def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str,
         ).reshape(-1)
         actor.update_normalization(batch)
         critic.update_normalization(batch)
-        buffer = (buffer + [(batch, labels)])[-cfg.imitation_buffer :]
-        obs_all = torch.cat([b[0] for b in buffer]) if len(buffer) > 1 else buffer[0][0]
-        lab_all = torch.cat([b[1] for b in buffer])
+        # The buffer keeps the actor's input groups only (the critic fits this iteration's batch).
+        self.buffer = (self.buffer + [(batch.select(*_actor_keys(actor, batch)), labels)])[-cfg.imitation_buffer :]
+        obs_all = torch.cat([b[0] for b in self.buffer]) if len(self.buffer) > 1 else self.buffer[0][0]
+        lab_all = torch.cat([b[1] for b in self.buffer])
         bc_loss, v_loss = _fit(
-            actor, optimizer, params, obs_all, lab_all, cfg.imitation_updates, cfg, critic, batch, returns
+            actor, self.optimizer, self.params, obs_all, lab_all, cfg.imitation_updates, cfg, critic, batch, returns
         )
         summary = runner.stats.summary()  # type: ignore[attr-defined]
         record = {
@@ -124,15 +167,27 @@ def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str,
             "learn_s": time.perf_counter() - start - collect,
             **summary,
         }
-        records.append(record)
-        rate = {e: summary.get(key, math.nan) for e, key in OUTCOME_KEYS.items()}
-        log(
-            f"imitation {it + 1:>3}/{cfg.imitation_iterations} | {'expert' if expert_drives else 'policy'} drives | "
-            f"bc {bc_loss:.4f} | value {v_loss:.3f} | success {rate['arrived']:6.1%} | "
-            f"collision {rate['collision']:6.1%} | off-road {rate['off_road']:6.1%} | "
-            f"episodes {int(summary['episodes']):>6}"
-        )
-    return records
+        return obs, record
+
+    def state_dict(self) -> dict[str, Any]:
+        """Plain data and tensors (a ``weights_only`` checkpoint can hold them)."""
+        return {
+            "iteration": self.iteration,
+            "optimizer": self.optimizer.state_dict(),
+            "buffer": [{"obs": {k: v for k, v in obs.items()}, "labels": labels} for obs, labels in self.buffer],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.buffer = [
+            (TensorDict(dict(b["obs"]), batch_size=[b["labels"].shape[0]]), b["labels"]) for b in state["buffer"]
+        ]
+
+
+def _actor_keys(actor: torch.nn.Module, obs: TensorDict) -> list[str]:
+    """The observation groups the actor reads (:func:`_actor_input`)."""
+    return [k for k in obs.keys() if k in actor.obs_groups or k == "action_mask"]  # type: ignore[attr-defined]
 
 
 class Anchor:
@@ -166,7 +221,7 @@ class Anchor:
 
     def update(self) -> float:
         """The regression steps on this iteration's states; returns the mean loss."""
-        keys = [k for k in self.obs[0].keys() if k in self.actor.obs_groups or k == "action_mask"]
+        keys = _actor_keys(self.actor, self.obs[0])
         batch = torch.stack([o.select(*keys) for o in self.obs]).clone().reshape(-1)
         labels = torch.stack(self.labels).clone().reshape(-1, *self.labels[0].shape[1:])
         self.obs.clear()

@@ -233,6 +233,8 @@ class SelfPlayRunner(OnPolicyRunner):
         self.imitation_history: list[dict[str, float]] = []
         self.best_validation: dict[str, float] | None = None
         """The best :meth:`validate` figures so far (``iteration``, ``validation_*``)."""
+        self.dagger = None
+        """The DAgger phase while it runs or after a resume into it (:class:`mazone.policies.imitation.Dagger`)."""
         self.anchor = None
         if cfg.imitation_anchor_updates:
             from mazone.policies.imitation import Anchor
@@ -259,12 +261,8 @@ class SelfPlayRunner(OnPolicyRunner):
         if self.pool is not None and not self.pool.fixed + self.pool.recent:
             self._save_snapshot()  # the initial policy is the first opponent
         self.alg.train_mode()
-        if self.iteration == 0 and cfg.imitation_iterations and not self.imitation_history:
-            from mazone.policies.imitation import dagger
-
-            self.imitation_history = dagger(self, log=self.log_fn)
-            if cfg.validation_episodes:
-                self.validate()
+        if self.iteration == 0 and len(self.imitation_history) < cfg.imitation_iterations:
+            self._imitate()
         anchor = self.anchor
         obs = self.env.get_observations().to(self.device)
         end = self.iteration + num_learning_iterations
@@ -305,6 +303,26 @@ class SelfPlayRunner(OnPolicyRunner):
                     self.record_episode(self.out_dir / "recordings" / f"iter_{self.iteration}.rrd")
         if self.writer is not None:
             self.writer.flush()
+
+    def _imitate(self) -> None:
+        """The DAgger phase (or what is left of it after a resume); with a run folder ``last.pt``
+        is written after every DAgger iteration (with the phase's state until it is done), and
+        the policy it ends with is validated like the PPO iterations'."""
+        from mazone.policies.imitation import Dagger
+
+        if self.dagger is None:
+            self.dagger = Dagger(self)
+        dagger = self.dagger
+
+        def after_iteration() -> None:
+            self.imitation_history.append(dagger.records[-1])
+            if dagger.done and self.train_config.validation_episodes:
+                self.validate()
+            if self.out_dir is not None:
+                self.save(self.out_dir / LAST)
+
+        dagger.run(self.log_fn, after_iteration)
+        self.dagger = None
 
     def record_episode(self, out: str | Path) -> Path:
         """Record one evaluation episode of the current policy (deterministic actions) with Rerun.
@@ -425,6 +443,17 @@ class SelfPlayRunner(OnPolicyRunner):
                 f"{self.iteration} (the continuation is reproducible, not bit-identical)"
             )
         self.stats.load_state_dict(data["stats_state"])
+        imitation = data.get("imitation_state")
+        if imitation is not None:  # interrupted during DAgger: continue the phase where it was
+            from mazone.policies.imitation import Dagger
+
+            if int(imitation["iteration"]) != len(self.imitation_history):
+                raise CheckpointError(
+                    f"checkpoint {str(path)!r}: its DAgger state ({imitation['iteration']} iterations) does "
+                    f"not match its imitation history ({len(self.imitation_history)} records)"
+                )
+            self.dagger = Dagger(self)
+            self.dagger.load_state_dict(imitation)
         if self.anchor is not None and data.get("anchor_optimizer_state_dict") is not None:
             self.anchor.optimizer.load_state_dict(data["anchor_optimizer_state_dict"])
         if self.pool is not None:
@@ -470,6 +499,7 @@ class SelfPlayRunner(OnPolicyRunner):
                 stats_state=self.stats.state_dict(),
                 opponent_state=self.pool.state_dict() if self.pool is not None else None,
                 anchor_optimizer_state_dict=self.anchor.optimizer.state_dict() if self.anchor is not None else None,
+                imitation_state=self.dagger.state_dict() if self.dagger is not None and not self.dagger.done else None,
                 infos=infos,
             )
         return payload

@@ -72,8 +72,8 @@ def main(args: argparse.Namespace) -> int:
 
         if (Path(args.out) / LAST).exists():
             hint = f"continue with: mazone train --scenario {args.scenario} --out {args.out} --resume"
-        else:  # e.g. during the imitation warm start, which writes no checkpoint
-            hint = "no checkpoint was written yet (the imitation warm start writes none): start the run again"
+        else:  # interrupted before the first iteration (DAgger or PPO) finished
+            hint = "no checkpoint was written yet (the first iteration had not finished): start the run again"
         print(f"mazone train: interrupted; {hint}", file=sys.stderr)
         return 130
     print(f"final policy: {args.out}/{FINAL_POLICY} (iteration {runner.iteration})")

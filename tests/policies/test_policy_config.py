@@ -76,7 +76,7 @@ def test_training_toml_leaves_out_none_values(tmp_path):
 
 @pytest.mark.parametrize("has_checkpoint", [False, True])
 def test_interrupted_train_says_whether_it_can_resume(tmp_path, monkeypatch, capsys, has_checkpoint):
-    """Ctrl-C before the first checkpoint (e.g. in the imitation warm start) must not suggest
+    """Ctrl-C before the first checkpoint (in the first iteration) must not suggest
     --resume, which would fail."""
     import argparse
 

@@ -1,5 +1,6 @@
 """DAgger warm start (mazone.policies.imitation) on the real engine."""
 
+import json
 import math
 
 import numpy as np
@@ -286,3 +287,56 @@ def test_resume_on_the_real_engine_continues_exactly(tmp_path):
     for key, value in full.alg.get_policy().state_dict().items():
         assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
     assert [h["mean_return"] for h in full.history[2:]] == [h["mean_return"] for h in resumed.history[2:]]
+
+
+@pytest.mark.parametrize("stop_after", [1, 3])
+def test_run_interrupted_during_dagger_resumes_exactly(tmp_path, monkeypatch, stop_after):
+    """Ctrl-C in the DAgger phase loses at most the iteration in flight: last.pt is written after
+    every DAgger iteration (with the phase's Adam state and buffer) and --resume continues the
+    phase, then PPO, bit-identically to an uninterrupted run (stop_after 3: interrupted between
+    the last DAgger iteration and the first PPO one, after the post-DAgger validation)."""
+    import mazone.policies.imitation as imitation
+
+    cfg = TrainConfig(
+        **TINY, imitation_iterations=3, imitation_buffer=2, iterations=2, save_interval=1, validation_episodes=8
+    )
+    full = train(cfg, tmp_path / "full", log=lambda _: None)
+
+    real = imitation.Dagger._iteration
+    calls = {"n": 0}
+
+    def interrupting(self, obs):
+        if calls["n"] == stop_after:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(self, obs)
+
+    def first_ppo_iteration(self, *args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(imitation.Dagger, "_iteration", interrupting)
+    monkeypatch.setattr(SelfPlayRunner, "_record", first_ppo_iteration)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", log=lambda _: None)
+    data = read_checkpoint(tmp_path / "cut" / LAST)
+    assert len(data["imitation_history"]) == stop_after and data["iteration"] == 0
+    if stop_after < 3:
+        assert data["imitation_state"]["iteration"] == stop_after
+        assert len(data["imitation_state"]["buffer"]) == min(stop_after, 2)
+    else:
+        assert data["imitation_state"] is None  # the phase is done: no buffer in the checkpoint
+        assert "validation_success_rate" in data["imitation_history"][-1]
+    monkeypatch.undo()
+    lines = []
+    resumed = train(None, tmp_path / "cut", resume=True, log=lines.append)
+    assert sum(line.startswith("imitation") for line in lines) == 3 - stop_after
+    assert sum(line.startswith("validation") for line in lines) == (3 if stop_after < 3 else 2)
+    for key, value in full.alg.get_policy().state_dict().items():
+        assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
+
+    def strip(records):  # timings differ; nan (no episode ended) compares equal as text
+        return json.dumps([{k: v for k, v in r.items() if not k.endswith("_s")} for r in records])
+
+    assert strip(full.imitation_history) == strip(resumed.imitation_history)
+    assert strip(full.history) == strip(resumed.history)
+    assert full.best_validation == resumed.best_validation
