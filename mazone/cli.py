@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -43,7 +44,15 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         parser.error(missing)
     mod = importlib.import_module(args._module)
-    return int(mod.main(args) or 0)
+    try:
+        return int(mod.main(args) or 0)
+    except (OSError, ValueError) as exc:
+        # A path that is a folder, exists already, cannot be written...: one line naming it, not a
+        # traceback (MAZONE_DEBUG=1 re-raises). The subcommands catch their own ValueErrors first.
+        if os.environ.get("MAZONE_DEBUG"):
+            raise
+        print(f"mazone {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

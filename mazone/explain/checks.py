@@ -35,21 +35,16 @@ from __future__ import annotations
 
 import fnmatch
 import os
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Literal
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 import numpy as np
 from scipy import stats
 
 from mazone.explain.attribution import VEHICLE_FAMILIES, neighbor_slots, slot_families
 from mazone.explain.stats import ALPHA
+from mazone.tomlfile import read_toml
 
 __all__ = [
     "DEFAULT_EXPECTATIONS",
@@ -326,11 +321,7 @@ def load_expectations(path: str | os.PathLike) -> tuple[Expectation, ...]:
         ValueError: a missing file, an unknown or missing key, or a bad ``kind`` / ``sign``.
 
     """
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"expectations file {str(path)!r} could not be read: {exc}") from None
+    data = read_toml(path, "expectations file")
     entries = data.get("expectation")
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{str(path)!r} must hold one or more [[expectation]] tables")

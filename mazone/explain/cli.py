@@ -77,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
     import mazone
     from mazone.explain.analysis import analyze
     from mazone.explain.checks import DEFAULT_EXPECTATIONS, load_expectations
-    from mazone.explain.collect import attribute, rollout
+    from mazone.explain.collect import attribute, policy_is_discrete, rollout
     from mazone.explain.report import write_report
     from mazone.policies.eval import policy_env_config
     from mazone.policies.loader import load_policy
@@ -92,6 +92,15 @@ def main(args: argparse.Namespace) -> int:
                 "--checkpoint must be a trained policy (a path or 'pretrained'); "
                 "the scripted controller has no network to explain"
             )
+        discrete = policy_is_discrete(policy)
+        if discrete and args.action_dim != 0:
+            raise ValueError(
+                f"--action-dim applies to continuous policies; this {policy.action_type!r} policy is "
+                f"explained by the probability of the action it takes"
+            )
+        n_act = (getattr(policy, "checkpoint", None) or {}).get("spaces", {}).get("num_actions")
+        if not discrete and n_act is not None and not 0 <= args.action_dim < int(n_act):
+            raise ValueError(f"--action-dim must be in [0, {int(n_act)}) for this policy, got {args.action_dim}")
         venv = mazone.vector_env(
             args.scenario,
             num_worlds=args.num_worlds,

@@ -236,6 +236,12 @@ def rollout(
     return out
 
 
+def policy_is_discrete(policy: object) -> bool:
+    """The policy's ``discrete`` flag, else whether its ``action_type`` is discrete."""
+    flag = getattr(policy, "discrete", None)
+    return bool(flag) if flag is not None else is_discrete_action_type(str(policy.action_type))  # type: ignore[attr-defined]
+
+
 def attribute(
     data: dict[str, np.ndarray | None],
     policy: object,
@@ -277,8 +283,7 @@ def attribute(
     device = params[0].device if params else torch.device("cpu")
     x = torch.from_numpy(obs_np).to(device)
     base = resolve_baseline(baseline, x.shape[1], venv).to(device)
-    policy_discrete = getattr(policy, "discrete", None)
-    discrete = bool(policy_discrete) if policy_discrete is not None else is_discrete_action_type(action_type)
+    discrete = policy_is_discrete(policy)
     fn = policy_output_fn(actor, discrete=discrete)
     mask_np = data.get("action_mask")
     extra = () if mask_np is None else (torch.from_numpy(np.asarray(mask_np, dtype=bool)).to(device),)

@@ -16,6 +16,8 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from mazone.tomlfile import read_toml
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -282,14 +284,7 @@ def _engine_action_types() -> tuple[str, ...]:
 
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a training TOML file into a mapping; errors name the file."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ValueError(f"training config file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"training config file {str(path)!r} is not valid TOML: {exc}") from None
+    return read_toml(path, "training config file")
 
 
 _CLI_SKIP = {"env", "mlp_hidden_dims", "opponent_checkpoints"}
@@ -363,17 +358,20 @@ def explicit_flags(args: argparse.Namespace) -> list[str]:
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """Scenario defaults, then ``args.config`` (TOML), then explicit flags."""
-    base = default_config(args.scenario).to_dict()
+    """Scenario defaults, then ``args.config`` (TOML), then explicit flags. The scenario is
+    ``args.scenario``, else the TOML file's ``scenario``, else ``"intersection"``."""
+    values: dict[str, Any] = load_toml(args.config) if getattr(args, "config", None) else {}
+    scenario = getattr(args, "scenario", None)
+    if scenario is not None and values.get("scenario", scenario) != scenario:
+        raise ValueError(f"{args.config} sets scenario = {values['scenario']!r} but --scenario is {scenario!r}")
+    scenario = scenario or values.get("scenario", "intersection")
+    base = default_config(scenario).to_dict()
     source = ""
     if getattr(args, "config", None):
-        values = load_toml(args.config)
         source = str(args.config)
         env_table = values.pop("env", {})
         if not isinstance(env_table, dict):
             raise ValueError(f"'env' in {source} must be a table")
-        if "scenario" in values and values["scenario"] != args.scenario:
-            raise ValueError(f"{source} sets scenario = {values['scenario']!r} but --scenario is {args.scenario!r}")
         base.update(values)
         base["env"] = {**base["env"], **env_table}
     for fld in fields(TrainConfig):

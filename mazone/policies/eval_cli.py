@@ -70,7 +70,10 @@ def main(args: argparse.Namespace) -> int:
     )
     from mazone.policies.loader import load_policy
 
-    torch.set_num_threads(max(1, args.threads))
+    if args.threads < 1:
+        print(f"mazone eval: error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(args.threads)
     try:
         overrides = {}
         for item in args.env_overrides or []:

@@ -565,6 +565,8 @@ def train(
         log: Receives one line per iteration.
 
     """
+    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise ValueError(f"run folder {str(out_dir)!r} exists and is not a folder")
     if resume:
         if out_dir is None:
             raise ValueError("resume needs out_dir")

@@ -5,7 +5,7 @@ Examples::
     mazone train --scenario intersection --out runs/intersection
     mazone train --scenario highway --out runs/highway --env action_type='"meta"' --iterations 200
     mazone train --scenario intersection --out runs/pool --opponents pool --opponent-fraction 0.25
-    mazone train --scenario intersection --out runs/intersection --resume --iterations 300
+    mazone train --out runs/intersection --resume --iterations 300
 """
 
 from __future__ import annotations
@@ -25,7 +25,12 @@ from mazone.policies.config import (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the ``train`` flags on ``parser``."""
-    parser.add_argument("--scenario", choices=SCENARIOS, default="intersection", help="scenario")
+    parser.add_argument(
+        "--scenario",
+        choices=SCENARIOS,
+        default=None,
+        help="scenario (default: intersection; with --resume: the run's own)",
+    )
     parser.add_argument("--out", required=True, help="run folder (checkpoints, logs, policy.pt)")
     parser.add_argument("--config", default=None, help="training config TOML file")
     parser.add_argument(
@@ -59,9 +64,17 @@ def main(args: argparse.Namespace) -> int:
                     "--resume continues with the run's stored config; only --iterations may be "
                     f"given (got {extra + (['--config'] if args.config else [])})"
                 )
+            stored = _stored_scenario(args.out)
+            if args.scenario is not None and args.scenario != stored:
+                raise ValueError(
+                    f"--scenario {args.scenario!r}: the run in {args.out!r} trains {stored!r} (--resume continues it)"
+                )
+            args.scenario = stored
             runner = train(None, args.out, resume=True, iterations=args.iterations, log=log)
         else:
-            runner = train(config_from_args(args), args.out, log=log)
+            cfg = config_from_args(args)
+            args.scenario = cfg.scenario
+            runner = train(cfg, args.out, log=log)
     except ValueError as exc:
         print(f"mazone train: error: {exc}", file=sys.stderr)
         return 2
@@ -71,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
         from mazone.policies.train import LAST
 
         if (Path(args.out) / LAST).exists():
-            hint = f"continue with: mazone train --scenario {args.scenario} --out {args.out} --resume"
+            hint = f"continue with: mazone train --out {args.out} --resume"
         else:  # interrupted before the first iteration (DAgger or PPO) finished
             hint = "no checkpoint was written yet (the first iteration had not finished): start the run again"
         print(f"mazone train: interrupted; {hint}", file=sys.stderr)
@@ -85,3 +98,13 @@ def main(args: argparse.Namespace) -> int:
             f"validation trips)"
         )
     return 0
+
+
+def _stored_scenario(out: str) -> str:
+    """The scenario of the run in ``out`` (its ``last.pt``; errors name the file)."""
+    from pathlib import Path
+
+    from mazone.policies.checkpoint import read_checkpoint
+    from mazone.policies.train import LAST
+
+    return str(read_checkpoint(Path(out) / LAST)["scenario"])

@@ -9,15 +9,11 @@ the valid range for unknown keys or bad values.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from mazone.tomlfile import read_toml
 
 ACTION_TYPES = ("continuous", "steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "maneuver")
 """``action_type`` choices (see :mod:`mazone.core.actions`)."""
@@ -358,12 +354,7 @@ def load_toml(path: str | Path) -> tuple[str, ScenarioConfig]:
     ``num_learned``, ``routes``; ``[variant]`` ``action_type``, ``observation``, ``reward``).
     Errors name the file, the key and the valid values."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"scenario file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"scenario file {path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "scenario file")
     scenario = data.pop("scenario", None)
     if scenario is None:
         raise ValueError(f"scenario file {path} has no 'scenario' key; valid values: {sorted(CONFIGS)}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import torch
 
@@ -62,6 +63,8 @@ def main(args: argparse.Namespace) -> int:
         return 2
     # one world of tiny batches: extra threads cost more than they give
     torch.set_num_threads(1)
+    partial = Path(args.out).with_name(f"{Path(args.out).stem}.partial.rrd")  # RerunLogger.partial_path
+    stale = partial.stat().st_mtime_ns if partial.exists() else None
     try:
         policy = load_policy(args.checkpoint, args.scenario)
         summary = record_policy(
@@ -77,9 +80,14 @@ def main(args: argparse.Namespace) -> int:
             explain_output=args.explain_output,
             deterministic=not args.stochastic,
         )
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         print(f"mazone record: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        fresh = partial.exists() and partial.stat().st_mtime_ns != stale
+        kept = f"; the steps recorded so far are in {partial}" if fresh else ""
+        print(f"mazone record: interrupted, {args.out} left as it was{kept}", file=sys.stderr)
+        return 130
     result = {
         "out": str(args.out),
         "scenario": args.scenario,

@@ -95,7 +95,9 @@ class RerunLogger:
 
     Args:
         path: ``.rrd`` file to write. Data is streamed to a temporary file next to it and moved
-            into place by :meth:`close`, so readers never see a partial recording. ``None``: no
+            into place by :meth:`close`, so readers never see a partial recording and an
+            interrupted run never replaces an earlier file (what it logged goes to
+            :attr:`partial_path`, ``NAME.partial.rrd``, instead). ``None``: no
             file; attach a sink yourself (``logger.recording.spawn()``, ``.connect_grpc()``) or
             pass ``recording``.
         application_id: Rerun application id of the recording (blueprints are per application).
@@ -150,7 +152,10 @@ class RerunLogger:
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._tmp_path = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.tmp")
-            self.recording.save(self._tmp_path)
+            try:
+                self.recording.save(self._tmp_path)
+            except RuntimeError as exc:  # rerun's own error for a file it cannot create
+                raise OSError(f"cannot write the recording {str(self.path)!r}: {exc}") from None
         self.trail_length = trail_length
         self.max_trail_jump_m = float(max_trail_jump_m)
         self.event_persist_steps = event_persist_steps
@@ -183,17 +188,27 @@ class RerunLogger:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        if exc_type is not None and self._steps_logged == 0:
+        if exc_type is None:
+            self.close()
+        elif self._steps_logged == 0:
             self.abort()
         else:
-            self.close()
+            self.close(partial=True)
 
-    def close(self) -> None:
+    @property
+    def partial_path(self) -> Path | None:
+        """Where an interrupted recording goes (``NAME.partial.rrd`` beside ``path``)."""
+        return None if self.path is None else self.path.with_name(f"{self.path.stem}.partial.rrd")
+
+    def close(self, partial: bool = False) -> None:
         """Flush, finalise the file and move it to ``path`` (idempotent).
 
-        Also called on leaving a ``with`` block by an exception once steps were logged: the steps
-        logged so far are kept (a crashed training run leaves its recording). An exception before
-        the first :meth:`log_step` calls :meth:`abort` instead.
+        Args:
+            partial: the run stopped early: the file goes to :attr:`partial_path` instead, so
+                that an earlier complete recording at ``path`` survives. Leaving a ``with`` block
+                by an exception (Ctrl-C included) once steps were logged does this: the steps
+                logged so far are kept (a crashed training run leaves its recording). An
+                exception before the first :meth:`log_step` calls :meth:`abort` instead.
         """
         if self._closed:
             return
@@ -203,7 +218,7 @@ class RerunLogger:
         self.recording.flush()
         if self._tmp_path is not None and self.path is not None:
             self.recording.disconnect()
-            os.replace(self._tmp_path, self.path)
+            os.replace(self._tmp_path, self.partial_path if partial else self.path)
 
     def abort(self) -> None:
         """Stop without writing ``path`` (the temporary file is deleted; idempotent)."""

@@ -201,7 +201,7 @@ def test_load_expectations_rejects_bad_tables(tmp_path, text, match):
     path.write_text(text)
     with pytest.raises(ValueError, match=match):
         load_expectations(path)
-    with pytest.raises(ValueError, match="could not be read"):
+    with pytest.raises(ValueError, match="does not exist"):
         load_expectations(tmp_path / "missing.toml")
 
 

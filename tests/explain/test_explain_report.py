@@ -190,6 +190,17 @@ def test_cli_refuses_scripted_and_missing_checkpoints(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_cli_checks_action_dim_before_the_rollout(tmp_path, capsys):
+    from mazone.cli import main
+
+    base = ["explain", "--checkpoint", "pretrained", "--samples", "10", "--out", str(tmp_path / "out")]
+    assert main(base + ["--scenario", "intersection", "--action-dim", "2"]) == 2
+    assert "--action-dim must be in [0, 2)" in capsys.readouterr().err
+    assert main(base + ["--scenario", "highway", "--action-dim", "1"]) == 2  # a discrete policy
+    assert "applies to continuous policies" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_dispatcher_knows_explain():
     from mazone.cli import build_parser
 

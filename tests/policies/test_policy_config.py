@@ -1,4 +1,5 @@
 import argparse
+import os
 
 import pytest
 
@@ -23,6 +24,15 @@ def test_precedence_defaults_toml_flags(tmp_path):
     args = _parse("--num-worlds", "8", "--obs-normalization")
     assert sorted(explicit_flags(args)) == ["num_worlds", "obs_normalization"]
     assert config_from_args(args).obs_normalization is True
+
+
+def test_the_toml_files_scenario_is_used_without_a_scenario_flag(tmp_path):
+    path = tmp_path / "hw.toml"
+    path.write_text('scenario = "highway"\nnum_worlds = 8\n')
+    assert config_from_args(_parse("--config", str(path))).scenario == "highway"
+    with pytest.raises(ValueError, match="sets scenario = 'highway' but --scenario is 'intersection'"):
+        config_from_args(_parse("--config", str(path), "--scenario", "intersection"))
+    assert config_from_args(_parse()).scenario == "intersection"
 
 
 def test_toml_round_trip(tmp_path):
@@ -55,6 +65,13 @@ def test_bad_values_name_the_key(tmp_path):
         config_from_args(_parse("--config", str(path)))
     with pytest.raises(ValueError, match="does not exist"):
         config_from_args(_parse("--config", str(tmp_path / "none.toml")))
+    # a folder or a FIFO (whose read would block forever) is refused before it is opened
+    with pytest.raises(ValueError, match="is not a regular file"):
+        config_from_args(_parse("--config", str(tmp_path)))
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="is not a regular file"):
+        config_from_args(_parse("--config", str(fifo)))
     with pytest.raises(ValueError, match="KEY=VALUE"):
         config_from_args(_parse("--env", "traffic_density"))
     with pytest.raises(ValueError, match="scenario"):
@@ -94,3 +111,17 @@ def test_interrupted_train_says_whether_it_can_resume(tmp_path, monkeypatch, cap
     assert train_cli.main(parser.parse_args(["--out", str(tmp_path)])) == 130
     err = capsys.readouterr().err
     assert ("--resume" in err) == has_checkpoint and "interrupted" in err
+
+
+def test_cli_errors_are_one_line_not_a_traceback(tmp_path, capsys):
+    """OS-level failures (a run folder that is a file...) end in one 'error:' line, exit code 2."""
+    from mazone import cli
+
+    (tmp_path / "file").write_text("x")
+    assert cli.main(["train", "--out", str(tmp_path / "file"), "--iterations", "1"]) == 2
+    assert "run folder" in capsys.readouterr().err
+    assert cli.main(["eval", "--checkpoint", "scripted", "--threads", "0"]) == 2
+    assert "--threads must be >= 1" in capsys.readouterr().err
+    os.mkfifo(tmp_path / "fifo.pt")
+    assert cli.main(["eval", "--checkpoint", str(tmp_path / "fifo.pt")]) == 2
+    assert "not a file" in capsys.readouterr().err

@@ -158,6 +158,9 @@ def test_train_cli_and_resume_flags(tmp_path, capsys):
     assert "already holds a run" in capsys.readouterr().err
     assert cli_main(["train", "--out", str(out), "--resume", "--num-worlds", "4"]) == 2
     assert "only --iterations" in capsys.readouterr().err
+    # --resume continues the stored run: a --scenario for another one is refused, not ignored
+    assert cli_main(["train", "--out", str(out), "--resume", "--scenario", "highway"]) == 2
+    assert "trains 'intersection'" in capsys.readouterr().err
     assert cli_main(["train", "--out", str(out), "--resume", "--iterations", "2"]) == 0
 
 

@@ -79,3 +79,26 @@ def test_record_scripted_without_attributions(tmp_path, fake_engine, capsys):
 def test_record_rejects_bad_steps(tmp_path, fake_engine, capsys):
     assert cli.main(["record", "--steps", "0", "--out", str(tmp_path / "x.rrd")]) == 2
     assert "--steps" in capsys.readouterr().err
+
+
+def test_interrupted_record_keeps_the_old_file(tmp_path, fake_engine, capsys, monkeypatch):
+    """Ctrl-C in a recording leaves an existing file as it was and says where the partial went."""
+    from mazone.viz import rollout
+
+    out = tmp_path / "s.rrd"
+    assert cli.main(["record", "--checkpoint", "scripted", "--steps", "5", "--out", str(out)]) == 0
+    before = out.read_bytes()
+    real = rollout.RerunLogger.log_step
+
+    def log_step(self, t, *args, **kwargs):
+        if t == 3:
+            raise KeyboardInterrupt
+        return real(self, t, *args, **kwargs)
+
+    monkeypatch.setattr(rollout.RerunLogger, "log_step", log_step)
+    capsys.readouterr()
+    assert cli.main(["record", "--checkpoint", "scripted", "--steps", "20", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "s.partial.rrd" in err
+    assert out.read_bytes() == before
+    assert len(read_rows(tmp_path / "s.partial.rrd")["/world/vehicles/learned"]) == 3

@@ -274,9 +274,21 @@ def test_exception_before_any_step_leaves_no_file(tmp_path, intersection_drawing
         lg.log_road(intersection_drawing)
         raise KeyError("boom")
     assert list(tmp_path.iterdir()) == []
-    # after a logged step, a crash keeps what was recorded
-    with pytest.raises(KeyError), RerunLogger(path) as lg:
+    # after a logged step, a crash (or Ctrl-C) keeps what was recorded, beside the path: an
+    # earlier complete recording there is not replaced by the partial one
+    with RerunLogger(path) as lg:
+        for t in range(3):
+            lg.log_step(t, moving_frame(t))
+    with pytest.raises(KeyboardInterrupt), RerunLogger(path) as lg:
         lg.log_step(0, moving_frame(0))
-        raise KeyError("boom")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fail.rrd"]
-    assert len(read_rows(path)["/world/vehicles/learned"]) == 1
+        raise KeyboardInterrupt
+    assert lg.partial_path == tmp_path / "fail.partial.rrd"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fail.partial.rrd", "fail.rrd"]
+    assert len(read_rows(path)["/world/vehicles/learned"]) == 3
+    assert len(read_rows(lg.partial_path)["/world/vehicles/learned"]) == 1
+
+
+def test_unwritable_path_is_an_os_error_naming_it():
+    # /proc takes no new files (root or not); rerun's own error is a RuntimeError
+    with pytest.raises(OSError, match="cannot write the recording '/proc/mazone_test.rrd'"):
+        RerunLogger("/proc/mazone_test.rrd")
