@@ -27,26 +27,30 @@ def boxes_overlap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     Returns:
         ``[...]`` bool, True where the boxes' interiors intersect.
     """
-    ca = box_corners(a[..., 0], a[..., 1], a[..., 2], a[..., 3], a[..., 4])
-    cb = box_corners(b[..., 0], b[..., 1], b[..., 2], b[..., 3], b[..., 4])
     ha, hb = a[..., 2], b[..., 2]
-    axes = torch.stack(
-        [
-            torch.stack([torch.cos(ha), torch.sin(ha)], -1),
-            torch.stack([-torch.sin(ha), torch.cos(ha)], -1),
-            torch.stack([torch.cos(hb), torch.sin(hb)], -1),
-            torch.stack([-torch.sin(hb), torch.cos(hb)], -1),
-        ],
-        -2,
-    )  # [..., 4 axes, 2]
-    if torch.compiler.is_compiling():  # elementwise (fused), not a batched matmul of 4 x 2 blocks
-        pa = (ca.unsqueeze(-3) * axes.unsqueeze(-2)).sum(-1)
-        pb = (cb.unsqueeze(-3) * axes.unsqueeze(-2)).sum(-1)
-    else:
-        pa = torch.einsum("...kd,...ad->...ak", ca, axes)  # [..., 4 axes, 4 corners]
-        pb = torch.einsum("...kd,...ad->...ak", cb, axes)
-    separated = (pa.amax(-1) <= pb.amin(-1)) | (pb.amax(-1) <= pa.amin(-1))
-    return ~separated.any(-1)
+    trig = torch.cos(ha), torch.sin(ha), torch.cos(hb), torch.sin(hb)
+    return _overlap(a, b, *trig)
+
+
+def _overlap(
+    a: torch.Tensor, b: torch.Tensor, ca: torch.Tensor, sa: torch.Tensor, cb: torch.Tensor, sb: torch.Tensor
+) -> torch.Tensor:
+    """:func:`boxes_overlap` with the headings' cosines and sines given (a compiled engine computes
+    them once per car, not once per pair).
+
+    The separating-axis test on the four box axes in closed form: the boxes are apart along a unit
+    axis ``u`` iff ``|d . u| >= r_a(u) + r_b(u)``, with ``d`` the centre offset and ``r(u)`` a
+    box's half extent along ``u`` (``half_length |axis . u| + half_width |normal . u|``); touching
+    boxes do not overlap. About 30 operations a pair instead of projecting 8 corners on 4 axes."""
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    hla, hwa, hlb, hwb = a[..., 3] / 2, a[..., 4] / 2, b[..., 3] / 2, b[..., 4] / 2
+    p = (ca * cb + sa * sb).abs()  # |u_a . u_b| = |v_a . v_b|
+    q = (sa * cb - ca * sb).abs()  # |u_a . v_b| = |v_a . u_b|
+    apart = (dx * ca + dy * sa).abs() >= hla + hlb * p + hwb * q
+    apart |= (dy * ca - dx * sa).abs() >= hwa + hlb * q + hwb * p
+    apart |= (dx * cb + dy * sb).abs() >= hlb + hla * p + hwa * q
+    apart |= (dy * cb - dx * sb).abs() >= hwb + hla * q + hwa * p
+    return ~apart
 
 
 def pairwise_collisions(
@@ -145,7 +149,10 @@ def _neighbor_collisions_k_first(
         # A compiled engine tests every pair (fixed shapes; the same predicate per pair).
         box = torch.stack([x, y, heading, length, width], -1)
         partners = box.reshape(-1, 5).index_select(0, flat).view(k, w_n, v_n, 5)
-        hit_ij = cand & boxes_overlap(box.expand(k, w_n, v_n, 5), partners)
+        c, s = torch.cos(heading), torch.sin(heading)
+        hit_ij = cand & _overlap(
+            box.expand(k, w_n, v_n, 5), partners, c.expand(k, w_n, v_n), s.expand(k, w_n, v_n), take(c), take(s)
+        )
         hit_f = hit_ij.float()
         partner = torch.zeros(w_n * v_n, device=x.device).index_add_(0, flat, hit_f.reshape(-1))
         return (hit_f.amax(0) > 0) | (partner.view(w_n, v_n) > 0)

@@ -87,3 +87,17 @@ def test_pairwise_and_neighbor_collisions_agree():
     assert full.any() and not full.all()
     assert torch.equal(neighbor_collisions(x, y, h, length, width, idx, valid), full)
     assert not (full & ~alive).any()
+
+
+def test_touching_boxes_do_not_overlap_and_nested_boxes_do():
+    def ov(a, b):
+        return bool(boxes_overlap(torch.tensor([a], dtype=torch.float64), torch.tensor([b], dtype=torch.float64)))
+
+    assert not ov([0, 0, 0, 4, 2], [4, 0, 0, 4, 2])  # end to end, touching
+    assert ov([0, 0, 0, 4, 2], [3.99, 0, 0, 4, 2])
+    assert not ov([0, 0, np.pi / 2, 4, 2], [0, 4, -np.pi / 2, 4, 2])  # the same, turned
+    assert not ov([0, 0, 0, 4, 2], [0, 2, 0, 4, 2])  # side by side, touching
+    assert ov([0, 0, 0, 4, 2], [0, 0, 0.3, 1, 0.5])  # one inside the other
+    # corner to corner across the diagonal: apart only on a rotated box's own axis
+    assert not ov([0, 0, 0, 2, 2], [2.0, 2.0, np.pi / 4, 2, 2])
+    assert ov([0, 0, 0, 2, 2], [1.6, 1.6, np.pi / 4, 2, 2])
