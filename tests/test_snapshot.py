@@ -11,10 +11,13 @@ torch.set_num_threads(1)
 
 
 def _roll(env, actions):
+    """Per step: the scripted expert's labels (DAgger / anchor: they read the neighbour lists),
+    then the step's results."""
     out = []
     for a in actions:
+        expert = env.scripted_actions().clone() if env.action_type != "maneuver" else torch.zeros(0)
         obs, rew, term, trunc, info = env.step(a)
-        out.append((obs.clone(), rew.clone(), term.clone(), trunc.clone(), info["event"].clone()))
+        out.append((expert, obs.clone(), rew.clone(), term.clone(), trunc.clone(), info["event"].clone()))
     return out
 
 
@@ -35,12 +38,17 @@ def test_restored_env_continues_bit_identically(scenario, config):
     _roll(env, acts(40))
     buf = io.BytesIO()
     torch.save(env.state_dict(), buf)
+    saved_nb = env.world.nb
     later = acts(80)
     expected = _roll(env, later)
     buf.seek(0)
     other = mazone.vector_env(scenario, num_worlds=6, num_learned=3, seed=99, **config)
     other.reset()
+    _roll(other, acts(7))  # neighbour lists and caches of its own, from other states
     other.load_state_dict(torch.load(buf, weights_only=True))
+    # the restored neighbour lists gather what the saved ones did (no index derived before the load)
+    x = torch.rand(env.world.state.s.shape, generator=g)
+    assert torch.equal(other.world.nb.gather(x), saved_nb.gather(x))
     got = _roll(other, later)
     for step, (a, b) in enumerate(zip(expected, got, strict=True)):
         for x, y in zip(a, b, strict=True):

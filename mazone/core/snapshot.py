@@ -8,7 +8,8 @@ holds only tensors, numbers, strings, lists and dicts, so it loads with
 object built with the same config: tensors in place when shape and dtype match (tensors shared
 between objects stay shared), otherwise rebound.
 
-Frozen dataclasses (configs, parameters) are immutable and skipped; so are caches (``_cache``).
+Frozen dataclasses (configs, parameters) are immutable and skipped; so are caches (``_cache``,
+cleared after a load, and whatever an object's ``reset_caches()`` drops).
 """
 
 from __future__ import annotations
@@ -95,6 +96,9 @@ def load_state_dict(root: Any, state: dict[str, Any]) -> None:
         else:
             setattr(owner, name, saved)
     for _, owner, _, _ in list(_walk(root)):
+        reset = getattr(owner, "reset_caches", None)
+        if callable(reset):  # derived values the walk does not see (e.g. a tuple of tensors)
+            reset()
         cache = getattr(owner, "_cache", None)
         if isinstance(cache, dict):
             cache.clear()

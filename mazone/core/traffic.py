@@ -180,6 +180,12 @@ class Neighbors:
     _flat: torch.Tensor | None = field(default=None, repr=False)
     _valid_f: torch.Tensor | None = field(default=None, repr=False)
 
+    def reset_caches(self) -> None:
+        """Drop the values derived from :attr:`idx` (after it was overwritten in place, as a
+        snapshot load does): the gather cache and the flat gather index."""
+        self._cache.clear()
+        self._flat = None
+
     @property
     def valid_f(self) -> torch.Tensor:
         """:attr:`valid` as a float32 0 / 1 mask (cached)."""

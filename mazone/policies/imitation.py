@@ -180,8 +180,13 @@ class Dagger:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.iteration = int(state["iteration"])
         self.optimizer.load_state_dict(state["optimizer"])
+        device = self.cfg.device  # checkpoints are read onto the CPU
         self.buffer = [
-            (TensorDict(dict(b["obs"]), batch_size=[b["labels"].shape[0]]), b["labels"]) for b in state["buffer"]
+            (
+                TensorDict({k: v.to(device) for k, v in b["obs"].items()}, batch_size=[b["labels"].shape[0]]),
+                b["labels"].to(device),
+            )
+            for b in state["buffer"]
         ]
 
 

@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scenario",
         choices=SCENARIOS,
         default=None,
-        help="scenario (default: intersection; with --resume: the run's own)",
+        help="scenario (default: the --config file's, else intersection; with --resume: the run's own)",
     )
     parser.add_argument("--out", required=True, help="run folder (checkpoints, logs, policy.pt)")
     parser.add_argument("--config", default=None, help="training config TOML file")

@@ -61,6 +61,9 @@ def main(args: argparse.Namespace) -> int:
     if args.steps < 1:
         print(f"mazone record: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 2
+    if Path(args.out).suffix != ".rrd":
+        print(f"mazone record: --out must be a .rrd file, got {args.out!r}", file=sys.stderr)
+        return 2
     # one world of tiny batches: extra threads cost more than they give
     torch.set_num_threads(1)
     partial = Path(args.out).with_name(f"{Path(args.out).stem}.partial.rrd")  # RerunLogger.partial_path
@@ -80,14 +83,14 @@ def main(args: argparse.Namespace) -> int:
             explain_output=args.explain_output,
             deterministic=not args.stochastic,
         )
-    except (ValueError, OSError) as exc:
-        print(f"mazone record: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
+    except (ValueError, OSError, KeyboardInterrupt) as exc:
         fresh = partial.exists() and partial.stat().st_mtime_ns != stale
         kept = f"; the steps recorded so far are in {partial}" if fresh else ""
-        print(f"mazone record: interrupted, {args.out} left as it was{kept}", file=sys.stderr)
-        return 130
+        if isinstance(exc, KeyboardInterrupt):
+            print(f"mazone record: interrupted, {args.out} left as it was{kept}", file=sys.stderr)
+            return 130
+        print(f"mazone record: {exc}{kept}", file=sys.stderr)
+        return 2
     result = {
         "out": str(args.out),
         "scenario": args.scenario,

@@ -289,8 +289,8 @@ def test_resume_on_the_real_engine_continues_exactly(tmp_path):
     assert [h["mean_return"] for h in full.history[2:]] == [h["mean_return"] for h in resumed.history[2:]]
 
 
-@pytest.mark.parametrize("stop_after", [1, 3])
-def test_run_interrupted_during_dagger_resumes_exactly(tmp_path, monkeypatch, stop_after):
+@pytest.mark.parametrize(("stop_after", "scenario"), [(1, "intersection"), (3, "intersection"), (2, "highway_meta")])
+def test_run_interrupted_during_dagger_resumes_exactly(tmp_path, monkeypatch, stop_after, scenario):
     """Ctrl-C in the DAgger phase loses at most the iteration in flight: last.pt is written after
     every DAgger iteration (with the phase's Adam state and buffer) and --resume continues the
     phase, then PPO, bit-identically to an uninterrupted run (stop_after 3: interrupted between
@@ -300,6 +300,8 @@ def test_run_interrupted_during_dagger_resumes_exactly(tmp_path, monkeypatch, st
     cfg = TrainConfig(
         **TINY, imitation_iterations=3, imitation_buffer=2, iterations=2, save_interval=1, validation_episodes=8
     )
+    if scenario == "highway_meta":  # discrete labels, action masks in the buffer, MOBIL's neighbour lists
+        cfg = cfg.replace(scenario="highway", env={"action_type": "meta"})
     full = train(cfg, tmp_path / "full", log=lambda _: None)
 
     real = imitation.Dagger._iteration
