@@ -142,7 +142,11 @@ class VectorEnv:
         self.single_action_space = adapter.space
         self.final_observation = final_observation
         self._ready = False
+        # The last observation's raw features, critic extras and neighbour ids (None before the
+        # first reset; a state_dict() of a reset env loads into a fresh one, reset or not).
         self._raw: torch.Tensor | None = None
+        self._critic: torch.Tensor | None = None
+        self._ids: torch.Tensor | None = None
 
     # ----------------------------------------------------------------- helpers
     def _flat(self, x: Any) -> Any:

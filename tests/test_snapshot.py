@@ -55,6 +55,21 @@ def test_restored_env_continues_bit_identically(scenario, config):
             assert torch.equal(x, y), step
 
 
+def test_state_loads_into_a_fresh_env_that_was_never_reset():
+    env = mazone.vector_env("intersection", num_worlds=3, num_learned=2, seed=1)
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    acts = [torch.rand(env.num_envs, 2, generator=g) * 2 - 1 for _ in range(30)]
+    _roll(env, acts[:10])
+    state = env.state_dict()
+    expected = _roll(env, acts[10:])
+    fresh = mazone.vector_env("intersection", num_worlds=3, num_learned=2, seed=7)
+    fresh.load_state_dict(state)
+    for a, b in zip(expected, _roll(fresh, acts[10:]), strict=True):
+        for x, y in zip(a, b, strict=True):
+            assert torch.equal(x, y)
+
+
 def test_state_of_another_config_is_refused():
     a = mazone.vector_env("intersection", num_worlds=2, num_learned=2)
     a.reset(seed=0)

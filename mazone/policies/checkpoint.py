@@ -19,7 +19,6 @@ from __future__ import annotations
 import os
 import pickle
 import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -106,8 +105,9 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
             "and plain data (corrupted, or it holds pickled objects, which are not unpickled: no "
             "code from a checkpoint is ever executed)"
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else f"{type(exc).__name__} (empty file?)"
+    except Exception as exc:  # noqa: BLE001 - torch's legacy loader fails on foreign bytes with any error (KeyError, IndexError, ...)
+        reason = str(exc).splitlines()[0] if str(exc) else "empty file?"
+        reason = f"{type(exc).__name__}: {reason}"
         raise CheckpointError(
             f"checkpoint {str(path)!r} could not be read safely (truncated, corrupted, or not a "
             f"torch file written by 'mazone train'): {reason}"

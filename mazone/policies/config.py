@@ -69,7 +69,7 @@ class TrainConfig:
     imitation_iterations: int = _f(
         0,
         "DAgger iterations before PPO: the actor imitates the scripted controller on the states it "
-        "visits itself, the critic fits its returns (0: off; continuous actions only)",
+        "visits itself, the critic fits its returns (0: off; continuous or meta actions, which have an expert)",
         range=(0, 100_000),
     )
     imitation_updates: int = _f(200, "DAgger: Adam steps per iteration", range=(1, 1_000_000))

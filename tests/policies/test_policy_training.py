@@ -126,6 +126,10 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
     (tmp_path / "empty.pt").write_bytes(b"")
     with pytest.raises(CheckpointError, match="could not be read"):
         load_policy(str(tmp_path / "empty.pt"), "intersection")
+    for name, text in (("text.pt", b"hi"), ("toml.pt", b"a = 1\n")):  # torch's legacy loader: KeyError / IndexError
+        (tmp_path / name).write_bytes(text)
+        with pytest.raises(CheckpointError, match="could not be read safely"):
+            load_policy(str(tmp_path / name), "intersection")
     torch.save({"state_dict": {"w": torch.zeros(2)}}, tmp_path / "foreign.pt")
     with pytest.raises(CheckpointError, match="not a mazone policy checkpoint"):
         load_policy(str(tmp_path / "foreign.pt"), "intersection")
