@@ -5,8 +5,9 @@ The default config first imitates the scripted controller (40 DAgger iterations,
 
 Run:  python examples/train_intersection.py [--iterations 150] [--out runs/example_intersection]
 
-The same as ``mazone train --scenario intersection`` but through the Python API, so you can change
-any step: the config, the environment wrapper, the runner, the evaluation.
+The training of ``mazone train --scenario intersection`` through the Python API, so you can change
+any step: the config, the environment wrapper, the runner, the evaluation (it writes the run's
+checkpoints and ``policy.pt``; ``mazone train`` also writes ``config.toml``).
 """
 
 import argparse

@@ -31,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--checkpoint",
         default="pretrained",
-        help="checkpoint path written by 'mazone train', 'scripted' or 'pretrained' (default: pretrained)",
+        help="checkpoint path written by 'mazone train', 'scripted' or 'pretrained' (default: pretrained; "
+        "shipped for intersection and highway)",
     )
     parser.add_argument("--scenario", default="intersection", choices=SCENARIOS)
     parser.add_argument("--steps", type=int, default=300, help="env steps to record (>= 1)")
