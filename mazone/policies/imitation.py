@@ -24,8 +24,11 @@ loss is the cross-entropy of its logits.
 from __future__ import annotations
 
 import math
+import os
+import shutil
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -70,6 +73,8 @@ class Dagger:
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
         self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.imitation_learning_rate)
         self.buffer: list[tuple[TensorDict, torch.Tensor]] = []
+        self.buffer_iterations: list[int] = []
+        """The DAgger iteration each buffer entry comes from."""
         self.iteration = 0
         """DAgger iterations done."""
         self.records: list[dict[str, float]] = []
@@ -152,6 +157,7 @@ class Dagger:
         critic.update_normalization(batch)
         # The buffer keeps the actor's input groups only (the critic fits this iteration's batch).
         self.buffer = (self.buffer + [(batch.select(*_actor_keys(actor, batch)), labels)])[-cfg.imitation_buffer :]
+        self.buffer_iterations = (self.buffer_iterations + [it])[-cfg.imitation_buffer :]
         obs_all = torch.cat([b[0] for b in self.buffer]) if len(self.buffer) > 1 else self.buffer[0][0]
         lab_all = torch.cat([b[1] for b in self.buffer])
         bc_loss, v_loss = _fit(
@@ -169,25 +175,100 @@ class Dagger:
         }
         return obs, record
 
-    def state_dict(self) -> dict[str, Any]:
-        """Plain data and tensors (a ``weights_only`` checkpoint can hold them)."""
-        return {
+    def state_dict(self, store: Path | None = None) -> dict[str, Any]:
+        """Plain data and tensors (a ``weights_only`` checkpoint can hold them).
+
+        Args:
+            store: a folder for the buffer (``OUT/dagger`` beside ``last.pt``): each buffered
+                iteration's states go to a file of their own there, written once, and the state
+                names the files (a checkpoint of a few MB a DAgger iteration instead of the whole
+                buffer, about 100 MB for the intersection default). ``None``: the buffer is inline.
+        """
+        state: dict[str, Any] = {
             "iteration": self.iteration,
             "optimizer": self.optimizer.state_dict(),
-            "buffer": [{"obs": {k: v for k, v in obs.items()}, "labels": labels} for obs, labels in self.buffer],
+            "buffer_iterations": list(self.buffer_iterations),
         }
+        if store is None:
+            state["buffer"] = [_entry(obs, labels) for obs, labels in self.buffer]
+        else:
+            state["buffer_files"] = [self._stored(store, k) for k in range(len(self.buffer))]
+        return state
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def _stored(self, store: Path, k: int) -> str:
+        name = f"batch_{self.buffer_iterations[k]:06d}.pt"
+        if not (store / name).exists():  # each iteration's states are written once
+            _save_atomic(_entry(*self.buffer[k]), store / name)
+        return name
+
+    def prune(self, store: Path, state: dict[str, Any]) -> None:
+        """Delete the files of ``store`` that ``state`` (the checkpoint just written) no longer
+        names; the whole folder once the phase is done."""
+        if not store.is_dir():
+            return
+        if self.done:
+            shutil.rmtree(store, ignore_errors=True)
+            return
+        keep = set(state.get("buffer_files", ()))
+        for f in store.glob("batch_*.pt"):
+            if f.name not in keep:
+                f.unlink(missing_ok=True)
+
+    def load_state_dict(self, state: dict[str, Any], store: Path | None = None) -> None:
+        """Restore :meth:`state_dict`; ``store``: the folder its ``buffer_files`` are in."""
         self.iteration = int(state["iteration"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if "buffer_files" in state:
+            entries = [_load_entry(store, name) for name in state["buffer_files"]]
+        else:
+            entries = state["buffer"]
         device = self.cfg.device  # checkpoints are read onto the CPU
         self.buffer = [
             (
                 TensorDict({k: v.to(device) for k, v in b["obs"].items()}, batch_size=[b["labels"].shape[0]]),
                 b["labels"].to(device),
             )
-            for b in state["buffer"]
+            for b in entries
         ]
+        self.buffer_iterations = [int(i) for i in state["buffer_iterations"]]
+
+
+BUFFER_DIR = "dagger"
+"""Folder beside a DAgger-phase checkpoint that holds its buffer (:meth:`Dagger.state_dict`)."""
+
+
+def _entry(obs: TensorDict, labels: torch.Tensor) -> dict[str, Any]:
+    return {"obs": {k: v for k, v in obs.items()}, "labels": labels}
+
+
+def _save_atomic(data: dict[str, Any], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with tmp.open("wb") as fh:
+            torch.save(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _load_entry(store: Path | None, name: str) -> dict[str, Any]:
+    path = (store or Path(".")) / name
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(
+            f"DAgger buffer file {str(path)!r} is missing: a checkpoint written during the DAgger phase "
+            f"needs the {BUFFER_DIR}/ folder beside it"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - any loader failure on a damaged file
+        raise ValueError(f"DAgger buffer file {str(path)!r} could not be read: {type(exc).__name__}: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("obs"), dict) or "labels" not in data:
+        raise ValueError(f"DAgger buffer file {str(path)!r} is not one")
+    return data
 
 
 def _actor_keys(actor: torch.nn.Module, obs: TensorDict) -> list[str]:

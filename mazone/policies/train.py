@@ -38,6 +38,7 @@ from rsl_rl.utils import check_nan
 import mazone
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from mazone.policies.config import TrainConfig
+from mazone.policies.imitation import BUFFER_DIR
 from mazone.policies.loader import Policy, load_policy
 from mazone.policies.networks import layout_to_ranges
 from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
@@ -319,7 +320,8 @@ class SelfPlayRunner(OnPolicyRunner):
             if dagger.done and self.train_config.validation_episodes:
                 self.validate()
             if self.out_dir is not None:
-                self.save(self.out_dir / LAST)
+                state = self.save(self.out_dir / LAST)
+                dagger.prune(self.out_dir / BUFFER_DIR, state or {})
 
         dagger.run(self.log_fn, after_iteration)
         self.dagger = None
@@ -404,9 +406,13 @@ class SelfPlayRunner(OnPolicyRunner):
         )
         return figures
 
-    def save(self, path: str | Path, infos: dict | None = None) -> None:
-        """Write the full training state to ``path`` atomically."""
-        save_checkpoint(path, self.checkpoint_payload(training=True, infos=infos))
+    def save(self, path: str | Path, infos: dict | None = None) -> dict[str, Any] | None:
+        """Write the full training state to ``path`` atomically. During the DAgger phase its
+        buffer goes to ``dagger/`` beside ``path`` (:meth:`mazone.policies.imitation.Dagger.state_dict`);
+        returns the DAgger state written (``None`` outside the phase)."""
+        payload = self.checkpoint_payload(training=True, infos=infos, store=Path(path).parent / BUFFER_DIR)
+        save_checkpoint(path, payload)
+        return payload.get("imitation_state")
 
     def export_policy(self, path: str | Path) -> Path:
         """Write an inference-only checkpoint (actor, config, spaces; no optimizer or env state)."""
@@ -453,7 +459,10 @@ class SelfPlayRunner(OnPolicyRunner):
                     f"not match its imitation history ({len(self.imitation_history)} records)"
                 )
             self.dagger = Dagger(self)
-            self.dagger.load_state_dict(imitation)
+            try:
+                self.dagger.load_state_dict(imitation, store=Path(path).parent / BUFFER_DIR)
+            except ValueError as exc:
+                raise CheckpointError(f"checkpoint {str(path)!r}: {exc}") from None
         if self.anchor is not None and data.get("anchor_optimizer_state_dict") is not None:
             self.anchor.optimizer.load_state_dict(data["anchor_optimizer_state_dict"])
         if self.pool is not None:
@@ -462,8 +471,11 @@ class SelfPlayRunner(OnPolicyRunner):
                 self.env.set_opponent(_as_opponent(self.pool.policy(self.pool.current)))
         return data.get("infos") or {}
 
-    def checkpoint_payload(self, training: bool = True, infos: dict | None = None) -> dict[str, Any]:
-        """The checkpoint dict (plain data and tensors; see :mod:`mazone.policies.checkpoint`)."""
+    def checkpoint_payload(
+        self, training: bool = True, infos: dict | None = None, store: Path | None = None
+    ) -> dict[str, Any]:
+        """The checkpoint dict (plain data and tensors; see :mod:`mazone.policies.checkpoint`);
+        ``store``: where a DAgger phase in progress keeps its buffer (``None``: inline)."""
         env, venv = self.env, self.env.venv
         spaces = {
             "obs_dim": int(venv.obs_dim),
@@ -499,7 +511,9 @@ class SelfPlayRunner(OnPolicyRunner):
                 stats_state=self.stats.state_dict(),
                 opponent_state=self.pool.state_dict() if self.pool is not None else None,
                 anchor_optimizer_state_dict=self.anchor.optimizer.state_dict() if self.anchor is not None else None,
-                imitation_state=self.dagger.state_dict() if self.dagger is not None and not self.dagger.done else None,
+                imitation_state=(
+                    self.dagger.state_dict(store) if self.dagger is not None and not self.dagger.done else None
+                ),
                 infos=infos,
             )
         return payload

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mazone.policies.checkpoint import read_checkpoint
+from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.config import TrainConfig
 from mazone.policies.imitation import RESET_SEED_OFFSET, _bc_loss, _gae_returns, class_weights, dagger
 from mazone.policies.train import LAST, SelfPlayRunner, make_env, train
@@ -322,15 +322,28 @@ def test_run_interrupted_during_dagger_resumes_exactly(tmp_path, monkeypatch, st
         train(cfg, tmp_path / "cut", log=lambda _: None)
     data = read_checkpoint(tmp_path / "cut" / LAST)
     assert len(data["imitation_history"]) == stop_after and data["iteration"] == 0
+    store = tmp_path / "cut" / "dagger"
     if stop_after < 3:
         assert data["imitation_state"]["iteration"] == stop_after
-        assert len(data["imitation_state"]["buffer"]) == min(stop_after, 2)
+        # the buffer lives beside last.pt, one file per buffered iteration, each written once
+        files = data["imitation_state"]["buffer_files"]
+        assert files == [f"batch_{i:06d}.pt" for i in range(max(0, stop_after - 2), stop_after)]
+        assert sorted(f.name for f in store.iterdir()) == files
+        assert "buffer" not in data["imitation_state"]
     else:
         assert data["imitation_state"] is None  # the phase is done: no buffer in the checkpoint
+        assert not store.exists()
         assert "validation_success_rate" in data["imitation_history"][-1]
     monkeypatch.undo()
+    if stop_after < 3:  # a DAgger checkpoint without its buffer folder is refused, naming the file
+        moved = tmp_path / "moved"
+        moved.mkdir()
+        (moved / LAST).write_bytes((tmp_path / "cut" / LAST).read_bytes())
+        with pytest.raises(CheckpointError, match="DAgger buffer file .* is missing"):
+            train(None, moved, resume=True, log=lambda _: None)
     lines = []
     resumed = train(None, tmp_path / "cut", resume=True, log=lines.append)
+    assert not store.exists()  # removed once the phase is done
     assert sum(line.startswith("imitation") for line in lines) == 3 - stop_after
     assert sum(line.startswith("validation") for line in lines) == (3 if stop_after < 3 else 2)
     for key, value in full.alg.get_policy().state_dict().items():
