@@ -8,6 +8,7 @@ returned observation of a done row is the new car's, and the finished car's last
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import gymnasium
@@ -75,6 +76,10 @@ def baseline_observation(world: World, variant: Variant, kind: str = "empty_road
     if command:  # the command at the speed limit, no lane change (as the highway paper's baseline)
         obs = torch.cat([obs, obs_set.command_baseline(limit)])
     return obs
+
+
+CONFIG_KEY = "__config__"
+"""The entry of :meth:`VectorEnv.state_dict` that records the config the state belongs to."""
 
 
 class VectorEnv:
@@ -275,12 +280,29 @@ class VectorEnv:
         from mazone.core.snapshot import state_dict
 
         self._require_reset()
-        return state_dict(self)
+        return {CONFIG_KEY: self._state_config(), **state_dict(self)}
+
+    def _state_config(self) -> str:
+        """What a state depends on: the config (without the keys that do not change the state:
+        ``compile``, ``render_mode``) and the number of worlds, as JSON."""
+        cfg = {k: v for k, v in self.config.to_dict().items() if k not in ("compile", "render_mode")}
+        return json.dumps({"num_worlds": self.num_worlds, **cfg}, sort_keys=True, default=str)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` (``ValueError`` if it comes from another config)."""
         from mazone.core.snapshot import load_state_dict
 
+        if not isinstance(state, dict):
+            raise ValueError(f"load_state_dict needs the dict of state_dict(), got {type(state).__name__}")
+        state = dict(state)
+        saved = state.pop(CONFIG_KEY, None)  # absent in states saved before it was recorded
+        if saved is not None and saved != self._state_config():
+            mine, theirs = json.loads(self._state_config()), json.loads(saved)
+            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+            raise ValueError(
+                "engine state comes from an environment with another config: "
+                + ", ".join(f"{k} = {theirs.get(k)!r} there, {mine.get(k)!r} here" for k in diff)
+            )
         load_state_dict(self, state)
 
     def event_names(self) -> tuple[str, ...]:

@@ -77,3 +77,20 @@ def test_state_of_another_config_is_refused():
     b.reset(seed=0)
     with pytest.raises(ValueError, match="another config"):
         b.load_state_dict(a.state_dict())
+
+
+@pytest.mark.parametrize(
+    "other",
+    [{"dt": 0.05}, {"max_steps": 7}, {"num_worlds": 3}, {"num_learned": 3}, {"lanes": 4}, {"action_type": "acc"}],
+)
+def test_state_of_the_same_shape_but_another_config_is_refused(other):
+    """Before the config was recorded, these loaded silently (a world at dt 0.1 in an env that says
+    0.05; num_envs changed under the caller)."""
+    base = {"num_worlds": 2, "num_learned": 2}
+    src = mazone.vector_env("highway", **base)
+    src.reset(seed=0)
+    dst = mazone.vector_env("highway", **{**base, **other})
+    with pytest.raises(ValueError, match=f"another config: {next(iter(other))} = "):
+        dst.load_state_dict(src.state_dict())
+    with pytest.raises(ValueError, match="needs the dict of state_dict"):
+        dst.load_state_dict(None)
