@@ -142,7 +142,12 @@ class ActionAdapter:
     def check_single(self, action: Any, agent: str) -> np.ndarray:
         """Validate one PettingZoo agent's action; returns a float array ``[dim]`` or an int64 ``[1]``."""
         if isinstance(action, torch.Tensor):
-            action = action.detach().cpu().numpy()
+            action = action.detach().cpu()
+            if action.dtype.is_floating_point and action.dtype not in (torch.float32, torch.float64):
+                action = action.float()  # numpy has no bfloat16 / float8 (float16 is exact in float32)
+            action = action.numpy()
+        if action is None:
+            raise ValueError(f"action of {agent} is None")
         a = np.asarray(action)
         if self.discrete:
             if a.size != 1 or a.ndim > 1:

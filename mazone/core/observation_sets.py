@@ -559,6 +559,8 @@ class BevRaster:
         n_w = st.x.shape[0]
         n = n_w * n_l
         size, hw = self.size, self.size * self.size
+        if n == 0:  # no learned cars (scripted traffic only): no rasters
+            return torch.zeros(n_w, n_l, *self.shape, device=st.x.device)
         x, y, h = (getattr(st, k)[:, :n_l].reshape(n) for k in ("x", "y", "heading"))
         c, s = torch.cos(h), torch.sin(h)
         out = torch.empty(n, len(BEV_CHANNELS), size, size, device=x.device)

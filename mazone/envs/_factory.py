@@ -37,7 +37,15 @@ def make_functions(scenario: str) -> tuple[Callable[..., Any], Callable[..., Any
 
         def step(action: Any) -> None:
             agent = inner.agent_selection
-            if action is not None and not (inner.terminations[agent] or inner.truncations[agent]):
+            done = bool(inner.terminations.get(agent) or inner.truncations.get(agent))
+            if done and action is not None:
+                raise ValueError(
+                    f"{agent} is {'terminated' if inner.terminations.get(agent) else 'truncated'}: "
+                    "its step takes the action None (which removes it), got an action"
+                )
+            if not done:
+                if action is None:
+                    raise ValueError(f"action of {agent} is None; None is only for a terminated or truncated agent")
                 raw.variant.actions.check_single(action, agent)
             buffered_step(action)
 

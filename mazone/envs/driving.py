@@ -9,6 +9,7 @@ slot and the episode ends after ``max_steps`` environment steps (all agents trun
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -148,6 +149,8 @@ class DrivingParallelEnv(ParallelEnv):
         return obs, infos
 
     def _check(self, actions: dict[str, Any]) -> torch.Tensor:
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         n_l = self.config.num_learned
         live = set(self.agents)
         unknown = [a for a in actions if a not in live]
@@ -169,6 +172,8 @@ class DrivingParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
+            if not isinstance(actions, Mapping):
+                raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
             if actions:
                 raise ValueError(f"actions given for agents that are not alive: {sorted(actions)} (no agent is alive)")
             return {}, {}, {}, {}, {}

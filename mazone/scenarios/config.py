@@ -129,6 +129,13 @@ class ScenarioConfig:
                 f"list of distinct names from {list(CARINTERSECT_FEATURES)}"
             )
         object.__setattr__(self, "carintersect_features", feats)
+        radar = max((int(f[-1]) for f in feats if f.startswith("car_radar_")), default=0)
+        if self.observation == "carintersect" and radar > self.num_neighbors:
+            raise ValueError(
+                f"config key 'num_neighbors' = {self.num_neighbors} is out of range for carintersect_features "
+                f"with 'car_radar_{radar}': it needs num_neighbors >= {radar} (the radar's cars are the nearest "
+                "neighbours)"
+            )
         object.__setattr__(self, "meta_target_speeds", _check_target_speeds(self.meta_target_speeds))
         _check_traffic_params(self.traffic_params)
         for fld in fields(self):
@@ -250,6 +257,14 @@ def _check_reward(value: Any) -> None:
     validate_reward_spec(value)
 
 
+def _route_kinds(value: Any, valid: tuple[str, ...]) -> tuple[str, ...]:
+    """The ``routes`` key: a non-empty list / tuple of distinct kinds out of ``valid``."""
+    routes = tuple(value) if isinstance(value, (list, tuple)) else ()
+    if not routes or any(r not in valid for r in routes) or len(set(routes)) != len(routes):
+        raise ValueError(f"config key 'routes' = {value!r} is not valid; use a non-empty subset of {list(valid)}")
+    return routes
+
+
 @dataclass(frozen=True)
 class IntersectionConfig(ScenarioConfig):
     """The 4-way intersection of highway-env's ``IntersectionEnv`` (100 m approaches, 10 m/s)."""
@@ -263,13 +278,7 @@ class IntersectionConfig(ScenarioConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        routes = tuple(self.routes)
-        valid = ("right", "straight", "left")
-        if not routes or any(r not in valid for r in routes) or len(set(routes)) != len(routes):
-            raise ValueError(
-                f"config key 'routes' = {self.routes!r} is not valid; use a non-empty subset of {list(valid)}"
-            )
-        object.__setattr__(self, "routes", routes)
+        object.__setattr__(self, "routes", _route_kinds(self.routes, ("right", "straight", "left")))
 
 
 @dataclass(frozen=True)
@@ -305,13 +314,7 @@ class RoundaboutConfig(ScenarioConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        routes = tuple(self.routes) if isinstance(self.routes, (list, tuple)) else ()
-        valid = ("right", "straight", "left", "u_turn")
-        if not routes or any(r not in valid for r in routes) or len(set(routes)) != len(routes):
-            raise ValueError(
-                f"config key 'routes' = {self.routes!r} is not valid; use a non-empty subset of {list(valid)}"
-            )
-        object.__setattr__(self, "routes", routes)
+        object.__setattr__(self, "routes", _route_kinds(self.routes, ("right", "straight", "left", "u_turn")))
 
 
 @dataclass(frozen=True)

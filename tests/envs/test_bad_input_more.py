@@ -1,0 +1,59 @@
+"""Bad input found by fuzzing: each case is a clear ValueError (or works), never a traceback from
+inside PettingZoo or torch, and never a corrupted env."""
+
+import numpy as np
+import pytest
+import torch
+
+import mazone
+from mazone.envs import highway_v0, intersection_v0
+
+torch.set_num_threads(1)
+
+
+def test_aec_none_for_a_live_agent_and_an_action_for_a_finished_one():
+    env = intersection_v0.env(num_learned=2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action of learned_0 is None"):
+        env.step(None)
+    a = np.zeros(2, np.float32)
+    env.step(a)  # the refused call left nothing in the buffer: the cycle goes on
+    env.step(a)
+    env = intersection_v0.env(num_learned=2, max_steps=1)
+    env.reset(seed=0)
+    env.step(a)
+    env.step(a)  # both truncated now
+    with pytest.raises(ValueError, match="learned_0 is truncated"):
+        env.step(a)
+    env.step(None)  # still usable: None removes the finished agent
+    assert env.agents == ["learned_1"]
+
+
+def test_parallel_actions_must_be_a_dict_and_bfloat16_is_accepted():
+    env = intersection_v0.parallel_env(num_learned=2)
+    env.reset(seed=0)
+    for bad in (None, [np.zeros(2)]):
+        with pytest.raises(ValueError, match="actions must be a dict"):
+            env.step(bad)
+    with pytest.raises(ValueError, match="action of learned_0 is None"):
+        env.step({a: None for a in env.agents})
+    zeros = {a: torch.zeros(2) for a in env.agents}
+    ref = intersection_v0.parallel_env(num_learned=2)
+    ref.reset(seed=0)
+    got = env.step({a: torch.zeros(2, dtype=torch.bfloat16) for a in env.agents})[0]
+    want = ref.step(zeros)[0]
+    assert all(np.array_equal(got[a], want[a]) for a in want)
+
+
+def test_config_values_that_used_to_crash_later():
+    with pytest.raises(ValueError, match="config key 'routes' = None"):
+        intersection_v0.parallel_env(routes=None)
+    with pytest.raises(ValueError, match="'num_neighbors' = 1 is out of range .*car_radar_3"):
+        highway_v0.parallel_env(num_neighbors=1, observation="carintersect")
+    env = highway_v0.parallel_env(num_neighbors=1, observation="carintersect", carintersect_features=["car_radar_1"])
+    obs, _ = env.reset(seed=0)
+    assert all(np.isfinite(o).all() for o in obs.values())
+    for observation in ("bev", "vector+bev"):  # scripted traffic only, with a raster observation
+        venv = mazone.vector_env("intersection", num_worlds=2, num_learned=0, observation=observation)
+        venv.reset()
+        venv.step(torch.zeros(0, 2))
