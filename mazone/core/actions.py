@@ -109,7 +109,18 @@ class ActionAdapter:
         """Validate a VectorEnv batch; returns ``[rows, dim]`` float or ``[rows]`` long on the device."""
         if not isinstance(actions, torch.Tensor):
             raise ValueError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+        if actions.layout != torch.strided or actions.is_meta:
+            raise ValueError(
+                f"actions must be a dense tensor with data, got layout {actions.layout}, device {actions.device}"
+            )
         actions = actions.detach()  # the engine is not differentiable (a graph would leak into the state)
+        if actions.is_floating_point() and actions.dtype not in (
+            torch.float16,
+            torch.bfloat16,
+            torch.float32,
+            torch.float64,
+        ):
+            actions = actions.float()  # float8 formats have few ops; their values are exact in float32
         if self.discrete:
             a = actions.reshape(rows) if tuple(actions.shape) in ((rows,), (rows, 1)) else None
             if a is None:

@@ -57,3 +57,12 @@ def test_config_values_that_used_to_crash_later():
         venv = mazone.vector_env("intersection", num_worlds=2, num_learned=0, observation=observation)
         venv.reset()
         venv.step(torch.zeros(0, 2))
+
+
+def test_vector_actions_sparse_meta_and_float8():
+    venv = mazone.vector_env("highway", num_worlds=2, num_learned=2, action_type="meta")
+    venv.reset()
+    for bad in (torch.zeros(4, dtype=torch.long).to_sparse(), torch.zeros(4, device="meta")):
+        with pytest.raises(ValueError, match="dense tensor with data"):
+            venv.step(bad)
+    venv.step(torch.ones(4).to(torch.float8_e4m3fn))  # float8 indices: exact in float32
