@@ -63,6 +63,12 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     A reader never sees a partially written file, and an interrupted write leaves the previous
     file intact.
     """
+    return save_atomic(path, {"format": FORMAT, "format_version": FORMAT_VERSION, **payload})
+
+
+def save_atomic(path: str | Path, data: Any) -> Path:
+    """``torch.save(data)`` to ``path`` through a temp file in the same folder, fsync and
+    ``os.replace`` (the folder is created if needed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -71,7 +77,7 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
         os.umask(umask)
         os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
         with os.fdopen(fd, "wb") as fh:
-            torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, **payload}, fh)
+            torch.save(data, fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

@@ -24,7 +24,6 @@ loss is the cross-entropy of its logits.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -34,6 +33,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from mazone.policies.checkpoint import save_atomic
 from mazone.policies.rsl_adapter import OUTCOME_KEYS
 
 EXPERT_ACTION_TYPES = ("continuous", "meta")
@@ -198,7 +198,7 @@ class Dagger:
     def _stored(self, store: Path, k: int) -> str:
         name = f"batch_{self.buffer_iterations[k]:06d}.pt"
         if not (store / name).exists():  # each iteration's states are written once
-            _save_atomic(_entry(*self.buffer[k]), store / name)
+            save_atomic(store / name, _entry(*self.buffer[k]))
         return name
 
     def prune(self, store: Path, state: dict[str, Any]) -> None:
@@ -239,20 +239,6 @@ BUFFER_DIR = "dagger"
 
 def _entry(obs: TensorDict, labels: torch.Tensor) -> dict[str, Any]:
     return {"obs": {k: v for k, v in obs.items()}, "labels": labels}
-
-
-def _save_atomic(data: dict[str, Any], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with tmp.open("wb") as fh:
-            torch.save(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _load_entry(store: Path | None, name: str) -> dict[str, Any]:
