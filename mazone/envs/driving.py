@@ -149,8 +149,6 @@ class DrivingParallelEnv(ParallelEnv):
         return obs, infos
 
     def _check(self, actions: dict[str, Any]) -> torch.Tensor:
-        if not isinstance(actions, Mapping):
-            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         n_l = self.config.num_learned
         live = set(self.agents)
         unknown = [a for a in actions if a not in live]
@@ -171,9 +169,9 @@ class DrivingParallelEnv(ParallelEnv):
         return torch.as_tensor(arr)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         if not self.agents:
-            if not isinstance(actions, Mapping):
-                raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
             if actions:
                 raise ValueError(f"actions given for agents that are not alive: {sorted(actions)} (no agent is alive)")
             return {}, {}, {}, {}, {}

@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from mazone.scenarios.config import CONFIGS
+from mazone.viz.rerun_logger import partial_path
 from mazone.viz.rollout import BASELINE_CHOICES, record_policy
 
 SCENARIOS = tuple(CONFIGS)
@@ -67,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     # one world of tiny batches: extra threads cost more than they give
     torch.set_num_threads(1)
-    partial = Path(args.out).with_name(f"{Path(args.out).stem}.partial.rrd")  # RerunLogger.partial_path
+    partial = partial_path(args.out)
     stale = partial.stat().st_mtime_ns if partial.exists() else None
     try:
         policy = load_policy(args.checkpoint, args.scenario)

@@ -90,6 +90,12 @@ def _check_labels(labels: Sequence[str], values: np.ndarray, agent: str, key: st
         raise ValueError(f"agents[{agent!r}][{key!r}] has {len(labels)} names for {values.shape[0]} values")
 
 
+def partial_path(path: str | Path) -> Path:
+    """``NAME.partial.rrd`` beside ``path``: where an interrupted recording of ``path`` goes."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.partial.rrd")
+
+
 class RerunLogger:
     """Write one mazone episode (or several, on one ``step`` timeline) to Rerun.
 
@@ -198,7 +204,7 @@ class RerunLogger:
     @property
     def partial_path(self) -> Path | None:
         """Where an interrupted recording goes (``NAME.partial.rrd`` beside ``path``)."""
-        return None if self.path is None else self.path.with_name(f"{self.path.stem}.partial.rrd")
+        return None if self.path is None else partial_path(self.path)
 
     def close(self, partial: bool = False) -> None:
         """Flush, finalise the file and move it to ``path`` (idempotent).
