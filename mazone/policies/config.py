@@ -263,6 +263,8 @@ def default_config(scenario: str) -> TrainConfig:
         )
     return TrainConfig(
         scenario="intersection",
+        num_worlds=1024,
+        num_steps_per_env=8,
         iterations=150,
         obs_normalization=True,
         entropy_coef=0.005,
