@@ -12,8 +12,6 @@ checkpoints and ``policy.pt``; ``mazone train`` also writes ``config.toml``).
 
 import argparse
 
-import torch
-
 from mazone.policies.config import default_config
 from mazone.policies.eval import evaluate
 from mazone.policies.loader import load_policy
@@ -23,7 +21,8 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--iterations", type=int, default=150)
 parser.add_argument("--out", default="runs/example_intersection")
 args = parser.parse_args()
-torch.set_num_threads(1)
+# torch's default thread count (2 on a 2-core machine) trains this default faster than 1 thread
+# (1,024 worlds per step; docs/training.md, Throughput).
 
 # 1. Config: the scenario defaults, changed where you like (every field is validated).
 cfg = default_config("intersection").replace(iterations=args.iterations, num_learned=4)
