@@ -11,6 +11,10 @@ Figures:
 - ``memory``: peak resident memory growth for building and stepping 4096 intersection worlds.
 - ``reference``: highway-env's ``intersection-v1`` with 4 controlled cars (random continuous
   actions), and mazone's simulated agent-seconds per wall second divided by highway-env's.
+- ``training``: agent-steps/s of ``mazone train``'s intersection default in its PPO phase
+  (collection + rsl-rl's PPO update + the anchor steps, per iteration; a DAgger-free start, 2
+  warm-up iterations, then ``iterations`` timed ones), at torch's default thread count as
+  ``mazone train`` runs it.
 
 Every rate is the median of 3 timed blocks (each block's figure is reported too). Timings on
 shared machines are noisy: compare ratios measured in one run.
@@ -153,7 +157,41 @@ def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
     return {"num_worlds": num_worlds, "peak_rss_growth_mib": _rss_mb() - before, "peak_rss_mib": _rss_mb()}
 
 
+def bench_training(iterations: int = 5, threads: int | None = None, **overrides: Any) -> dict[str, Any]:
+    """Agent-steps/s of the intersection training default's PPO iterations (``overrides``: config
+    fields, e.g. smaller sizes for a smoke run); medians over ``iterations`` timed iterations."""
+    from mazone.policies.config import default_config
+    from mazone.policies.train import SelfPlayRunner, make_env
+
+    before = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        cfg = default_config("intersection").replace(imitation_iterations=0, **overrides)
+        runner = SelfPlayRunner(make_env(cfg), cfg, out_dir=None)
+        runner.log_fn = lambda *a, **k: None
+        runner.learn(2)
+        runner.learn(iterations)
+        recs = runner.history[-iterations:]
+        return {
+            "scenario": "intersection",
+            "torch_threads": torch.get_num_threads(),
+            "num_worlds": cfg.num_worlds,
+            "num_learned": cfg.num_learned,
+            "samples_per_iteration": cfg.num_worlds * cfg.num_learned * cfg.num_steps_per_env,
+            "iterations": iterations,
+            "agent_steps_per_s": _median([r["agent_steps_per_s"] for r in recs]),
+            "iterations_agent_steps_per_s": [r["agent_steps_per_s"] for r in recs],
+            "collect_agent_steps_per_s": _median([r["collect_agent_steps_per_s"] for r in recs]),
+            "collect_s": _median([r["collect_s"] for r in recs]),
+            "update_s": _median([r["learn_s"] for r in recs]),
+        }
+    finally:
+        torch.set_num_threads(before)
+
+
 def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
+    train_threads = torch.get_num_threads()  # torch's default, as `mazone train` runs
     torch.set_num_threads(threads)
     worlds = [64, 256, 1024] if not quick else [16, 64]
     steps = 30 if not quick else 10
@@ -191,6 +229,9 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     }
     if not quick:
         out["memory"] = bench_memory()
+    small = {"num_worlds": 16, "num_steps_per_env": 4} if quick else {}
+    out["training"] = bench_training(iterations=5 if not quick else 1, threads=train_threads, **small)
+    print(f"# training: {out['training']['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)
     return out
 
 
@@ -222,4 +263,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"speed-up (sim agent-seconds per wall second): {res['speedup_sim_agent_seconds_vs_highway_env']:.0f}x")
         if "memory" in res:
             print(f"memory, 4096 worlds: +{res['memory']['peak_rss_growth_mib']:.0f} MiB peak RSS")
+        tr = res["training"]
+        print(
+            f"training (intersection default, PPO phase, {tr['torch_threads']} threads): "
+            f"{tr['agent_steps_per_s']:.0f} agent-steps/s (collection {tr['collect_agent_steps_per_s']:.0f})"
+        )
     return 0

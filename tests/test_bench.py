@@ -20,3 +20,12 @@ def test_bench_pettingzoo_runs():
 def test_bench_pettingzoo_in_a_fresh_process():
     r = bench.bench_pettingzoo_fresh("intersection", steps=3, compile=False, repeats=1, threads=1)
     assert r["scenario"] == "intersection" and not r["compile"] and r["env_steps_per_s"] > 0
+
+
+def test_bench_training_reports_the_timed_iterations():
+    r = bench.bench_training(iterations=3, threads=1, num_worlds=4, num_steps_per_env=4)
+    assert r["torch_threads"] == 1 and r["samples_per_iteration"] == 4 * 4 * 4
+    rates = r["iterations_agent_steps_per_s"]
+    assert len(rates) == 3 and sorted(rates)[1] == r["agent_steps_per_s"] > 0
+    # The whole iteration is slower than its collection alone.
+    assert r["collect_agent_steps_per_s"] > r["agent_steps_per_s"] and r["update_s"] > 0
