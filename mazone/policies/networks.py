@@ -311,12 +311,26 @@ class ResidualSetNet(nn.Module):
         self.project = nn.Sequential(nn.Linear(parts * encoder_dim, hidden_dim), resolve_nn_activation(activation))
         self.blocks = nn.Sequential(*[ResidualBlock(hidden_dim, activation) for _ in range(num_residual_blocks)])
         self.head = nn.Linear(hidden_dim, output_dim)
+        # max_k relu(z_k) == relu(max_k z_k) exactly (ReLU is monotone), and so are the gradients
+        # (both reach only the maximal z_k, and only where it is > 0): pooling before the last
+        # ReLU saves its forward and backward pass over the K neighbour slots.
+        self._pool_before_act = isinstance(self.neighbor_encoder[-1], nn.ReLU)
+
+    def _pool_neighbors(self, neighbors: torch.Tensor) -> torch.Tensor:
+        """``[N, K, D]`` -> ``[N, E]``: the shared encoder on every slot, max-pooled over the slots."""
+        if not self._pool_before_act:
+            return self.neighbor_encoder(neighbors).amax(dim=-2)
+        *pre, act = self.neighbor_encoder
+        h = neighbors
+        for module in pre:
+            h = module(h)
+        return act(h.amax(dim=-2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, F]`` -> ``[N, output_dim]``."""
         ego = self.ego_encoder(x.index_select(-1, self.ego_index))
         neighbors = x.index_select(-1, self.neighbor_index).unflatten(-1, (self.num_neighbors, self.neighbor_dim))
-        pooled = self.neighbor_encoder(neighbors).amax(dim=-2)
+        pooled = self._pool_neighbors(neighbors)
         parts = [ego, pooled, self.route_encoder(x.index_select(-1, self.route_index))]
         if self.other_encoder is not None:
             parts.append(self.other_encoder(x.index_select(-1, self.other_index)))

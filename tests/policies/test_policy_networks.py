@@ -78,6 +78,34 @@ def test_neighbor_pooling_is_permutation_invariant():
     assert not torch.allclose(model.actor_output(ego_changed), model.actor_output(x))
 
 
+@pytest.mark.parametrize("activation", ["relu", "elu"])
+def test_pooling_before_the_last_relu_is_exact(activation):
+    # ReLU nets pool the pre-activations and apply the ReLU once (cheaper); values and gradients
+    # must equal encoding every slot fully and then pooling, also with tied (empty) slots.
+    torch.manual_seed(0)
+    net = ResidualSetNet(F, 2, layout_to_ranges(LAYOUT), encoder_dim=16, hidden_dim=32, activation=activation)
+    assert net._pool_before_act == (activation == "relu")
+    x = torch.randn(256, F) * 2
+    x[:128, 5 : 5 + K * D] = 0.0  # every slot the same: ties in the pooling
+    x[128:160, 5 : 5 + K * D] = -5.0
+    net.zero_grad()
+    xa = x.clone().requires_grad_(True)
+    net(xa).square().sum().backward()
+    grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    xb = x.clone().requires_grad_(True)
+    nb = xb.index_select(-1, net.neighbor_index).unflatten(-1, (K, D))
+    pooled = net.neighbor_encoder(nb).amax(dim=-2)  # the plain form
+    ego = net.ego_encoder(xb.index_select(-1, net.ego_index))
+    route = net.route_encoder(xb.index_select(-1, net.route_index))
+    other = net.other_encoder(xb.index_select(-1, net.other_index))
+    ref = net.head(net.blocks(net.project(torch.cat([ego, pooled, route, other], -1))))
+    ref.square().sum().backward()
+    assert torch.equal(net(x), ref)
+    assert torch.equal(xa.grad, xb.grad)
+    assert all(torch.equal(g, p.grad) for g, p in zip(grads, net.parameters(), strict=True))
+
+
 def test_one_shared_neighbor_encoder_and_three_residual_blocks():
     net = _model(_obs()).core
     assert isinstance(net, ResidualSetNet)
