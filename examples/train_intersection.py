@@ -21,8 +21,8 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--iterations", type=int, default=150)
 parser.add_argument("--out", default="runs/example_intersection")
 args = parser.parse_args()
-# torch's default thread count (2 on a 2-core machine) trains this default faster than 1 thread
-# (1,024 worlds per step; docs/training.md, Throughput).
+# torch's default thread count (2 on a 2-core machine): up to about 1.4x faster than 1 thread for
+# this default in the machine's quiet minutes, about the same otherwise (docs/training.md, Throughput).
 
 # 1. Config: the scenario defaults, changed where you like (every field is validated).
 cfg = default_config("intersection").replace(iterations=args.iterations, num_learned=4)

@@ -14,7 +14,7 @@ Figures:
 - ``training``: agent-steps/s of ``mazone train``'s intersection default in its PPO phase
   (collection + rsl-rl's PPO update + the anchor steps, per iteration; a DAgger-free start, 2
   warm-up iterations, then ``iterations`` timed ones), at torch's default thread count as
-  ``mazone train`` runs it.
+  ``mazone train`` runs it, in a fresh process.
 
 Every rate is the median of 3 timed blocks (each block's figure is reported too). Timings on
 shared machines are noisy: compare ratios measured in one run.
@@ -159,10 +159,15 @@ def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
 
 def bench_training(iterations: int = 5, threads: int | None = None, **overrides: Any) -> dict[str, Any]:
     """Agent-steps/s of the intersection training default's PPO iterations (``overrides``: config
-    fields, e.g. smaller sizes for a smoke run); medians over ``iterations`` timed iterations."""
+    fields, e.g. smaller sizes for a smoke run); medians over ``iterations`` timed iterations after
+    2 warm-up ones, from a DAgger-free start (the anchor steps still run)."""
     from mazone.policies.config import default_config
     from mazone.policies.train import SelfPlayRunner, make_env
 
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations must be an integer >= 1 (got {iterations!r})")
+    if "imitation_iterations" in overrides:
+        raise ValueError("bench_training times PPO iterations: imitation_iterations cannot be overridden")
     before = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
@@ -172,14 +177,15 @@ def bench_training(iterations: int = 5, threads: int | None = None, **overrides:
         runner.log_fn = lambda *a, **k: None
         runner.learn(2)
         runner.learn(iterations)
-        recs = runner.history[-iterations:]
+        recs = runner.history[2:]
         return {
             "scenario": "intersection",
             "torch_threads": torch.get_num_threads(),
             "num_worlds": cfg.num_worlds,
             "num_learned": cfg.num_learned,
+            "num_steps_per_env": cfg.num_steps_per_env,
             "samples_per_iteration": cfg.num_worlds * cfg.num_learned * cfg.num_steps_per_env,
-            "iterations": iterations,
+            "iterations": len(recs),
             "agent_steps_per_s": _median([r["agent_steps_per_s"] for r in recs]),
             "iterations_agent_steps_per_s": [r["agent_steps_per_s"] for r in recs],
             "collect_agent_steps_per_s": _median([r["collect_agent_steps_per_s"] for r in recs]),
@@ -190,8 +196,29 @@ def bench_training(iterations: int = 5, threads: int | None = None, **overrides:
         torch.set_num_threads(before)
 
 
+def bench_training_fresh(iterations: int, threads: int, **overrides: Any) -> dict[str, Any]:
+    """:func:`bench_training` in a fresh Python process (not after the large engine batches)."""
+    import subprocess
+
+    code = (
+        "import json\n"
+        "from mazone.bench import bench_training\n"
+        f"res = bench_training({int(iterations)}, {int(threads)}, **json.loads({json.dumps(json.dumps(overrides))}))\n"
+        "print(json.dumps(res))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"training benchmark failed:\n{proc.stderr[-2000:]}")
+    return json.loads(lines[-1])
+
+
+_DEFAULT_THREADS = torch.get_num_threads()
+"""torch's thread count when this module was imported (before ``--threads``): the one
+``mazone train`` runs with unless told otherwise."""
+
+
 def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
-    train_threads = torch.get_num_threads()  # torch's default, as `mazone train` runs
     torch.set_num_threads(threads)
     worlds = [64, 256, 1024] if not quick else [16, 64]
     steps = 30 if not quick else 10
@@ -230,7 +257,7 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     if not quick:
         out["memory"] = bench_memory()
     small = {"num_worlds": 16, "num_steps_per_env": 4} if quick else {}
-    out["training"] = bench_training(iterations=5 if not quick else 1, threads=train_threads, **small)
+    out["training"] = bench_training_fresh(5 if not quick else 1, _DEFAULT_THREADS, **small)
     print(f"# training: {out['training']['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)
     return out
 
@@ -238,7 +265,13 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run, not for reporting)")
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads of the engine figures (default 1; the training figure runs at torch's default, "
+        "as mazone train does)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -265,7 +298,8 @@ def main(args: argparse.Namespace) -> int:
             print(f"memory, 4096 worlds: +{res['memory']['peak_rss_growth_mib']:.0f} MiB peak RSS")
         tr = res["training"]
         print(
-            f"training (intersection default, PPO phase, {tr['torch_threads']} threads): "
+            f"training (intersection default, {tr['num_worlds']} worlds x {tr['num_steps_per_env']} steps, "
+            f"PPO phase, {tr['torch_threads']} threads): "
             f"{tr['agent_steps_per_s']:.0f} agent-steps/s (collection {tr['collect_agent_steps_per_s']:.0f})"
         )
     return 0

@@ -23,9 +23,23 @@ def test_bench_pettingzoo_in_a_fresh_process():
 
 
 def test_bench_training_reports_the_timed_iterations():
+    import pytest
+    import torch
+
+    before = torch.get_num_threads()
     r = bench.bench_training(iterations=3, threads=1, num_worlds=4, num_steps_per_env=4)
+    assert torch.get_num_threads() == before  # restored
     assert r["torch_threads"] == 1 and r["samples_per_iteration"] == 4 * 4 * 4
     rates = r["iterations_agent_steps_per_s"]
-    assert len(rates) == 3 and sorted(rates)[1] == r["agent_steps_per_s"] > 0
-    # The whole iteration is slower than its collection alone.
+    assert r["iterations"] == len(rates) == 3  # the 2 warm-up iterations are not in the figures
+    assert sorted(rates)[1] == r["agent_steps_per_s"] > 0
     assert r["collect_agent_steps_per_s"] > r["agent_steps_per_s"] and r["update_s"] > 0
+    with pytest.raises(ValueError, match="iterations"):
+        bench.bench_training(iterations=0)
+    with pytest.raises(ValueError, match="imitation_iterations"):
+        bench.bench_training(iterations=1, imitation_iterations=3)
+
+
+def test_bench_training_in_a_fresh_process():
+    r = bench.bench_training_fresh(1, 1, num_worlds=2, num_steps_per_env=2)
+    assert r["torch_threads"] == 1 and r["num_worlds"] == 2 and r["iterations"] == 1
