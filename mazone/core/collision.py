@@ -44,6 +44,23 @@ def _overlap(
     boxes do not overlap. About 30 operations a pair instead of projecting 8 corners on 4 axes."""
     dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
     hla, hwa, hlb, hwb = a[..., 3] / 2, a[..., 4] / 2, b[..., 3] / 2, b[..., 4] / 2
+    return overlap_parts(dx, dy, hla, hwa, hlb, hwb, ca, sa, cb, sb)
+
+
+def overlap_parts(
+    dx: torch.Tensor,
+    dy: torch.Tensor,
+    hla: torch.Tensor,
+    hwa: torch.Tensor,
+    hlb: torch.Tensor,
+    hwb: torch.Tensor,
+    ca: torch.Tensor,
+    sa: torch.Tensor,
+    cb: torch.Tensor,
+    sb: torch.Tensor,
+) -> torch.Tensor:
+    """:func:`_overlap` on its parts: the centre offset ``(dx, dy)`` of box b from box a, the half
+    lengths and half widths, and the headings' cosines and sines (broadcastable tensors)."""
     p = (ca * cb + sa * sb).abs()  # |u_a . u_b| = |v_a . v_b|
     q = (sa * cb - ca * sb).abs()  # |u_a . v_b| = |v_a . u_b|
     apart = (dx * ca + dy * sa).abs() >= hla + hlb * p + hwb * q

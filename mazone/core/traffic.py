@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from mazone.core.collision import overlap_parts
 from mazone.core.road import ConflictTable, RouteSet, take, wrap_to_pi
 from mazone.core.state import VehicleState
 
@@ -546,9 +547,19 @@ def right_of_way(
     return must_yield, torch.where(must_yield, stop, zone)
 
 
-def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tensor:
+def emergency_brake(
+    st: VehicleState,
+    p: IDMParams,
+    nb: Neighbors,
+    conflicts: ConflictTable | None = None,
+    yielding: torch.Tensor | None = None,
+) -> torch.Tensor:
     """``[W, V]`` bool: a neighbour ahead will come closer than the bodies' half-widths plus a margin
-    within :attr:`IDMParams.emergency_horizon` at constant velocities."""
+    within :attr:`IDMParams.emergency_horizon` at constant velocities. With ``conflicts`` (the
+    routes' conflict zones), also a moving neighbour on a conflicting route that crosses the car's
+    heading (by more than 30 degrees) and will come closer than the margin between the two boxes at
+    the time of closest approach (the half-widths alone miss a long car passing in front), unless
+    that neighbour is ``yielding`` (``[W, V]``: it holds at its stop line, before the zone)."""
     c, s = torch.cos(st.heading), torch.sin(st.heading)
     vx, vy = st.speed * c, st.speed * s
     # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
@@ -565,7 +576,50 @@ def emergency_brake(st: VehicleState, p: IDMParams, nb: Neighbors) -> torch.Tens
     dx, dy = rvx.mul_(t).add_(px), rvy.mul_(t).add_(py)
     reach = nb.gather(st.width).add_(nb.row(st.width)).div_(2).add_(p.emergency_margin)
     ahead = (px * nb.row(c)).add_(py * nb.row(s)) > 0.0
-    threat = (dx.mul_(dx).add_(dy.mul_(dy)) < reach.mul_(reach)) & ahead & (dot < 0) & nb.valid
+    closing = ahead & (dot < 0) & nb.valid
+    d2 = dx * dx + dy * dy
+    threat = (d2 < reach.mul_(reach)) & closing
+    if conflicts is None:
+        return any_along(threat, nb.dim)
+    # Crossing neighbours: the boxes (this car's grown by the margin on every side) at the closest
+    # approach, for the closing pairs within the sum of the bounding radii plus the margin whose
+    # routes conflict, that cross at more than 30 degrees and whose neighbour moves and does not
+    # yield. Large eager batches filter the (few) near pairs first and test those only; the
+    # dense form (compiled engines, small batches) makes the same decisions pair by pair.
+    m = p.emergency_margin
+    r_n = conflicts.exists.shape[0]
+    radius = 0.5 * torch.sqrt(st.length * st.length + st.width * st.width)
+    near = nb.gather(radius).add_(nb.row(radius)).add_(m)
+    cand = closing & (d2 < near.mul_(near))
+    half_l, half_w = st.length / 2, st.width / 2
+
+    def crossing(
+        i_: Callable[[torch.Tensor], torch.Tensor],
+        j_: Callable[[torch.Tensor], torch.Tensor],
+        dx_: torch.Tensor,
+        dy_: torch.Tensor,
+    ) -> torch.Tensor:  # i_ / j_: per-slot lookups at the cars i (row) and j (neighbour)
+        c_i, s_i, c_j, s_j = i_(c), i_(s), j_(c), j_(s)
+        ok = take(conflicts.exists, i_(st.route) * r_n + j_(st.route))
+        ok &= (s_j * c_i - c_j * s_i).abs() > 0.5
+        ok &= j_(st.speed) > 0.5
+        if yielding is not None:
+            ok &= ~j_(yielding)
+        boxes = overlap_parts(dx_, dy_, i_(half_l) + m, i_(half_w) + m, j_(half_l), j_(half_w), c_i, s_i, c_j, s_j)
+        return ok & boxes
+
+    if torch.compiler.is_compiling() or cand.numel() < 4096:  # dense (no data-dependent sizes)
+        return any_along(threat | (cand & crossing(nb.row, nb.gather, dx, dy)), nb.dim)
+    sel = cand.reshape(-1).nonzero().squeeze(1)
+    if sel.numel():
+        w_n, v_n = st.x.shape
+        k = nb.idx.shape[nb.dim]
+        row = sel % (w_n * v_n) if nb.k_first else sel // k  # the car i of each pair, as w * V + v
+        col = take(nb.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n  # car j: w * V + j
+        hit = crossing(lambda x: take(x, row), lambda x: take(x, col), take(dx, sel), take(dy, sel))
+        flat = threat.reshape(-1).clone()
+        flat[sel[hit]] = True
+        threat = flat.view(threat.shape)
     return any_along(threat, nb.dim)
 
 

@@ -267,7 +267,7 @@ class World:
         else:
             self.must_yield, hold = traffic.right_of_way(st, routes, conf, p, nb, d_front, self.must_yield)
         accel = traffic.longitudinal(st, routes, p, d_front, j_front, hold)
-        emergency = traffic.emergency_brake(st, p, nb)
+        emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield)
         accel = torch.where(emergency, -p.brake_max, accel)
         accel = accel.clamp(-p.brake_max, p.acc_max)
         # Scripted cars brake to a standstill, never into reverse.

@@ -102,3 +102,39 @@ def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
         assert torch.equal(sparse.next_vid, dense_w.next_vid)
         assert sparse.stats == dense_w.stats
         assert bool(dense_w.state.alive[:, :4][mask].all())
+
+
+@pytest.mark.parametrize("s_b", [111.0, 112.3])
+def test_a_car_stopped_in_the_junction_waits_for_a_crossing_car(s_b):
+    """A scripted car standing inside the junction (route 6) must not pull away into the side of a
+    car crossing in front of it (route 10): the constant-velocity check of the centres with the
+    bodies' half-widths misses the long car; the crossing check tests the boxes. The scene comes
+    from a 1,024-minute right-hand soak (seed 1) where it was the only scripted collision."""
+    from mazone.core import traffic
+
+    def run(crossing_check):
+        cfg = make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, right_of_way="right_hand")
+        w = World(cfg, num_worlds=1, seed=0)
+        w.reset(seed=0, warmup_s=0.0)
+        mask = torch.tensor([[True, True]])
+        w._place(
+            mask,
+            torch.tensor([[6, 10]]),
+            torch.tensor([[104.4, s_b]]),
+            torch.tensor([[0.0, 3.64]]),
+            torch.full((1, 2), 10.0),
+            torch.full((1, 2), 1.5),
+            None,
+        )
+        w._refresh_control()
+        for _ in range(300):
+            w.step(torch.zeros(1, 0), torch.zeros(1, 0))
+        return w.stats["scripted_collisions"], w.stats["scripted_exited"]
+
+    assert run(True) == (0, 2)  # no crash, both cars leave
+    orig = traffic.emergency_brake
+    try:  # without the crossing check (no conflict table) the same scene ends in a crash
+        traffic.emergency_brake = lambda st, p, nb, conflicts=None, yielding=None: orig(st, p, nb)
+        assert run(False)[0] > 0
+    finally:
+        traffic.emergency_brake = orig
