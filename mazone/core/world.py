@@ -267,6 +267,9 @@ class World:
         else:
             self.must_yield, hold = traffic.right_of_way(st, routes, conf, p, nb, d_front, self.must_yield)
         accel = traffic.longitudinal(st, routes, p, d_front, j_front, hold)
+        # Crossing cars that must yield are trusted to hold at their line, learned ones too: for a
+        # learned car entering out of turn the scripted cars keep only the centre check, as before
+        # the crossing check existed (braking harder for it would make barging in pay in training).
         emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield)
         accel = torch.where(emergency, -p.brake_max, accel)
         accel = accel.clamp(-p.brake_max, p.acc_max)
