@@ -447,7 +447,8 @@ def right_of_way(
     nb: Neighbors,
     d_front: torch.Tensor,
     prev_yield: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
+    follow: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor] | tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
     """Which cars must hold at their stop line, and where every car must hold.
 
     Car ``i`` (before its stop line and still able to stop there) yields to a neighbour ``j`` when
@@ -466,10 +467,16 @@ def right_of_way(
         nb: the neighbour lists; d_front: ``[W, V]`` distance to the path leader [m];
         prev_yield: the previous step's decision.
 
+        follow: also return, for the cars whose route has no stop line (a merge: the through lane),
+            the car they yield to as a leader to follow: ``(d_lead [W, V], j_lead [W, V])``, its
+            centre distance along the car's route (its arc length mapped through the conflict
+            zone's entries; ``INF``: none) and slot. Such a car cannot hold at a line; it lets the
+            other car in ahead of it instead.
+
     Returns:
         ``(must_yield [W, V] bool, hold_s [W, V])``: ``hold_s`` is the arc length [m] the car's front
         must stay behind: its stop line when it yields, else the entry of an occupied conflict zone
-        (``INF``: none).
+        (``INF``: none); with ``follow``, ``(must_yield, hold_s, (d_lead, j_lead))``.
     """
     r_n = routes.num_routes
     w_n, v_n = st.s.shape
@@ -544,7 +551,29 @@ def right_of_way(
         must_yield = any_along(exists & yields, nb.dim)
         zone = torch.where(exists & blocked, s_in_i, INF).amin(nb.dim)
     must_yield = must_yield & deciding
-    return must_yield, torch.where(must_yield, stop, zone)
+    hold = torch.where(must_yield, stop, zone)
+    if not follow:
+        return must_yield, hold
+    # The car yielded to, as a leader of a car without a stop line: its centre mapped onto the
+    # car's route through the zone entries, from where its front is ahead of the car's rear
+    # (closer than the car's own half length plus its half length counts as alongside: 0.1 m).
+    d_pair = (s_in_i + (s_j - s_in_j)) - s_i
+    lead = yields & at_i(torch.isinf(stop) & deciding) & (d_pair + half_i + half_j > 0)
+    d_pair = torch.where(lead, d_pair.clamp(min=0.1), INF)
+    if compact:
+        d_lead = torch.full((w_n * v_n,), INF, device=st.s.device)
+        d_lead.scatter_reduce_(0, row, d_pair, reduce="amin")
+        best = lead & (d_pair == take(d_lead, row))
+        j_lead = torch.zeros(w_n * v_n, dtype=torch.long, device=st.s.device)
+        j_lead.scatter_reduce_(0, row[best], (col % v_n)[best], reduce="amax")
+        d_lead, j_lead = d_lead.view(w_n, v_n), j_lead.view(w_n, v_n)
+    else:
+        d_pair = torch.where(exists, d_pair, INF)
+        d_lead, k_lead = d_pair.min(nb.dim, keepdim=True)
+        j_lead = nb.idx.gather(nb.dim, k_lead).squeeze(nb.dim)
+        d_lead = d_lead.squeeze(nb.dim)
+        j_lead = torch.where(d_lead < INF, j_lead, torch.zeros_like(j_lead))
+    return must_yield, hold, (d_lead, j_lead)
 
 
 def emergency_brake(

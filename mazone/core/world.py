@@ -194,6 +194,19 @@ class World:
         self._tick = 0
         self._lc_phase = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
         self._collisions = neighbor_collisions
+        # Routes without a stop line in a world with conflict zones (a merge's through lane): a car
+        # there that must yield follows the car it yields to (see traffic.right_of_way).
+        self._follow_yields = self.scenario.conflicts is not None and bool(torch.isinf(self.routes.stop_s).any())
+        # No MOBIL lane change into a route from 30 m before to the end of its conflict zones (a
+        # merge section: MOBIL does not see the merging cars, whose lane is not on the route).
+        self._lc_block: tuple[torch.Tensor, torch.Tensor] | None = None
+        conf = self.scenario.conflicts
+        if conf is not None and self.scenario.lane_neighbors is not None:
+            inf = float("inf")
+            self._lc_block = (
+                torch.where(conf.exists, conf.s_in, inf).amin(1) - 30.0,
+                torch.where(conf.exists, conf.s_out, -inf).amax(1),
+            )
         if cfg.compile:
             self._compile()
         self.ctl = self.scripted_control()
@@ -265,7 +278,16 @@ class World:
             self.must_yield = torch.zeros_like(st.alive)
             hold = torch.full_like(st.s, traffic.INF)
         else:
-            self.must_yield, hold = traffic.right_of_way(st, routes, conf, p, nb, d_front, self.must_yield)
+            if self._follow_yields:
+                self.must_yield, hold, (d_lead, j_lead) = traffic.right_of_way(
+                    st, routes, conf, p, nb, d_front, self.must_yield, follow=True
+                )
+                # A car without a stop line that yields follows the car it yields to.
+                nearer = d_lead < d_front
+                d_front = torch.where(nearer, d_lead, d_front)
+                j_front = torch.where(nearer, j_lead, j_front)
+            else:
+                self.must_yield, hold = traffic.right_of_way(st, routes, conf, p, nb, d_front, self.must_yield)
         accel = traffic.longitudinal(st, routes, p, d_front, j_front, hold)
         # Crossing cars that must yield are trusted to hold at their line, learned ones too: for a
         # learned car entering out of turn the scripted cars keep only the centre check, as before
@@ -412,6 +434,10 @@ class World:
             cand = self.nb.select(wsel)
             choice = st.route.clone()
             choice[wsel] = traffic.mobil(sub, routes, nb, p, cand, active[wsel])
+        if self._lc_block is not None:
+            b_in, b_out = self._lc_block
+            into_zone = (choice != st.route) & (st.s > b_in[choice]) & (st.s < b_out[choice])
+            choice = torch.where(into_zone, st.route, choice)
         changed = choice != st.route
         st.lc_timer.copy_(torch.where(active, 0.0, st.lc_timer))
         st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))

@@ -130,3 +130,16 @@ def test_scenario_file_errors_name_file_key_and_values(tmp_path, text, parts):
         from_config(path)
     for part in parts:
         assert part in str(err.value)
+
+
+def test_merge_scripted_traffic_has_no_collisions():
+    """Right-lane cars follow a ramp car they yield to (their lane has no stop line to hold at),
+    and MOBIL does not change into the right lane along the merge section (it cannot see the
+    merging cars): before both, this run had 20-30 scripted collisions."""
+    venv = mazone.vector_env("merge", num_worlds=32, num_learned=0)
+    venv.reset(seed=1)
+    for _ in range(600):  # 32 simulated minutes
+        venv.step(torch.zeros(0, 2))
+    stats = venv.world.stats
+    assert stats["scripted_collisions"] == 0
+    assert stats["scripted_exited"] > 500 and stats["lane_changes"] > 50
