@@ -231,6 +231,14 @@ class Neighbors:
         self._cache[key] = (x, out)
         return out
 
+    def pair_slots(self, sel: torch.Tensor, v_n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat indices ``sel`` into the pair layout -> ``(row, col)``: the car ``i`` of each pair
+        and its neighbour ``j``, both as flat slot indices ``w * V + v`` (for :func:`take`)."""
+        w_n = self.idx.shape[1] if self.k_first else self.idx.shape[0]
+        row = sel % (w_n * v_n) if self.k_first else sel // self.idx.shape[-1]
+        col = take(self.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n
+        return row, col
+
     def select(self, wsel: torch.Tensor) -> Neighbors:
         """The lists of the worlds ``wsel`` (a fresh, uncached ``Neighbors``)."""
         if self.k_first:
@@ -502,9 +510,7 @@ def right_of_way(
     compact = exists.numel() >= 4096 and not torch.compiler.is_compiling()  # compiled: no data-dependent sizes
     if compact:
         sel = exists.reshape(-1).nonzero().squeeze(1)
-        k = nb.idx.shape[nb.dim]
-        row = sel % (w_n * v_n) if nb.k_first else sel // k  # the car i of each pair, as w * V + v
-        col = take(nb.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n  # car j: w * V + j
+        row, col = nb.pair_slots(sel, v_n)  # the cars i and j of each pair, as w * V + v
 
         def at_i(x: torch.Tensor) -> torch.Tensor:
             return take(x, row)
@@ -641,10 +647,7 @@ def emergency_brake(
         return any_along(threat | (cand & crossing(nb.row, nb.gather, dx, dy)), nb.dim)
     sel = cand.reshape(-1).nonzero().squeeze(1)
     if sel.numel():
-        w_n, v_n = st.x.shape
-        k = nb.idx.shape[nb.dim]
-        row = sel % (w_n * v_n) if nb.k_first else sel // k  # the car i of each pair, as w * V + v
-        col = take(nb.idx, sel) + torch.div(row, v_n, rounding_mode="floor") * v_n  # car j: w * V + j
+        row, col = nb.pair_slots(sel, st.x.shape[1])
         hit = crossing(lambda x: take(x, row), lambda x: take(x, col), take(dx, sel), take(dy, sel))
         flat = threat.reshape(-1).clone()
         flat[sel[hit]] = True

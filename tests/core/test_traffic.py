@@ -41,23 +41,27 @@ def test_highway_traffic_changes_lanes_without_collisions():
     assert w.stats["scripted_exited"] > 100
 
 
-def test_yield_to_a_car_with_priority():
-    """A car on the minor road holds at its stop line while a main-road car crosses."""
-    cfg = make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0)
-    w = World(cfg, num_worlds=1, seed=0)
+def _two_cars(routes, s, speed, v0, **cfg):
+    """A one-world intersection with exactly two scripted cars placed on ``routes`` at ``s``."""
+    w = World(make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, **cfg), 1, seed=0)
     w.reset(seed=0, warmup_s=0.0)
-    # route 1: south straight (vertical, priority 1); route 4: west straight (horizontal, priority 3)
-    mask = torch.tensor([[True, True]])
     w._place(
-        mask,
-        torch.tensor([[1, 4]]),
-        torch.tensor([[85.0, 80.0]]),
-        torch.tensor([[8.0, 9.0]]),
-        torch.ones(1, 2),
+        torch.tensor([[True, True]]),
+        torch.tensor([routes]),
+        torch.tensor([s]),
+        torch.tensor([speed]),
+        torch.full((1, 2), v0),
         torch.full((1, 2), 1.5),
         None,
     )
     w._refresh_control()
+    return w
+
+
+def test_yield_to_a_car_with_priority():
+    """A car on the minor road holds at its stop line while a main-road car crosses."""
+    # route 1: south straight (vertical, priority 1); route 4: west straight (horizontal, priority 3)
+    w = _two_cars([1, 4], [85.0, 80.0], [8.0, 9.0], 1.0)
     min_gap, entered, yielded = 1e9, {}, False
     for t in range(300):
         w.step(torch.zeros(1, 0), torch.zeros(1, 0))
@@ -112,29 +116,16 @@ def test_a_car_stopped_in_the_junction_waits_for_a_crossing_car(s_b):
     from a 1,024-minute right-hand soak (seed 1) where it was the only scripted collision."""
     from mazone.core import traffic
 
-    def run(crossing_check):
-        cfg = make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, right_of_way="right_hand")
-        w = World(cfg, num_worlds=1, seed=0)
-        w.reset(seed=0, warmup_s=0.0)
-        mask = torch.tensor([[True, True]])
-        w._place(
-            mask,
-            torch.tensor([[6, 10]]),
-            torch.tensor([[104.4, s_b]]),
-            torch.tensor([[0.0, 3.64]]),
-            torch.full((1, 2), 10.0),
-            torch.full((1, 2), 1.5),
-            None,
-        )
-        w._refresh_control()
+    def run():
+        w = _two_cars([6, 10], [104.4, s_b], [0.0, 3.64], 10.0, right_of_way="right_hand")
         for _ in range(300):
             w.step(torch.zeros(1, 0), torch.zeros(1, 0))
         return w.stats["scripted_collisions"], w.stats["scripted_exited"]
 
-    assert run(True) == (0, 2)  # no crash, both cars leave
+    assert run() == (0, 2)  # no crash, both cars leave
     orig = traffic.emergency_brake
     try:  # without the crossing check (no conflict table) the same scene ends in a crash
         traffic.emergency_brake = lambda st, p, nb, conflicts=None, yielding=None: orig(st, p, nb)
-        assert run(False)[0] > 0
+        assert run()[0] > 0
     finally:
         traffic.emergency_brake = orig
