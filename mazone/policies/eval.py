@@ -44,6 +44,25 @@ def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any
     return module.parallel_env(num_learned=num_learned, **env_config)
 
 
+ENGINE_ARGS = {
+    "num_learned": "use --num-learned / num_learned=",
+    "num_worlds": "evaluation sizes the worlds from the number of trips",
+    "seed": "use --seed / seed=",
+    "device": "evaluation runs on the CPU",
+    "final_observation": "evaluation sets it",
+}
+"""Arguments of the env constructors that evaluation sets itself (not scenario config keys)."""
+
+
+def scenario_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``config``; ``ValueError`` naming a key that is an env constructor argument
+    evaluation sets itself (passed on, it would collide with that argument)."""
+    for key in config:
+        if key in ENGINE_ARGS:
+            raise ValueError(f"env config key {key!r} is not a scenario config key ({ENGINE_ARGS[key]})")
+    return dict(config)
+
+
 def policy_env_config(policy: Policy, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Env config a policy was trained with (its ``train_config["env"]``) plus ``overrides``."""
     trained = dict(policy.checkpoint.get("train_config", {}).get("env", {}))
@@ -83,7 +102,7 @@ def evaluate(
         raise ValueError(f"num_learned must be >= 1, got {num_learned}")
     if opponents and not 0.0 < opponent_fraction < 1.0:
         raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
-    config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
+    config = scenario_config(policy_env_config(policy) if env_config is None else env_config)
     env = make_parallel_env(scenario, num_learned, config)
     raw_env = env.unwrapped
     for p in (policy, *opponents):
@@ -172,7 +191,7 @@ def evaluate_vector(
         if rows - num_opp >= episodes and (not opponents or num_opp >= 1):
             break
         num_worlds += 1
-    config = policy_env_config(policy, env_config) if env_config is None else dict(env_config)
+    config = scenario_config(policy_env_config(policy) if env_config is None else env_config)
     venv = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, **config)
     for p in (policy, *opponents):
         p.check_env(venv.config.action_type, venv.obs_dim)

@@ -125,3 +125,26 @@ def test_cli_errors_are_one_line_not_a_traceback(tmp_path, capsys):
     os.mkfifo(tmp_path / "fifo.pt")
     assert cli.main(["eval", "--checkpoint", str(tmp_path / "fifo.pt")]) == 2
     assert "not a file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("backend", ["pettingzoo", "vector"])
+@pytest.mark.parametrize("key", ["num_learned", "num_worlds", "seed"])
+def test_eval_env_override_of_an_engine_argument_is_refused(key, backend, capsys):
+    """``--env num_learned=3`` (an argument eval sets itself) is one error line naming the key,
+    not a TypeError traceback from the constructor's duplicate keyword."""
+    from mazone import cli
+
+    argv = ["eval", "--checkpoint", "scripted", "--episodes", "1", "--backend", backend, "--env", f"{key}=3"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"'{key}' is not a scenario config key" in err and "Traceback" not in err
+
+
+def test_eval_api_refuses_an_engine_argument_in_env_config():
+    from mazone.policies.eval import evaluate, evaluate_vector
+    from mazone.policies.loader import load_policy
+
+    policy = load_policy("scripted", "intersection")
+    for run in (evaluate, evaluate_vector):
+        with pytest.raises(ValueError, match="'num_learned' is not a scenario config key"):
+            run(policy, "intersection", episodes=1, env_config={"num_learned": 2})
