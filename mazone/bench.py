@@ -279,7 +279,7 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"--threads must be >= 1 (got {args.threads})")
     res = run(quick=args.quick, threads=args.threads)
     if args.json:
-        print(json.dumps(res, indent=2))
+        print(json.dumps(res))  # one line, as `mazone eval --json`
     else:
         for r in res["vector_env"]:
             print(

@@ -1,5 +1,7 @@
 """``mazone bench`` runs end to end (a quick run; figures are reported, never asserted)."""
 
+import json
+
 from mazone import bench
 
 
@@ -43,3 +45,16 @@ def test_bench_training_reports_the_timed_iterations():
 def test_bench_training_in_a_fresh_process():
     r = bench.bench_training_fresh(1, 1, num_worlds=2, num_steps_per_env=2)
     assert r["torch_threads"] == 1 and r["num_worlds"] == 2 and r["iterations"] == 1
+
+
+def test_bench_json_is_one_line(monkeypatch, capsys):
+    """``--json`` prints the run's figures as one JSON object on one stdout line."""
+    import argparse
+
+    from mazone import bench
+
+    res = {"vector_env": [{"scenario": "intersection", "num_worlds": 2}], "ratio": 1.5}
+    monkeypatch.setattr(bench, "run", lambda quick, threads: res)
+    assert bench.main(argparse.Namespace(json=True, quick=True, threads=1)) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and json.loads(lines[0]) == res
