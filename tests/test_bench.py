@@ -51,8 +51,6 @@ def test_bench_json_is_one_line(monkeypatch, capsys):
     """``--json`` prints the run's figures as one JSON object on one stdout line."""
     import argparse
 
-    from mazone import bench
-
     res = {"vector_env": [{"scenario": "intersection", "num_worlds": 2}], "ratio": 1.5}
     monkeypatch.setattr(bench, "run", lambda quick, threads: res)
     assert bench.main(argparse.Namespace(json=True, quick=True, threads=1)) == 0
