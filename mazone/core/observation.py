@@ -223,8 +223,9 @@ class Observer:
             ],
             raw[..., lay["ego"]],
         )
-        pts, _ = routes.sample(route.unsqueeze(-1).expand(*route.shape, self.look.numel()), s.unsqueeze(-1) + self.look)
-        rx, ry = pts[..., 0] - x.unsqueeze(-1), pts[..., 1] - y.unsqueeze(-1)
+        look_route = route.unsqueeze(-1).expand(*route.shape, self.look.numel())
+        px, py = routes.sample_xy(look_route, s.unsqueeze(-1) + self.look)
+        rx, ry = px - x.unsqueeze(-1), py - y.unsqueeze(-1)
         lx = rx * c.unsqueeze(-1) + ry * sn.unsqueeze(-1)
         ly = -rx * sn.unsqueeze(-1) + ry * c.unsqueeze(-1)
         kind = routes.kind[route]

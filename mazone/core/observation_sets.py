@@ -584,8 +584,8 @@ class BevRaster:
         # Route centreline of each ego, from behind the raster to its top.
         route = st.route[:, :n_l].reshape(n, 1).expand(n, self.route_s.numel())
         s_r = (st.s[:, :n_l].reshape(n, 1) + self.route_s).clamp(min=0.0)
-        pts, _ = routes.sample(route, s_r)
-        dx, dy = pts[..., 0] - x.view(n, 1), pts[..., 1] - y.view(n, 1)
+        px, py = routes.sample_xy(route, s_r)
+        dx, dy = px - x.view(n, 1), py - y.view(n, 1)
         cf, sf = c.view(n, 1), s.view(n, 1)
         self._stamp(chan[:, 1], dx * cf + dy * sf, -dx * sf + dy * cf, s_r <= routes.length[route])
         # Other vehicles (the observation's nearest neighbours) and the ego, as filled bodies.

@@ -146,14 +146,25 @@ class RouteSet:
 
     def sample(self, route: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Centreline position ``[..., 2]`` [m] and heading ``[...]`` [rad] at arc length ``s``."""
+        x, y, lin, t = self._sample_xy(route, s)
+        h0 = take(self.heading, lin)
+        heading = h0 + wrap_to_pi(take(self.heading, lin + 1) - h0) * t
+        return torch.stack([x, y], -1), heading
+
+    def sample_xy(self, route: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(x, y)`` of :meth:`sample` (the same values; no heading, no stacked copy)."""
+        return self._sample_xy(route, s)[:2]
+
+    def _sample_xy(
+        self, route: torch.Tensor, s: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(x, y, lin, t)``: the centreline point at ``s``, its segment's flat index and fraction."""
         idx = torch.clamp((s / self.ds).floor().long(), 0, self.num_points - 2)
         t = (s / self.ds - idx.to(s.dtype)).clamp(0.0, 1.0)
         lin = route * self.num_points + idx
         x = take(self.points_x, lin) + take(self.seg_x, lin) * t
         y = take(self.points_y, lin) + take(self.seg_y, lin) * t
-        h0 = take(self.heading, lin)
-        heading = h0 + wrap_to_pi(take(self.heading, lin + 1) - h0) * t
-        return torch.stack([x, y], -1), heading
+        return x, y, lin, t
 
     def project(
         self,
