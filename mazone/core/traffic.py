@@ -413,10 +413,23 @@ def leaders(
         ``(d_front, k_front, d_rear, k_rear)``: centre distances [m] (``INF`` when none) and the
         candidate index along ``dim``.
     """
+    return _leaders(valid, s_q, s_i, dim, rear=True)  # type: ignore[return-value]
+
+
+def leader(
+    valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor, dim: int = -1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(d_front, k_front)`` of :func:`leaders` (the same values, without the search behind)."""
+    return _leaders(valid, s_q, s_i, dim, rear=False)  # type: ignore[return-value]
+
+
+def _leaders(valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor, dim: int, rear: bool) -> tuple:
     d = s_q - s_i.unsqueeze(0 if dim == 0 else -1)
     if d.numel() < 4096:  # small batches: fewer ops
         ok = valid.bool() & ~torch.isnan(d)
         d_front, k_front = torch.where(ok & (d > 0), d, INF).min(dim)
+        if not rear:
+            return d_front, k_front
         d_rear, k_rear = torch.where(ok & (d <= 0), -d, INF).min(dim)
         return d_front, k_front, d_rear, k_rear
     # torch.where(valid & (d > 0), d, INF).min(dim) (and the same behind) through float masks:
@@ -424,8 +437,10 @@ def leaders(
     vf = as_float(valid)
     d0 = torch.nan_to_num(d, nan=0.0)
     q_f = vf * fmask(torch.gt, d, 0.0, d)
-    q_r = vf * fmask(torch.le, d, 0.0, d)
     d_front, k_front = amin_first(d0 * q_f + (1 - q_f) * INF, dim)
+    if not rear:
+        return d_front, k_front
+    q_r = vf * fmask(torch.le, d, 0.0, d)
     d_rear, k_rear = amin_first(-d0 * q_r + (1 - q_r) * INF, dim)
     return d_front, k_front, d_rear, k_rear
 
