@@ -113,6 +113,22 @@ def _inductor_backend(gm: Any, example_inputs: Any) -> Any:
     return compile_fx(gm, example_inputs, config_patches=COMPILE_OPTIONS)
 
 
+RECOMPILE_LIMIT = 64
+"""Dynamo's per-function graph limit while compiled engines exist (its default is 8). The engine's
+functions are shared code: every compiled engine of a process with other shapes (``num_worlds``,
+``num_learned``) or constants (reward weights, controller parameters) adds one graph to each, and
+past the limit dynamo silently runs the function eagerly. Building a compiled engine raises
+``torch._dynamo.config.recompile_limit`` to at least this (and the accumulated limit to 16 times it)."""
+
+
+def _raise_recompile_limits() -> None:
+    """:data:`RECOMPILE_LIMIT` (never lowers a limit the user set higher)."""
+    import torch._dynamo.config as dynamo_config
+
+    dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, RECOMPILE_LIMIT)
+    dynamo_config.accumulated_recompile_limit = max(dynamo_config.accumulated_recompile_limit, 16 * RECOMPILE_LIMIT)
+
+
 def compile_fn(fn: Any) -> Any:
     """``torch.compile(fn)`` with inductor and :data:`COMPILE_OPTIONS` (fixed shapes). The options
     are applied while compiling only: passed as ``options=``, dynamo patches inductor's config
@@ -229,6 +245,7 @@ class World:
         eager callers (reset's warm-up, spawns). Their inputs keep fixed shapes, so each compiles
         once per world. The compiled functions are instance attributes, which the engine's
         ``state_dict`` skips (they hold no state)."""
+        _raise_recompile_limits()
         self.scripted_control = compile_fn(self.scripted_control)  # type: ignore[method-assign]
         self.observer.observe = compile_fn(self.observer.observe)  # type: ignore[method-assign]
         self._move = compile_fn(self._move)  # type: ignore[method-assign]

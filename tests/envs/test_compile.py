@@ -21,11 +21,29 @@ def _trace(env, seed, steps):
     return out
 
 
+def _compiled_regions(fn):
+    """How many compiled regions (dynamo frames running their inductor code) ``fn()`` enters: 0
+    when the engine runs eagerly (``compile`` ignored, or a fallback after a recompile limit)."""
+    import torch
+
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        fn()
+    return sum(e.name.startswith("Torch-Compiled Region") for e in prof.events())
+
+
+def _step_random(env, seed=0):
+    """``env`` reset with ``seed``, and a function stepping it once with random actions."""
+    env.reset(seed=seed)
+    act = {a: np.random.default_rng(seed).uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+    return lambda: env.step(act)
+
+
 @pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
 def test_compiled_engine_matches_eager_and_is_deterministic(mod):
     compiled = mod.parallel_env(num_learned=3, compile=True)
     eager = mod.parallel_env(num_learned=3)
     got, want = _trace(compiled, 7, 60), _trace(eager, 7, 60)
+    assert _compiled_regions(_step_random(compiled)) > 0 and _compiled_regions(_step_random(eager)) == 0
     assert len(got) == len(want) > 20
     for (o_c, r_c, e_c), (o_e, r_e, e_e) in zip(got, want, strict=True):
         assert o_c.keys() == o_e.keys() and e_c == e_e
@@ -73,6 +91,7 @@ def test_compiled_highway_makes_the_eager_lane_changes():
         gen = torch.Generator().manual_seed(0)
         obs = [env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)[0].clone() for _ in range(300)]
         runs.append((dict(env.world.stats), torch.stack(obs)))
+        assert (_compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0) == compile  # noqa: B023
     (stats_e, obs_e), (stats_c, obs_c) = runs
     assert stats_e["lane_changes"] > 10
     # Exact: the masked decisions take the same comparisons on values equal to float rounding; a
@@ -112,6 +131,7 @@ def test_compiled_engine_compiles_once_on_large_batches(scenario):
             env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
     assert respawned
     assert counters["stats"]["unique_graphs"] == graphs
+    assert _compiled_regions(lambda: env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)) > 0
 
 
 def test_compiled_engines_share_their_graphs():
@@ -127,6 +147,7 @@ def test_compiled_engines_share_their_graphs():
         if graphs is None:
             graphs = counters["stats"]["unique_graphs"]
     assert counters["stats"]["unique_graphs"] == graphs
+    assert _compiled_regions(_step_random(env)) > 0  # the tenth engine still runs compiled
     assert not counters["unimplemented"], dict(counters["unimplemented"])
 
 
@@ -152,6 +173,9 @@ def test_shared_graphs_keep_each_engines_constants(config):
         return torch.stack([o[1] for o in out]), torch.stack([o[0] for o in out])
 
     run(True)  # the default config compiles first
+    probe = mazone.vector_env("intersection", num_worlds=4, num_learned=2, compile=True, **config)
+    probe.reset(seed=1)
+    assert _compiled_regions(lambda: probe.step(torch.zeros(probe.num_envs, 2))) > 0
     (rew_c, obs_c), (rew_e, obs_e) = run(True, **config), run(False, **config)
     torch.testing.assert_close(rew_c, rew_e, atol=1e-4, rtol=0)
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
@@ -180,9 +204,28 @@ def test_compiled_spawns_place_the_eager_cars():
         mask[0] = True
         for w in (eager, compiled):
             w.state.alive[:, :2] &= ~mask
-            w.spawn_learned(mask)
+            regions = _compiled_regions(lambda: w.spawn_learned(mask))  # noqa: B023
+            assert (regions > 0) == (w is compiled)
             w._spawn_scripted(rate=3.0)
         for name, value in vars(eager.state).items():
             assert torch.equal(value, getattr(compiled.state, name)), name
         assert torch.equal(eager.next_vid, compiled.next_vid) and eager.stats == compiled.stats
         assert torch.equal(eager.gen.get_state(), compiled.gen.get_state())
+
+
+def test_compiled_engines_of_other_shapes_stay_compiled(monkeypatch):
+    """Each compiled engine with other shapes adds a graph to the engine's shared functions; past
+    dynamo's recompile limit they would silently run eagerly. A compiled engine raises the limit
+    (here from 1: the second shape would already be past it)."""
+    import torch
+    import torch._dynamo.config as dynamo_config
+
+    import mazone
+    from mazone.core.world import RECOMPILE_LIMIT
+
+    monkeypatch.setattr(dynamo_config, "recompile_limit", 1)
+    for num_worlds in (2, 4):  # the shapes of the tests above (their graphs: no compile time here)
+        env = mazone.vector_env("intersection", num_worlds=num_worlds, num_learned=2, compile=True)
+        env.reset(seed=0)
+        assert _compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0, num_worlds  # noqa: B023
+    assert dynamo_config.recompile_limit == RECOMPILE_LIMIT
