@@ -169,6 +169,7 @@ def analyze(
             "explained": samples.explained,
             "baseline": samples.baseline_name,
             "ig_steps": samples.steps,
+            "ig_precision": samples.precision,
             "normalization": "share_f = |a_f| / sum_g |a_g| per sample (shares sum to 1)",
             "mu0": mu0,
             "alpha": alpha,

@@ -74,6 +74,7 @@ class Samples:
         baseline: [F] the IG baseline (normalized units); baseline_name: its name.
         steps: IG quadrature points.
         action_mask: [N, n] allowed actions (discrete with a mask) or None.
+        precision: the IG arithmetic (``"float32"`` or ``"bfloat16"``).
 
     """
 
@@ -104,6 +105,7 @@ class Samples:
     baseline_name: str
     steps: int
     action_mask: np.ndarray | None = None
+    precision: str = "float32"
     meta: dict[str, object] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -364,6 +366,7 @@ def attribute(
         baseline_name=baseline if isinstance(baseline, str) else "user",
         steps=steps,
         action_mask=None if mask_np is None else np.asarray(mask_np, dtype=bool),
+        precision=precision,
     )
 
 

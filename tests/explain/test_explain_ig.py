@@ -104,6 +104,7 @@ def test_bfloat16_close_to_float32():
     exact, _ = integrated_gradients(fn, x, torch.zeros(12), target=t)
     fast, _ = integrated_gradients(fn, x, torch.zeros(12), target=t, precision="bfloat16")
     assert (fast - exact).norm() / exact.norm() < 0.05
+    assert (fast - exact).abs().max() > 0  # bfloat16 arithmetic really ran
 
 
 @pytest.mark.parametrize(

@@ -146,6 +146,7 @@ def test_cli_end_to_end_with_fake_env(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "out" / "stats.json").exists()
     stats = json.loads((tmp_path / "out" / "stats.json").read_text())
     assert stats["summary"]["baseline"] == "zeros" and stats["summary"]["ig_steps"] == 8
+    assert stats["summary"]["ig_precision"] == "bfloat16"
 
 
 def test_cli_real_engine(tmp_path, monkeypatch, capsys):
