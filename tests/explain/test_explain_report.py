@@ -82,9 +82,12 @@ def test_stats_json_correlation_shapes(blocked_samples):
     mi = stats["mutual_information"]
     assert mi == sorted(mi, key=lambda r: -r["mi"])
     assert {r["kind"] for r in mi} == {"feature", "attribution"}
-    # the explained output is the acceleration mean, computed from the observation: the MI of
-    # the action with the observed acceleration feature is positive, with the blocked one ~0
+    # the explained output (the acceleration mean) is computed from the observation, the blocked
+    # ego_accel input aside: features the actor reads carry information about it, the blocked
+    # one none, and its (all-zero) attribution column none
     by_name = {r["name"]: r["mi"] for r in mi}
+    assert by_name["ego_lateral"] > 0.05 and by_name["neighbor_0_x"] > 0.05
+    assert by_name["ego_accel"] < 0.01
     assert by_name["attr_ego_accel"] == 0.0
 
 

@@ -124,7 +124,8 @@ def test_intersection_episode_matches_highway_env_own_per_agent_numbers():
             )
             assert infos[agent]["event"] == expected_event
             finished_early += term[agent] and not plain_trunc
-    assert steps == 10 or not wrapped.agents
+    # duration 10 s at policy frequency 1: the episode ends by step 10, at step 10 if it timed out
+    assert steps <= 10 and (steps == 10 or not plain_trunc)
     assert finished_early >= 1  # the episode exercises removal of a finished agent
 
 

@@ -58,6 +58,8 @@ def test_training_smoke_resume_and_eval(tmp_path):
         assert all(math.isfinite(record[k]) for k in ("loss_value", "loss_surrogate"))
     resumed = train(None, tmp_path, resume=True, iterations=3, log=lines.append)
     assert resumed.iteration == 3 and len(resumed.history) == 3
+    losses = lambda hist: [(h["loss_value"], h["loss_surrogate"]) for h in hist]  # noqa: E731
+    assert losses(resumed.history[:2]) == losses(runner.history)  # the saved run, continued
     policy = load_policy(str(tmp_path / "policy.pt"), "intersection")
     assert policy.action_type == "continuous" and policy.actor is not None
     result = evaluate(policy, "intersection", episodes=4, seed=0, num_learned=2)

@@ -200,10 +200,31 @@ def test_same_seed_same_imitation():
     assert np.array_equal(out[0], out[1])
 
 
-def test_anchor_regresses_after_each_ppo_update(tmp_path):
+def test_anchor_regresses_after_each_ppo_update(tmp_path, monkeypatch):
+    """After each PPO update the anchor's steps move the actor towards the expert's labels of that
+    rollout's states: its imitation loss on them falls (full batch, before and after)."""
+    from mazone.policies import imitation
+
+    calls = []
+    original = imitation.Anchor.update
+
+    def update(self):
+        x, mask = imitation._actor_input(self.actor, torch.stack([o for o in self.obs]).reshape(-1))
+        labels = torch.stack(self.labels).reshape(-1, *self.labels[0].shape[1:])
+        with torch.no_grad():
+            before = float(imitation._bc_loss(self.actor.actor_output(x, mask), labels))
+        loss = original(self)
+        with torch.no_grad():
+            after = float(imitation._bc_loss(self.actor.actor_output(x, mask), labels))
+        calls.append((before, after, len(self.obs)))
+        return loss
+
+    monkeypatch.setattr(imitation.Anchor, "update", update)
     cfg = TrainConfig(**TINY, imitation_iterations=1, imitation_anchor_updates=5, iterations=2)
     runner = train(cfg, None, log=lambda _: None)
     assert all(math.isfinite(r["loss_imitation"]) for r in runner.history)
+    assert len(calls) == 2  # one anchor fit per PPO iteration
+    assert all(after < before and cleared == 0 for before, after, cleared in calls), calls
 
 
 def test_meta_expert_drives_the_highway_safely():
