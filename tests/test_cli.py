@@ -15,3 +15,18 @@ def test_python_dash_m_mazone_is_the_mazone_command():
         timeout=120,
     )
     assert bad.returncode == 2 and "does not exist" in bad.stderr
+
+
+def test_demo_writes_its_recording(tmp_path, capsys):
+    """``mazone demo`` (the README's main command) on a small budget: eval figures printed, a
+    readable Rerun recording written."""
+    from rerun.chunk import RrdReader
+
+    from mazone import cli
+
+    out = tmp_path / "demo.rrd"
+    assert cli.main(["demo", "--episodes", "2", "--steps", "5", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "success" in printed and str(out) in printed
+    paths = {chunk.entity_path for chunk in RrdReader(str(out)).store().stream()}
+    assert "/world/vehicles/learned" in paths and any(p.startswith("/world/attribution") for p in paths)
