@@ -21,6 +21,12 @@ from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World, check_seed
 from mazone.vector import resolve_config
 
+STATE_FEATURES = ("present", "x", "y", "cos_h", "sin_h", "speed", "learned")
+"""Per-vehicle-slot features of :meth:`DrivingParallelEnv.state` (a centralised critic's input):
+presence flag (1, or -1 for an empty slot), position normalised over the scenario's extent,
+heading as cosine and sine, speed normalised over the observation's ``ego_speed`` range, learned
+flag (1 learned, -1 scripted). An empty slot is all zeros but ``present`` -1."""
+
 
 class DrivingParallelEnv(ParallelEnv):
     """One world of ``num_learned`` learned cars among scripted traffic.
@@ -71,6 +77,12 @@ class DrivingParallelEnv(ParallelEnv):
         self._obs_space = space
         self._act_space = adapter.space
         self.action_names = self.variant.action_names
+        # Global state: every vehicle slot of the world (learned slots first), fixed size.
+        self.state_feature_names = tuple(f"slot_{v}_{f}" for v in range(self.world.num_slots) for f in STATE_FEATURES)
+        self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (len(self.state_feature_names),), np.float32)
+        default = self.world.observer.spec
+        i_speed = default.names.index("ego_speed")
+        self._speed_range = float(default.low[i_speed]), float(default.high[i_speed])
         self.agents: list[str] = []
         self._slot_agent: list[str | None] = [None] * n_l
         self._next_name = 0
@@ -127,6 +139,29 @@ class DrivingParallelEnv(ParallelEnv):
     def agent_vehicle_ids(self) -> dict[str, int]:
         """Agent name -> vehicle id of its car."""
         return {n: int(self.world.state.vid[0, s]) for s, n in enumerate(self._slot_agent) if n in self.agents}
+
+    def state(self) -> np.ndarray:
+        """The global state ``[V * 7]`` float32 in ``[-1, 1]``: :data:`STATE_FEATURES` of every
+        vehicle slot (names in :attr:`state_feature_names`, space :attr:`state_space`)."""
+        st = self.world.state
+        xmin, xmax, ymin, ymax = self.world.observer.extent
+        lo, hi = self._speed_range
+        alive = st.alive[0]
+        feats = torch.stack(
+            [
+                torch.ones_like(st.x[0]),
+                2 * (st.x[0] - xmin) / (xmax - xmin) - 1,
+                2 * (st.y[0] - ymin) / (ymax - ymin) - 1,
+                torch.cos(st.heading[0]),
+                torch.sin(st.heading[0]),
+                2 * (st.speed[0] - lo) / (hi - lo) - 1,
+                st.learned[0].float() * 2 - 1,
+            ],
+            -1,
+        ).clamp(-1.0, 1.0)
+        feats = torch.where(alive.unsqueeze(-1), feats, torch.zeros_like(feats))
+        feats[:, 0] = torch.where(alive, 1.0, -1.0)
+        return feats.reshape(-1).numpy().astype(np.float32, copy=True)
 
     # ---------------------------------------------------------------- API
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
