@@ -34,15 +34,27 @@ class DrivingParallelEnv(ParallelEnv):
     Args:
         scenario: ``"intersection"``, ``"highway"``, a ``.toml`` file or a config object.
         num_learned: number of learned cars (agents) on the road at once.
-        render_mode: ``None`` or ``"rgb_array"`` (a top-down image).
-        **config: scenario config keys (see :mod:`mazone.scenarios.config`).
+        render_mode: ``None``, ``"rgb_array"`` (``render()`` returns a top-down image) or
+            ``"human"`` (the image in a pygame window, refreshed by every reset and step at
+            ``render_fps``; without a display, a warning and nothing shown).
+        **config: scenario config keys (see :mod:`mazone.scenarios.config`); ``max_cycles``
+            (PettingZoo's name) is accepted for ``max_steps``.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "name": "mazone_driving_v0", "is_parallelizable": True, "render_fps": 10}
+    metadata = {
+        "render_modes": ["human", "rgb_array"],
+        "name": "mazone_driving_v0",
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
 
     def __init__(self, scenario: Any, num_learned: int = 4, render_mode: str | None = None, **config: Any) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array' (got {render_mode!r})")
+        if render_mode not in (None, "rgb_array", "human"):
+            raise ValueError(f"render_mode must be None, 'rgb_array' or 'human' (got {render_mode!r})")
+        if "max_cycles" in config:  # PettingZoo's name for the episode length (max_cycles_test)
+            if "max_steps" in config:
+                raise ValueError("give max_steps or its PettingZoo alias max_cycles, not both")
+            config["max_steps"] = config.pop("max_cycles")
         number = isinstance(num_learned, (int, float)) and not isinstance(num_learned, bool)
         if number and num_learned < 1:  # other types: the config check names them
             raise ValueError(f"num_learned must be >= 1 for a PettingZoo env (got {num_learned!r})")
@@ -88,6 +100,7 @@ class DrivingParallelEnv(ParallelEnv):
         self._next_name = 0
         self._t = 0
         self._drawing: Any = None
+        self._window: Any = None  # render_mode "human": the pygame display (False: none available)
 
     # ---------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> gymnasium.Space:
@@ -181,6 +194,8 @@ class DrivingParallelEnv(ParallelEnv):
         for name in infos:
             zero_terms = dict.fromkeys(self.variant.term_names, 0.0)
             infos[name].update({"reward_terms": zero_terms, "event": None, "speed": 0.0})
+        if self.render_mode == "human":
+            self.render()
         return obs, infos
 
     def _check(self, actions: dict[str, Any]) -> torch.Tensor:
@@ -281,6 +296,8 @@ class DrivingParallelEnv(ParallelEnv):
                     "event": None,
                     "speed": float(self.world.state.speed[0, s]),
                 }
+        if self.render_mode == "human":
+            self.render()
         return obs, rewards, terms, truncs, infos
 
     # ---------------------------------------------------------------- extras
@@ -345,7 +362,9 @@ class DrivingParallelEnv(ParallelEnv):
         return out
 
     def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
+        """``rgb_array``: the top-down image ``[H, W, 3]`` uint8; ``human``: shows it (returns
+        ``None``); ``None``: nothing."""
+        if self.render_mode is None:
             return None
         from mazone.viz.render import render_top_down
 
@@ -353,8 +372,43 @@ class DrivingParallelEnv(ParallelEnv):
         if self.config.scenario == "highway":
             from mazone.viz.render import follow_center
 
-            return render_top_down(self.road_drawing(), frame, center=follow_center(frame), pixels_per_meter=5.0)
-        return render_top_down(self.road_drawing(), frame)
+            image = render_top_down(self.road_drawing(), frame, center=follow_center(frame), pixels_per_meter=5.0)
+        else:
+            image = render_top_down(self.road_drawing(), frame)
+        if self.render_mode == "rgb_array":
+            return image
+        self._show(image)
+        return None
+
+    def _show(self, image: np.ndarray) -> None:
+        """``image`` in the pygame window (opened on first use) at ``render_fps``."""
+        import os
+
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        import pygame
+
+        if self._window is None:
+            try:
+                pygame.display.init()
+                self._window = pygame.display.set_mode((image.shape[1], image.shape[0]))
+                pygame.display.set_caption(self.metadata["name"])
+                self._clock = pygame.time.Clock()
+            except pygame.error as exc:
+                import warnings
+
+                warnings.warn(f"render_mode='human': no display ({exc}); frames are not shown", stacklevel=3)
+                self._window = False
+        if self._window is False:
+            return
+        pygame.event.pump()
+        self._window.blit(pygame.surfarray.make_surface(image.swapaxes(0, 1)), (0, 0))
+        pygame.display.flip()
+        self._clock.tick(self.metadata["render_fps"])
 
     def close(self) -> None:
         self._drawing = None
+        if self._window:
+            import pygame
+
+            pygame.display.quit()
+        self._window = None

@@ -115,8 +115,9 @@ class ScenarioConfig:
     )
     render_mode: Any = _f(
         None,
-        "PettingZoo envs: None or 'rgb_array' (env.render() returns a top-down image); vector_env ignores it",
-        choices=(None, "rgb_array"),
+        "PettingZoo envs: None, 'rgb_array' (env.render() returns a top-down image) or 'human' (a pygame "
+        "window); vector_env ignores it",
+        choices=(None, "rgb_array", "human"),
     )
     bev_size: int = _f(84, "side of the 'bev' raster [px]", range=(16, 256))
     bev_resolution: float = _f(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))

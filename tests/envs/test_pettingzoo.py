@@ -104,7 +104,7 @@ def test_bad_config_names_key_and_range():
         with pytest.raises(ValueError, match="num_learned"):
             intersection_v0.parallel_env(num_learned=bad)
     with pytest.raises(ValueError, match="render_mode"):
-        intersection_v0.parallel_env(render_mode="human")
+        intersection_v0.parallel_env(render_mode="ansi")
     # 0 would divide IDM's desired gap by zero (NaN positions at the first reset)
     with pytest.raises(ValueError, match=r"traffic_params.comfort_acc_max.*> 0"):
         intersection_v0.parallel_env(traffic_params={"comfort_acc_max": 0.0})
@@ -119,7 +119,7 @@ def test_bad_vector_env_arguments_raise_value_errors():
     with pytest.raises(ValueError, match="device"):
         mazone.vector_env("intersection", device="bogus")
     with pytest.raises(ValueError, match="render_mode"):
-        mazone.vector_env("intersection", render_mode="human")
+        mazone.vector_env("intersection", render_mode="ansi")
     assert mazone.vector_env("intersection", num_worlds=np.int64(2)).num_envs == 8
 
 
@@ -216,3 +216,29 @@ def test_reset_seeds_are_checked():
             env.reset(seed=bad)
         with pytest.raises(ValueError, match="seed must be None or an integer"):
             venv.reset(seed=bad)
+
+
+@pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
+def test_pettingzoo_render_and_max_cycles_tests_pass(mod, monkeypatch):
+    """PettingZoo's own ``render_test`` (every mode in ``metadata``, ``human`` included: headless
+    here, through SDL's dummy driver) and ``max_cycles_test`` (``max_cycles``, PettingZoo's name for
+    ``max_steps``)."""
+    from pettingzoo.test import max_cycles_test, render_test
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    render_test(lambda render_mode=None: mod.env(render_mode=render_mode))
+    max_cycles_test(mod)
+    env = mod.parallel_env(max_cycles=7)
+    assert env.config.max_steps == 7
+    with pytest.raises(ValueError, match="not both"):
+        mod.parallel_env(max_cycles=7, max_steps=8)
+
+
+def test_human_render_without_a_display_warns_and_steps_on(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "no-such-driver")
+    env = intersection_v0.parallel_env(render_mode="human")
+    with pytest.warns(UserWarning, match="no display"):
+        env.reset(seed=0)
+    obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert env.render() is None and len(obs) == 4
+    env.close()
