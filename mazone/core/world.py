@@ -669,7 +669,6 @@ class World:
         ``phases=False``: the lane-change timers' random phases are left to the caller
         (:meth:`_lane_change_phases` after a compiled placement, whose graph draws nothing)."""
         st, routes = self.state, self.routes
-        pos, head = routes.sample(route, s0)
         new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
         self.next_vid.add_(mask.long().sum(1))
 
@@ -689,9 +688,15 @@ class World:
             else:
                 field.view(-1).index_fill_(0, flat, value)
 
-        put(st.x, pos[..., 0])
-        put(st.y, pos[..., 1])
-        put(st.heading, head)
+        if flat is None:
+            pos, head = routes.sample(route, s0)
+            put(st.x, pos[..., 0])
+            put(st.y, pos[..., 1])
+            put(st.heading, head)
+        else:  # the centreline at the written slots only (the same values: sample is per point)
+            pos, head = routes.sample(route.reshape(-1).index_select(0, flat), s0.reshape(-1).index_select(0, flat))
+            for field, value in ((st.x, pos[:, 0]), (st.y, pos[:, 1]), (st.heading, head)):
+                field.view(-1).index_copy_(0, flat, value)
         put(st.speed, speed)
         for f in (st.accel, st.prev_accel, st.steer, st.lateral, st.heading_err, st.wait, st.odometer):
             put(f, 0.0)
