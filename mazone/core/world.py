@@ -125,8 +125,13 @@ def _raise_recompile_limits() -> None:
     """:data:`RECOMPILE_LIMIT` (never lowers a limit the user set higher)."""
     import torch._dynamo.config as dynamo_config
 
-    dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, RECOMPILE_LIMIT)
-    dynamo_config.accumulated_recompile_limit = max(dynamo_config.accumulated_recompile_limit, 16 * RECOMPILE_LIMIT)
+    # torch before 2.7 names them cache_size_limit / accumulated_cache_size_limit.
+    for name, old, limit in (
+        ("recompile_limit", "cache_size_limit", RECOMPILE_LIMIT),
+        ("accumulated_recompile_limit", "accumulated_cache_size_limit", 16 * RECOMPILE_LIMIT),
+    ):
+        key = name if hasattr(dynamo_config, name) else old
+        setattr(dynamo_config, key, max(getattr(dynamo_config, key), limit))
 
 
 def compile_fn(fn: Any) -> Any:

@@ -9,7 +9,15 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from mazone.envs.driving import DrivingParallelEnv
 
-AEC_ATTRIBUTES = ("feature_names", "observation_layout", "feature_low", "feature_high", "action_names", "world")
+AEC_ATTRIBUTES = (
+    "feature_names",
+    "observation_layout",
+    "feature_low",
+    "feature_high",
+    "action_names",
+    "state_feature_names",
+    "world",
+)
 """Attributes of the parallel env that the AEC env (``env()``) exposes too."""
 
 

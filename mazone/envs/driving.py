@@ -28,6 +28,13 @@ heading as cosine and sine, speed normalised over the observation's ``ego_speed`
 flag (1 learned, -1 scripted). An empty slot is all zeros but ``present`` -1."""
 
 
+NO_DISPLAY_DRIVERS = ("offscreen", "dummy")
+"""SDL video drivers that show nothing (SDL falls back to them without a display)."""
+
+_HUMAN_ENVS: set[int] = set()
+"""``id`` of the open ``render_mode="human"`` envs (they share pygame's one display window)."""
+
+
 class DrivingParallelEnv(ParallelEnv):
     """One world of ``num_learned`` learned cars among scripted traffic.
 
@@ -37,8 +44,8 @@ class DrivingParallelEnv(ParallelEnv):
         render_mode: ``None``, ``"rgb_array"`` (``render()`` returns a top-down image) or
             ``"human"`` (the image in a pygame window, refreshed by every reset and step at
             ``render_fps``; without a display, a warning and nothing shown).
-        **config: scenario config keys (see :mod:`mazone.scenarios.config`); ``max_cycles``
-            (PettingZoo's name) is accepted for ``max_steps``.
+        **config: scenario config keys (see :mod:`mazone.scenarios.config`; ``max_cycles``,
+            PettingZoo's name, is accepted for ``max_steps``).
     """
 
     metadata = {
@@ -51,10 +58,6 @@ class DrivingParallelEnv(ParallelEnv):
     def __init__(self, scenario: Any, num_learned: int = 4, render_mode: str | None = None, **config: Any) -> None:
         if render_mode not in (None, "rgb_array", "human"):
             raise ValueError(f"render_mode must be None, 'rgb_array' or 'human' (got {render_mode!r})")
-        if "max_cycles" in config:  # PettingZoo's name for the episode length (max_cycles_test)
-            if "max_steps" in config:
-                raise ValueError("give max_steps or its PettingZoo alias max_cycles, not both")
-            config["max_steps"] = config.pop("max_cycles")
         number = isinstance(num_learned, (int, float)) and not isinstance(num_learned, bool)
         if number and num_learned < 1:  # other types: the config check names them
             raise ValueError(f"num_learned must be >= 1 for a PettingZoo env (got {num_learned!r})")
@@ -381,34 +384,55 @@ class DrivingParallelEnv(ParallelEnv):
         return None
 
     def _show(self, image: np.ndarray) -> None:
-        """``image`` in the pygame window (opened on first use) at ``render_fps``."""
+        """``image`` in the pygame window at ``render_fps``. The window is pygame's one display,
+        shared by the human-mode envs of a process (opened by the first, closed with the last)."""
         import os
+        import warnings
 
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-        import pygame
-
-        if self._window is None:
-            try:
-                pygame.display.init()
-                self._window = pygame.display.set_mode((image.shape[1], image.shape[0]))
-                pygame.display.set_caption(self.metadata["name"])
-                self._clock = pygame.time.Clock()
-            except pygame.error as exc:
-                import warnings
-
-                warnings.warn(f"render_mode='human': no display ({exc}); frames are not shown", stacklevel=3)
-                self._window = False
         if self._window is False:
             return
+        try:
+            import pygame
+        except ImportError as exc:  # highway-env brings pygame; without it nothing can be shown
+            warnings.warn(f"render_mode='human' needs pygame ({exc}); frames are not shown", stacklevel=3)
+            self._window = False
+            return
+        size = (image.shape[1], image.shape[0])
+        try:
+            if not pygame.display.get_init() or pygame.display.get_surface() is None:
+                pygame.display.init()
+                pygame.display.set_mode(size)
+                pygame.display.set_caption(self.metadata["name"])
+            driver = pygame.display.get_driver()
+        except pygame.error as exc:
+            driver, reason = None, str(exc)
+        else:
+            reason = f"SDL video driver {driver!r}"
+        if driver is None or driver in NO_DISPLAY_DRIVERS:
+            warnings.warn(f"render_mode='human': no display ({reason}); frames are not shown", stacklevel=3)
+            self._window = False
+            if not _HUMAN_ENVS and pygame.display.get_init():
+                pygame.display.quit()
+            return
+        self._window = True
+        _HUMAN_ENVS.add(id(self))
+        window = pygame.display.get_surface()
+        if window.get_size() != size:
+            window = pygame.display.set_mode(size)
         pygame.event.pump()
-        self._window.blit(pygame.surfarray.make_surface(image.swapaxes(0, 1)), (0, 0))
+        window.blit(pygame.surfarray.make_surface(image.swapaxes(0, 1)), (0, 0))
         pygame.display.flip()
+        if getattr(self, "_clock", None) is None:
+            self._clock = pygame.time.Clock()
         self._clock.tick(self.metadata["render_fps"])
 
     def close(self) -> None:
         self._drawing = None
         if self._window:
-            import pygame
+            _HUMAN_ENVS.discard(id(self))
+            if not _HUMAN_ENVS:  # the last human-mode env closes the shared window
+                import pygame
 
-            pygame.display.quit()
+                pygame.display.quit()
         self._window = None

@@ -7,7 +7,7 @@
 | Observation space | ``Box(-1, 1, (F,))`` (default): ego, route lookahead, road sensors, K nearest vehicles |
 | Reward | named terms in ``infos[agent]["reward_terms"]``: progress, arrived, collision, off_road, comfort |
 
-Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array") and every key of
+Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array" | "human") and every key of
 :class:`mazone.scenarios.config.IntersectionConfig` (``traffic_density``, ``right_of_way``
 ("priority_road" | "right_hand"), ``routes``, ``max_steps``, ``dt``, ``respawn``, ...).
 

@@ -7,7 +7,7 @@
 | Observation space | by ``observation`` (default ``Box(-1, 1, (F,))``, see :mod:`mazone.core.observation_sets`) |
 | Reward | named terms in ``infos[agent]["reward_terms"]`` (``reward`` preset or weights) |
 
-Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array") and every key of
+Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array" | "human") and every key of
 :class:`mazone.scenarios.config.RoundaboutConfig` (``routes``: the exits learned cars take,
 "right", "straight", "left", "u_turn"; ``traffic_density``, ``max_steps``, ...).
 

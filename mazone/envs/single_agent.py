@@ -91,7 +91,7 @@ def single_agent(scenario: str, render_mode: str | None = None, **config: Any) -
 
     Args:
         scenario: ``"intersection"``, ``"highway"`` or ``"highway_env:<highway-env id>"``.
-        render_mode: None or ``"rgb_array"``.
+        render_mode: None, ``"rgb_array"`` or ``"human"`` (see :class:`~mazone.envs.driving.DrivingParallelEnv`).
         **config: scenario config keys (``traffic_density``, ``max_steps``, ``reward``, ...), or
             highway-env config keys for ``"highway_env:<id>"``. ``num_learned`` is fixed to 1.
 

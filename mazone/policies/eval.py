@@ -45,6 +45,7 @@ def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any
 
 
 ENGINE_ARGS = {
+    "scenario": "use --scenario / scenario=",
     "num_learned": "use --num-learned / num_learned=",
     "num_worlds": "evaluation sizes the worlds from the number of trips",
     "seed": "use --seed / seed=",

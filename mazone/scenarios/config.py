@@ -61,6 +61,25 @@ def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None
     return field(default=default, metadata=meta)
 
 
+KEY_ALIASES = {"max_cycles": "max_steps"}
+"""Other names accepted for config keys: PettingZoo's ``max_cycles`` (its ``max_cycles_test``)."""
+
+
+def _resolve_aliases(values: dict[str, Any], where: str) -> tuple[dict[str, Any], list[str]]:
+    """``values`` with :data:`KEY_ALIASES` renamed to their keys, and the aliases used;
+    ``ValueError`` when a key is given under both names."""
+    used = [a for a in KEY_ALIASES if a in values]
+    if not used:
+        return values, used
+    values = dict(values)
+    for alias in used:
+        key = KEY_ALIASES[alias]
+        if key in values:
+            raise ValueError(f"give config key {key!r} or its alias {alias!r}, not both{where}")
+        values[key] = values.pop(alias)
+    return values, used
+
+
 @dataclass(frozen=True)
 class ScenarioConfig:
     """Keys every scenario accepts."""
@@ -170,8 +189,12 @@ class ScenarioConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], source: str = "") -> ScenarioConfig:
-        """Build a config from ``values``; unknown keys raise ``ValueError`` naming them."""
+        """Build a config from ``values``; unknown keys raise ``ValueError`` naming them.
+        :data:`KEY_ALIASES` (``max_cycles``, PettingZoo's name) stand for their keys."""
         where = f" in {source}" if source else ""
+        values, aliased = _resolve_aliases(values, where)
+        if aliased:
+            where += f" (given as {', '.join(repr(a) for a in aliased)}, alias of {KEY_ALIASES[aliased[0]]!r})"
         unknown = sorted(set(values) - set(cls.keys()))
         if unknown:
             raise ValueError(
@@ -194,6 +217,7 @@ class ScenarioConfig:
             raise ValueError(f"{exc}{where}") from None
 
     def replace(self, **changes: Any) -> ScenarioConfig:
+        changes, _ = _resolve_aliases(changes, "")
         return type(self).from_dict({**self.to_dict(), **changes})
 
     def to_dict(self) -> dict[str, Any]:

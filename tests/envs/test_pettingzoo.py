@@ -232,13 +232,54 @@ def test_pettingzoo_render_and_max_cycles_tests_pass(mod, monkeypatch):
     assert env.config.max_steps == 7
     with pytest.raises(ValueError, match="not both"):
         mod.parallel_env(max_cycles=7, max_steps=8)
+    with pytest.raises(ValueError, match="given as 'max_cycles'"):
+        mod.parallel_env(max_cycles=None)
 
 
-def test_human_render_without_a_display_warns_and_steps_on(monkeypatch):
-    monkeypatch.setenv("SDL_VIDEODRIVER", "no-such-driver")
+def test_max_cycles_alias_everywhere_a_config_is_made(tmp_path):
+    import mazone
+    from mazone.envs import from_config
+
+    path = tmp_path / "s.toml"
+    path.write_text('scenario = "intersection"\nmax_cycles = 7\n')
+    assert from_config(path).config.max_steps == 7
+    assert from_config(path, max_cycles=5).config.max_steps == 5
+    assert mazone.vector_env(str(path)).config.max_steps == 7
+    assert mazone.vector_env("highway", max_cycles=9).config.max_steps == 9
+
+
+@pytest.mark.parametrize("driver", ["no-such-driver", "dummy", "offscreen"])
+def test_human_render_without_a_display_warns_and_steps_on(driver, monkeypatch):
+    """No display (SDL's fallback drivers show nothing): one warning, the env steps on."""
+    import warnings
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", driver)
     env = intersection_v0.parallel_env(render_mode="human")
     with pytest.warns(UserWarning, match="no display"):
         env.reset(seed=0)
-    obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
-    assert env.render() is None and len(obs) == 4
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warned once, not on every frame
+        obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+        assert env.render() is None and len(obs) == 4
     env.close()
+
+
+def test_human_envs_share_the_window_and_the_last_one_closes_it(monkeypatch):
+    """Two human-mode envs draw into pygame's one window; closing one leaves the other drawing (the
+    dummy driver stands in for a display here)."""
+    import pygame
+
+    import mazone.envs.driving as driving
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setattr(driving, "NO_DISPLAY_DRIVERS", ())
+    a, b = (intersection_v0.parallel_env(render_mode="human") for _ in range(2))
+    for env in (a, b):
+        env.reset(seed=0)
+    assert pygame.display.get_surface().get_size() == (600, 600)
+    a.close()
+    assert pygame.display.get_init()
+    b.step({n: np.zeros(2, np.float32) for n in b.agents})  # still draws
+    assert pygame.display.get_surface() is not None
+    b.close()
+    assert not pygame.display.get_init()

@@ -26,6 +26,8 @@ def test_state_describes_every_vehicle_slot(mod):
     n_f = len(STATE_FEATURES)
     assert env.state_space.shape == (env.world.num_slots * n_f,) == (len(env.state_feature_names),)
     assert env.state_feature_names[:n_f] == tuple(f"slot_0_{f}" for f in STATE_FEATURES)
+    aec = mod.env(num_learned=3)
+    assert aec.state_feature_names == env.state_feature_names and aec.state_space == env.state_space
     for _ in range(30):
         if not env.agents:
             break

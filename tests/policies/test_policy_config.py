@@ -148,3 +148,13 @@ def test_eval_api_refuses_an_engine_argument_in_env_config():
     for run in (evaluate, evaluate_vector):
         with pytest.raises(ValueError, match="'num_learned' is not a scenario config key"):
             run(policy, "intersection", episodes=1, env_config={"num_learned": 2})
+
+
+@pytest.mark.parametrize("key", ["seed", "num_worlds", "final_observation", "device", "scenario"])
+def test_train_config_refuses_env_constructor_arguments_in_env(key):
+    """[env] holds scenario config keys only: an env constructor argument there would make the
+    run's own validation (and eval of its checkpoints) refuse the config later."""
+    from mazone.policies.config import TrainConfig
+
+    with pytest.raises(ValueError, match=key):
+        TrainConfig(env={key: 3})
