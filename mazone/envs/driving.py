@@ -104,6 +104,7 @@ class DrivingParallelEnv(ParallelEnv):
         self._t = 0
         self._drawing: Any = None
         self._window: Any = None  # render_mode "human": the pygame display (False: none available)
+        self._clock: Any = None  # its frame clock (render_fps)
 
     # ---------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> gymnasium.Space:
@@ -165,7 +166,7 @@ class DrivingParallelEnv(ParallelEnv):
         alive = st.alive[0]
         feats = torch.stack(
             [
-                torch.ones_like(st.x[0]),
+                torch.where(alive, 1.0, -1.0),
                 2 * (st.x[0] - xmin) / (xmax - xmin) - 1,
                 2 * (st.y[0] - ymin) / (ymax - ymin) - 1,
                 torch.cos(st.heading[0]),
@@ -175,8 +176,7 @@ class DrivingParallelEnv(ParallelEnv):
             ],
             -1,
         ).clamp(-1.0, 1.0)
-        feats = torch.where(alive.unsqueeze(-1), feats, torch.zeros_like(feats))
-        feats[:, 0] = torch.where(alive, 1.0, -1.0)
+        feats[:, 1:] *= alive.unsqueeze(-1)  # an empty slot: zeros but its presence -1
         return feats.reshape(-1).numpy().astype(np.float32, copy=True)
 
     # ---------------------------------------------------------------- API
@@ -423,7 +423,7 @@ class DrivingParallelEnv(ParallelEnv):
         pygame.event.pump()
         window.blit(pygame.surfarray.make_surface(image.swapaxes(0, 1)), (0, 0))
         pygame.display.flip()
-        if getattr(self, "_clock", None) is None:
+        if self._clock is None:
             self._clock = pygame.time.Clock()
         self._clock.tick(self.metadata["render_fps"])
 

@@ -149,14 +149,13 @@ class TrainConfig:
             _check_field(fld, getattr(self, fld.name))
         if not isinstance(self.env, dict):
             raise ValueError(f"config key 'env' must be a table of scenario keys (got {self.env!r})")
-        for key in ("num_learned", "scenario"):
-            if key in self.env:
-                raise ValueError(f"set '{key}' at the top level of the training config, not in [env]")
         from mazone.policies.eval import ENGINE_ARGS
 
         engine = sorted(k for k in self.env if k in ENGINE_ARGS)
-        if engine:  # arguments of the env constructors, not scenario config keys
-            raise ValueError(f"[env] holds scenario config keys; {engine} are set by training itself")
+        if engine:  # env constructor arguments, not scenario config keys
+            top = sorted(k for k in engine if k in {f.name for f in fields(self)})
+            where = f"; set {top} at the top level of the training config" if top else ""
+            raise ValueError(f"[env] holds scenario config keys, not {engine} (training sets them{where})")
         if any(int(w) < 1 for w in self.mlp_hidden_dims) or len(self.mlp_hidden_dims) == 0:
             raise ValueError(f"config key 'mlp_hidden_dims' must be positive widths (got {self.mlp_hidden_dims!r})")
         rows = self.num_worlds * self.num_learned
