@@ -4,7 +4,8 @@ Figures:
 
 - ``vector_env``: learned-agent-steps/s and vehicle-steps/s (alive vehicles x steps / wall s) of
   ``mazone.vector_env`` with random actions, for both scenarios at several ``num_worlds``
-  (observations and rewards included, ``final_observation`` off as in training).
+  (observations and rewards included, ``final_observation`` off as in training), and the
+  intersection at the largest ``num_worlds`` with the engine's ``compile`` key (``build_s``).
 - ``pettingzoo``: env steps/s of the single-world ``parallel_env`` (4 learned + 8 scripted), eager
   and with the engine's ``compile`` key (``build_s``: building, the first reset and step,
   which include the compilation), each in a fresh process.
@@ -43,18 +44,29 @@ def _median(xs: list[float]) -> float:
 
 
 def bench_vector(
-    scenario: str, num_worlds: int, num_learned: int, steps: int, seed: int = 0, repeats: int = 3
+    scenario: str,
+    num_worlds: int,
+    num_learned: int,
+    steps: int,
+    seed: int = 0,
+    repeats: int = 3,
+    compile: bool = False,  # noqa: A002
 ) -> dict[str, Any]:
     """Time ``repeats`` blocks of ``steps`` random-action steps of ``vector_env``; the rates are the
     medians over the blocks, each rate on its own (``blocks_agent_steps_per_s``: every block's
-    figure)."""
+    figure). ``compile``: the engine's ``compile`` key (``build_s``: building, the reset and 3
+    warm-up steps, which include the compilation)."""
     import mazone
 
-    env = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, final_observation=False)
+    start = time.perf_counter()
+    env = mazone.vector_env(
+        scenario, num_worlds=num_worlds, num_learned=num_learned, final_observation=False, compile=compile
+    )
     env.reset(seed=seed)
     gen = torch.Generator().manual_seed(seed)
     for _ in range(3):
         env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    build_s = time.perf_counter() - start
     walls, veh_rates, vehicles_all = [], [], 0
     for _ in range(repeats):
         vehicles = 0
@@ -72,6 +84,8 @@ def bench_vector(
         "scenario": scenario,
         "num_worlds": num_worlds,
         "num_learned": num_learned,
+        "compile": compile,
+        "build_s": build_s,
         "steps": steps,
         "repeats": repeats,
         "wall_s": sum(walls),
@@ -238,6 +252,13 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
                 f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
                 file=sys.stderr,
             )
+    if not quick:  # the compiled engine at the largest batch (a one-off compilation first)
+        out["vector_env"].append(bench_vector("intersection", worlds[-1], 8, steps, compile=True))
+        print(
+            f"# vector_env intersection W={worlds[-1]} compiled: "
+            f"{out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
+            file=sys.stderr,
+        )
     from mazone.bench_reference import measure_highway_env
 
     ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
@@ -251,7 +272,7 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
         best["sim_agent_seconds_per_wall_s"] / ref["sim_agent_seconds_per_wall_s"]
     )
     out["speedup_config"] = {
-        "mazone": {k: best[k] for k in ("num_worlds", "num_learned")},
+        "mazone": {k: best[k] for k in ("num_worlds", "num_learned", "compile")},
         "highway_env": "intersection-v1, 4 controlled",
     }
     if not quick:
@@ -282,8 +303,10 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(res))  # one line, as `mazone eval --json`
     else:
         for r in res["vector_env"]:
+            mode = "compile" if r.get("compile") else "eager"
             print(
-                f"vector_env {r['scenario']:12s} W={r['num_worlds']:5d}: {r['agent_steps_per_s']:10.0f} agent-steps/s "
+                f"vector_env {r['scenario']:12s} W={r['num_worlds']:5d} {mode:7s}: "
+                f"{r['agent_steps_per_s']:10.0f} agent-steps/s "
                 f"{r['vehicle_steps_per_s']:10.0f} vehicle-steps/s"
             )
         for r in res["pettingzoo"]:

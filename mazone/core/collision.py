@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from mazone.core.road import realize
+
 
 def box_corners(
     x: torch.Tensor, y: torch.Tensor, heading: torch.Tensor, length: torch.Tensor, width: torch.Tensor
@@ -166,7 +168,7 @@ def _neighbor_collisions_k_first(
         # A compiled engine tests every pair (fixed shapes; the same predicate per pair).
         box = torch.stack([x, y, heading, length, width], -1)
         partners = box.reshape(-1, 5).index_select(0, flat).view(k, w_n, v_n, 5)
-        c, s = torch.cos(heading), torch.sin(heading)
+        c, s = realize(torch.cos(heading)), realize(torch.sin(heading))
         hit_ij = cand & _overlap(
             box.expand(k, w_n, v_n, 5), partners, c.expand(k, w_n, v_n), s.expand(k, w_n, v_n), take(c), take(s)
         )

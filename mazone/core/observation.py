@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mazone.core.road import RouteSet
+from mazone.core.road import RouteSet, realize
 from mazone.core.state import VehicleState
 from mazone.core.traffic import as_float, fmask, self_infinity, smallest
 
@@ -204,13 +204,26 @@ class Observer:
         sl = slice(0, n_l)
         x, y, h, v = st.x[:, sl], st.y[:, sl], st.heading[:, sl], st.speed[:, sl]
         route, s = st.route[:, sl], st.s[:, sl]
-        c, sn = torch.cos(h), torch.sin(h)
+        c, sn = realize(torch.cos(h)), realize(torch.sin(h))
         routes = self.routes
         limit = routes.gather(routes.speed_limit, route, routes.point_index(s))
-        # The raw vector is written block by block into one buffer (no concatenation copies).
+        # The raw vector is written block by block into one buffer (no concatenation copies);
+        # a compiled engine concatenates the blocks instead (inductor turns writes into slices of
+        # one buffer into a chain of selects evaluated at every element).
         lay = self.spec.layout
-        raw = torch.empty(*x.shape, self.spec.size, device=x.device)
-        stack_into(
+        compiling = torch.compiler.is_compiling()
+        raw = None if compiling else torch.empty(*x.shape, self.spec.size, device=x.device)
+        blocks: list[torch.Tensor] = []
+
+        def put(tensors: list[torch.Tensor], where: slice, shape: tuple[int, ...] = ()) -> torch.Tensor:
+            """Stack ``tensors`` into the columns ``where`` of ``raw`` (viewed as ``shape``)."""
+            if raw is None:
+                blocks.append(torch.stack(tensors, -1).flatten(x.dim()))
+                return blocks[-1].unflatten(-1, shape) if shape else blocks[-1]
+            out = raw[..., where]
+            return stack_into(tensors, out.unflatten(-1, shape) if shape else out)
+
+        put(
             [
                 v,
                 st.accel[:, sl],
@@ -221,7 +234,7 @@ class Observer:
                 limit,
                 (st.goal_s[:, sl] - s).clamp(min=0.0),
             ],
-            raw[..., lay["ego"]],
+            lay["ego"],
         )
         look_route = route.unsqueeze(-1).expand(*route.shape, self.look.numel())
         px, py = routes.sample_xy(look_route, s.unsqueeze(-1) + self.look)
@@ -230,8 +243,8 @@ class Observer:
         ly = -rx * sn.unsqueeze(-1) + ry * c.unsqueeze(-1)
         kind = routes.kind[route]
         r0, n_look = lay["route"].start, self.look.numel()
-        stack_into([lx, ly], raw[..., r0 : r0 + 2 * n_look].unflatten(-1, (n_look, 2)))
-        raw[..., r0 + 2 * n_look : lay["route"].stop].copy_(torch.stack([(kind == 1), (kind == 0), (kind == 2)], -1))
+        put([lx, ly], slice(r0, r0 + 2 * n_look), (n_look, 2))
+        put([(kind == 1).float(), (kind == 0).float(), (kind == 2).float()], slice(r0 + 2 * n_look, lay["route"].stop))
         stop = stop_s[:, sl]
         has_stop = torch.isfinite(stop)
         to_stop = torch.where(has_stop, stop - s, torch.full_like(s, 100.0))
@@ -241,15 +254,18 @@ class Observer:
             lane_l, lane_r = (nb[..., 0] >= 0).float(), (nb[..., 1] >= 0).float()
         else:
             lane_l = lane_r = torch.zeros_like(s)
-        stack_into([to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], raw[..., lay["road"]])
+        put([to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], lay["road"])
         idx, valid = self.neighbors(st)
         gx, gy = st.x.gather(1, idx.flatten(1)).view_as(idx), st.y.gather(1, idx.flatten(1)).view_as(idx)
         gh, gv = st.heading.gather(1, idx.flatten(1)).view_as(idx), st.speed.gather(1, idx.flatten(1)).view_as(idx)
         ddx, ddy = gx - x.unsqueeze(-1), gy - y.unsqueeze(-1)
         ce, se = c.unsqueeze(-1), sn.unsqueeze(-1)
         nx, ny = ddx * ce + ddy * se, -ddx * se + ddy * ce
-        dvx_w = gv * torch.cos(gh) - (v * c).unsqueeze(-1)
-        dvy_w = gv * torch.sin(gh) - (v * sn).unsqueeze(-1)
+        # cos / sin of every slot's heading, then gathered: fewer values than the K per car.
+        gc = realize(torch.cos(st.heading)).gather(1, idx.flatten(1)).view_as(idx)
+        gsn = realize(torch.sin(st.heading)).gather(1, idx.flatten(1)).view_as(idx)
+        dvx_w = gv * gc - (v * c).unsqueeze(-1)
+        dvy_w = gv * gsn - (v * sn).unsqueeze(-1)
         nvx, nvy = dvx_w * ce + dvy_w * se, -dvx_w * se + dvy_w * ce
         rel_h = gh - h.unsqueeze(-1)
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
@@ -259,13 +275,22 @@ class Observer:
         # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the
         # whole raw vector is normalised at once (the same formula per feature).
         n0 = lay["neighbor_0"].start
-        nb_raw = raw[..., n0:].unflatten(-1, (self.k, len(NEIGHBOR_FEATURES)))
         feats = [valid_f, nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned]
-        stack_into(feats, nb_raw).mul_(keep)
-        obs = self.normalize(raw)
-        nb_obs = obs[..., n0:].unflatten(-1, nb_raw.shape[-2:])
-        nb_obs.mul_(keep)
-        nb_obs[..., 0].sub_(1 - valid_f)  # presence: 1 - 0 = 1, -0 - 1 = -1 (the empty slot's value)
+        nb_shape = (self.k, len(NEIGHBOR_FEATURES))
+        if raw is not None:
+            put(feats, slice(n0, None), nb_shape).mul_(keep)
+            obs = self.normalize(raw)
+            nb_obs = obs[..., n0:].unflatten(-1, nb_shape)
+            nb_obs.mul_(keep)
+            nb_obs[..., 0].sub_(1 - valid_f)  # presence: 1 - 0 = 1, -0 - 1 = -1 (the empty slot's value)
+        else:  # the same values, out of place
+            nb_raw = torch.stack(feats, -1) * keep
+            raw = torch.cat([*blocks, nb_raw.flatten(-2)], -1)
+            full = self.normalize(raw)
+            nb_obs = full[..., n0:].unflatten(-1, nb_shape) * keep
+            presence = nb_obs[..., :1] - (1 - valid_f).unsqueeze(-1)
+            nb_obs = torch.cat([presence, nb_obs[..., 1:]], -1)
+            obs = torch.cat([full[..., :n0], nb_obs.flatten(-2)], -1)
         vid = st.vid.gather(1, idx.flatten(1)).view_as(idx)
         ids = torch.where(valid, vid, torch.full_like(vid, -1))
         # Privileged information for a centralised critic.

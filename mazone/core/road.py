@@ -26,6 +26,33 @@ ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 """Turn classification of a route, from its total heading change."""
 
 
+@torch.library.custom_op("mazone::realize", mutates_args=())
+def _realize_op(x: torch.Tensor) -> torch.Tensor:
+    return x.clone()
+
+
+@_realize_op.register_fake
+def _(x: torch.Tensor) -> torch.Tensor:
+    return torch.empty_like(x)
+
+
+def realize(x: torch.Tensor) -> torch.Tensor:
+    """``x`` itself; inside a compiled graph, ``x`` computed once into a buffer.
+
+    Inductor inlines a pointwise producer into every load of it: a per-car tensor read by a
+    gather at the ``K`` neighbours of every car (or broadcast over them) is recomputed for each
+    pair, ``cos(heading)`` included. The engine realizes the per-car tensors its pair code reads
+    (an opaque op: one copy of ``[W, V]`` floats, against ``K`` recomputations). Small tensors
+    stay inlined: there the op's call costs more than the recomputation."""
+    if torch.compiler.is_compiling() and x.numel() >= REALIZE_MIN_NUMEL:
+        return _realize_op(x)
+    return x
+
+
+REALIZE_MIN_NUMEL = 2048
+"""The smallest tensor :func:`realize` computes into a buffer (shapes are fixed under compile)."""
+
+
 def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``torch.take(table, index)`` (``table`` read as flat); large lookups go through
     ``index_select``, about 3x faster on CPU for the engine's ``[W, V, K]`` lookups (small ones

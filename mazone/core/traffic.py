@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import torch
 
 from mazone.core.collision import overlap_parts
-from mazone.core.road import ConflictTable, RouteSet, take, wrap_to_pi
+from mazone.core.road import ConflictTable, RouteSet, realize, take, wrap_to_pi
 from mazone.core.state import VehicleState
 
 INF = 1e6
@@ -205,6 +205,7 @@ class Neighbors:
 
     def gather(self, x: torch.Tensor) -> torch.Tensor:
         """Gather a per-slot ``[W, V]`` tensor at the neighbours (uncached)."""
+        x = realize(x)
         if self.k_first:
             if self._flat is None or self._flat[0] != x.shape[1]:
                 k, w_n, q_n = self.idx.shape
@@ -610,7 +611,7 @@ def emergency_brake(
     heading (by more than 30 degrees) and will come closer than the margin between the two boxes at
     the time of closest approach (the half-widths alone miss a long car passing in front), unless
     that neighbour is ``yielding`` (``[W, V]``: it holds at its stop line, before the zone)."""
-    c, s = torch.cos(st.heading), torch.sin(st.heading)
+    c, s = realize(torch.cos(st.heading)), realize(torch.sin(st.heading))
     vx, vy = st.speed * c, st.speed * s
     # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
     # into a car standing in its path.

@@ -62,6 +62,11 @@ input's shape and strides (``dynamic=False``)."""
 SPAWN_CANDIDATES = 4
 """Spawn cells a respawning learned car tries (:meth:`World.spawn_learned`)."""
 
+DENSE_SPAWN_ROWS = 512
+"""A compiled engine checks the spawns of every learned slot in one graph (fixed shapes) up to this
+many learned slots (``num_worlds * num_learned``); above it, the few slots that respawn are
+checked on their own (the eager code: the same cars), which costs less than every slot."""
+
 LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
 """MOBIL makes no lane change into a route with conflict zones (a merge) from
 ``LC_BLOCK_BEFORE_M`` m plus ``LC_BLOCK_BEFORE_S`` s of driving at the car's speed before them to
@@ -740,7 +745,9 @@ class World:
             return
         n_c, w_n, n_l = self.scenario.learned_cells.shape[0], self.num_worlds, self.num_learned
         perm_u = self._rand(w_n, n_c)
-        if self.cfg.compile if dense is None else dense:
+        if dense is None:
+            dense = self.cfg.compile and self.num_worlds * self.num_learned <= DENSE_SPAWN_ROWS
+        if dense:
             # The eager draws ([spawns, candidates] each), placed at the rows of their slots.
             flat = mask.reshape(-1)
             n_p = int(flat.sum())

@@ -181,15 +181,19 @@ def test_shared_graphs_keep_each_engines_constants(config):
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
 
 
-def test_compiled_spawns_place_the_eager_cars():
+@pytest.mark.parametrize("dense_rows", [512, 0])
+def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows):
     """From one snapshot, a compiled engine's learned respawns and scripted arrivals (graphs over
     every slot / world) leave exactly the eager engine's state; building the spawn graphs with the
-    engine changes nothing."""
+    engine changes nothing. Above ``DENSE_SPAWN_ROWS`` learned slots (here 0) a compiled engine
+    checks the respawning slots only, eagerly: the same cars again."""
     import torch
 
-    from mazone.core import snapshot
+    from mazone.core import snapshot, world
     from mazone.core.world import World
     from mazone.scenarios.config import make_config
+
+    monkeypatch.setattr(world, "DENSE_SPAWN_ROWS", dense_rows)
 
     eager, compiled = (World(make_config("intersection", num_learned=2, compile=c), 4, seed=5) for c in (False, True))
     assert all(torch.equal(v, getattr(compiled.state, k)) for k, v in vars(eager.state).items())
@@ -205,7 +209,7 @@ def test_compiled_spawns_place_the_eager_cars():
         for w in (eager, compiled):
             w.state.alive[:, :2] &= ~mask
             regions = _compiled_regions(lambda: w.spawn_learned(mask))  # noqa: B023
-            assert (regions > 0) == (w is compiled)
+            assert (regions > 0) == (w is compiled and dense_rows > 0)
             w._spawn_scripted(rate=3.0)
         for name, value in vars(eager.state).items():
             assert torch.equal(value, getattr(compiled.state, name)), name
@@ -229,3 +233,26 @@ def test_compiled_engines_of_other_shapes_stay_compiled(monkeypatch):
         env.reset(seed=0)
         assert _compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0, num_worlds  # noqa: B023
     assert dynamo_config.recompile_limit == RECOMPILE_LIMIT
+
+
+def test_realize_computes_a_buffer_only_under_compile():
+    """``realize`` is the identity eagerly; in a traced graph large tensors go through the opaque
+    ``mazone::realize`` op (inductor would otherwise recompute their producer at every pair that
+    reads them), small ones stay inlined; the values are the same."""
+    import torch
+
+    from mazone.core.road import REALIZE_MIN_NUMEL, realize
+
+    x = torch.randn(4, REALIZE_MIN_NUMEL // 4)
+    assert realize(x) is x
+    seen = []
+
+    def backend(gm, example_inputs):
+        seen.append({str(n.target) for n in gm.graph.nodes if n.op == "call_function"})
+        return gm.forward
+
+    f = torch.compile(lambda a: realize(torch.cos(a)) * 2, backend=backend, dynamic=False)
+    for t, traced in ((x, True), (x[:, :3], False)):  # the second shape is a second graph
+        seen.clear()
+        torch.testing.assert_close(f(t), torch.cos(t) * 2, rtol=0, atol=0)
+        assert any("mazone.realize" in op for op in seen[0]) == traced, seen
