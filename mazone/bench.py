@@ -9,7 +9,8 @@ Figures:
 - ``pettingzoo``: env steps/s of the single-world ``parallel_env`` (4 learned + 8 scripted), eager
   and with the engine's ``compile`` key (``build_s``: building, the first reset and step,
   which include the compilation), each in a fresh process.
-- ``memory``: peak resident memory growth for building and stepping 4096 intersection worlds.
+- ``memory``: peak resident memory growth for building and stepping 4096 intersection worlds (in a
+  fresh process).
 - ``reference``: highway-env's ``intersection-v1`` with 4 controlled cars (random continuous
   actions), and mazone's simulated agent-seconds per wall second divided by highway-env's.
 - ``training``: agent-steps/s of ``mazone train``'s intersection default in its PPO phase
@@ -171,6 +172,23 @@ def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
     return {"num_worlds": num_worlds, "peak_rss_growth_mib": _rss_mb() - before, "peak_rss_mib": _rss_mb()}
 
 
+def bench_memory_fresh(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
+    """:func:`bench_memory` in a fresh Python process (the growth is measured from the process's
+    peak so far: after the other benchmarks, that peak would hide part of it)."""
+    import subprocess
+
+    code = (
+        "import json\n"
+        "from mazone.bench import bench_memory\n"
+        f"print(json.dumps(bench_memory({int(num_worlds)}, {int(steps)})))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"memory benchmark failed:\n{proc.stderr[-2000:]}")
+    return json.loads(lines[-1])
+
+
 def bench_training(iterations: int = 5, threads: int | None = None, **overrides: Any) -> dict[str, Any]:
     """Agent-steps/s of the intersection training default's PPO iterations (``overrides``: config
     fields, e.g. smaller sizes for a smoke run); medians over ``iterations`` timed iterations after
@@ -276,7 +294,7 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
         "highway_env": "intersection-v1, 4 controlled",
     }
     if not quick:
-        out["memory"] = bench_memory()
+        out["memory"] = bench_memory_fresh()
     small = {"num_worlds": 16, "num_steps_per_env": 4} if quick else {}
     out["training"] = bench_training_fresh(5 if not quick else 1, _DEFAULT_THREADS, **small)
     print(f"# training: {out['training']['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)

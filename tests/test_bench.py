@@ -56,3 +56,8 @@ def test_bench_json_is_one_line(monkeypatch, capsys):
     assert bench.main(argparse.Namespace(json=True, quick=True, threads=1)) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 1 and json.loads(lines[0]) == res
+
+
+def test_bench_memory_in_a_fresh_process():
+    r = bench.bench_memory_fresh(num_worlds=8, steps=1)
+    assert r["num_worlds"] == 8 and r["peak_rss_mib"] >= r["peak_rss_growth_mib"] >= 0

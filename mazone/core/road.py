@@ -49,8 +49,10 @@ def realize(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-REALIZE_MIN_NUMEL = 2048
-"""The smallest tensor :func:`realize` computes into a buffer (shapes are fixed under compile)."""
+REALIZE_MIN_NUMEL = 1024
+"""The smallest tensor :func:`realize` computes into a buffer (shapes are fixed under compile):
+realizing the per-car tensors measured 2-3 % faster at 64 worlds (1,280 slots), 5-15 % slower at
+16 (320 slots)."""
 
 
 def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
