@@ -37,6 +37,16 @@ import torch
 
 
 def _rss_mb() -> float:
+    """Peak resident memory [MiB] of this process's address space: ``VmHWM`` of
+    ``/proc/self/status`` where there is one (``ru_maxrss`` carries the parent's peak at the fork
+    over into an exec'd child, so a fresh benchmark process would start at the parent's peak)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

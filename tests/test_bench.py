@@ -59,5 +59,12 @@ def test_bench_json_is_one_line(monkeypatch, capsys):
 
 
 def test_bench_memory_in_a_fresh_process():
+    """The fresh process measures its own peak, not this one's (``ru_maxrss`` would carry this
+    process's 1 GiB peak into it, and the growth would read 0)."""
+    import torch
+
+    big = torch.ones(256 * 2**20)  # 1 GiB resident in this process
     r = bench.bench_memory_fresh(num_worlds=8, steps=1)
-    assert r["num_worlds"] == 8 and r["peak_rss_mib"] >= r["peak_rss_growth_mib"] >= 0
+    del big
+    assert r["num_worlds"] == 8 and r["peak_rss_mib"] < 1024
+    assert r["peak_rss_mib"] > r["peak_rss_growth_mib"] > 0
