@@ -47,7 +47,8 @@ def _rss_mb() -> float:
                     return float(line.split()[1]) / 1024.0
     except OSError:
         pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0  # bytes on macOS, else KiB
 
 
 def _median(xs: list[float]) -> float:
@@ -182,15 +183,19 @@ def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
     return {"num_worlds": num_worlds, "peak_rss_growth_mib": _rss_mb() - before, "peak_rss_mib": _rss_mb()}
 
 
-def bench_memory_fresh(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
-    """:func:`bench_memory` in a fresh Python process (the growth is measured from the process's
-    peak so far: after the other benchmarks, that peak would hide part of it)."""
+def bench_memory_fresh(num_worlds: int = 4096, steps: int = 5, threads: int = 1) -> dict[str, Any]:
+    """:func:`bench_memory` in a fresh Python process with ``threads`` torch threads (the growth is
+    measured from the process's peak so far: after the other benchmarks, that peak would hide part
+    of it)."""
     import subprocess
 
     code = (
-        "import json\n"
+        "import json, torch\n"
+        f"torch.set_num_threads({int(threads)})\n"
         "from mazone.bench import bench_memory\n"
-        f"print(json.dumps(bench_memory({int(num_worlds)}, {int(steps)})))\n"
+        f"res = bench_memory({int(num_worlds)}, {int(steps)})\n"
+        "res['torch_threads'] = torch.get_num_threads()\n"
+        "print(json.dumps(res))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     lines = proc.stdout.strip().splitlines()
@@ -304,7 +309,7 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
         "highway_env": "intersection-v1, 4 controlled",
     }
     if not quick:
-        out["memory"] = bench_memory_fresh()
+        out["memory"] = bench_memory_fresh(threads=threads)
     small = {"num_worlds": 16, "num_steps_per_env": 4} if quick else {}
     out["training"] = bench_training_fresh(5 if not quick else 1, _DEFAULT_THREADS, **small)
     print(f"# training: {out['training']['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)

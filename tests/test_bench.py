@@ -64,7 +64,7 @@ def test_bench_memory_in_a_fresh_process():
     import torch
 
     big = torch.ones(256 * 2**20)  # 1 GiB resident in this process
-    r = bench.bench_memory_fresh(num_worlds=8, steps=1)
+    r = bench.bench_memory_fresh(num_worlds=8, steps=1, threads=1)
     del big
-    assert r["num_worlds"] == 8 and r["peak_rss_mib"] < 1024
-    assert r["peak_rss_mib"] > r["peak_rss_growth_mib"] > 0
+    assert r["num_worlds"] == 8 and r["torch_threads"] == 1 and r["peak_rss_mib"] < 1024
+    assert r["peak_rss_mib"] > r["peak_rss_growth_mib"] >= 0

@@ -216,8 +216,10 @@ class Observer:
         blocks: list[torch.Tensor] = []
 
         def put(tensors: list[torch.Tensor], where: slice, shape: tuple[int, ...] = ()) -> torch.Tensor:
-            """Stack ``tensors`` into the columns ``where`` of ``raw`` (viewed as ``shape``)."""
+            """Stack ``tensors`` into the columns ``where`` of ``raw`` (viewed as ``shape``);
+            compiled, append them as the next block (the calls come in column order)."""
             if raw is None:
+                assert where.start == sum(b.shape[-1] for b in blocks), "blocks out of layout order"
                 blocks.append(torch.stack(tensors, -1).flatten(x.dim()))
                 return blocks[-1].unflatten(-1, shape) if shape else blocks[-1]
             out = raw[..., where]

@@ -736,17 +736,17 @@ class World:
         candidate with the most room is used (counted in ``stats["spawn_conflicts"]``).
         :meth:`reset` places the learned slots one after the other, each trying every cell.
 
-        Eager, the checks run on the slots in ``mask`` only; with ``compile`` (or ``dense=True``),
-        on every learned slot (fixed shapes, one compiled graph) with the eager engine's random
-        numbers: the same cars. Reset's placements run eager (another candidate count would
-        compile a second graph).
+        Eager, the checks run on the slots in ``mask`` only; with ``compile`` and at most
+        :data:`DENSE_SPAWN_ROWS` learned slots (or ``dense=True``), on every learned slot (fixed
+        shapes, one compiled graph) with the eager engine's random numbers: the same cars.
+        Reset's placements run eager (another candidate count would compile a second graph).
         """
         if not bool(mask.any()):
             return
         n_c, w_n, n_l = self.scenario.learned_cells.shape[0], self.num_worlds, self.num_learned
         perm_u = self._rand(w_n, n_c)
         if dense is None:
-            dense = self.cfg.compile and self.num_worlds * self.num_learned <= DENSE_SPAWN_ROWS
+            dense = self._dense_learned_spawns()
         if dense:
             # The eager draws ([spawns, candidates] each), placed at the rows of their slots.
             flat = mask.reshape(-1)
@@ -761,6 +761,11 @@ class World:
             u_s0 = self._rand(len(w_idx), candidates)
             conflicts = self._spawn_learned_rows(mask, w_idx, l_idx, perm_u, u_s0, self._rand(*u_s0.shape), True)
         self.stats["spawn_conflicts"] += int(conflicts)
+
+    def _dense_learned_spawns(self) -> bool:
+        """Respawns run as the compiled graph over every learned slot: ``compile`` and at most
+        :data:`DENSE_SPAWN_ROWS` learned slots."""
+        return self.cfg.compile and self.num_worlds * self.num_learned <= DENSE_SPAWN_ROWS
 
     def _lane_change_phases(self, mask: torch.Tensor) -> None:
         """Random phases of the lane-change timers of the new cars in ``mask [W, V]`` (so that
@@ -781,7 +786,7 @@ class World:
         at the first arrival or respawn, which would take seconds inside some later step (the step's
         own graphs compile at the first reset and step)."""
         w_n, n_l, v_n = self.num_worlds, self.num_learned, self.num_slots
-        if n_l:
+        if n_l and self._dense_learned_spawns():
             mask = torch.zeros(w_n, n_l, dtype=torch.bool, device=self.device)
             n_c = self.scenario.learned_cells.shape[0]
             perm_u = torch.zeros(w_n, n_c, device=self.device)

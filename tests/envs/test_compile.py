@@ -58,6 +58,33 @@ def test_compiled_engine_matches_eager_and_is_deterministic(mod):
         assert all(np.array_equal(o_a[k], o_b[k]) for k in o_b)
 
 
+def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
+    """With every per-car tensor of the pair code realized (``REALIZE_MIN_NUMEL`` 0: what large
+    batches do), the compiled engine runs ``mazone::realize`` in its step and still follows the
+    eager one over an episode."""
+    import torch
+
+    from mazone.core import road
+
+    monkeypatch.setattr(road, "REALIZE_MIN_NUMEL", 0)
+    compiled = intersection_v0.parallel_env(num_learned=3, compile=True)
+    eager = intersection_v0.parallel_env(num_learned=3)
+    # The seed of the test above: with others the rounding differences grow to about 2e-4 by the
+    # 40th step (seed 3, realized or not: the controllers amplify them), past its tolerance.
+    got, want = _trace(compiled, 7, 60), _trace(eager, 7, 60)
+    assert len(got) == len(want) > 20
+    for (o_c, r_c, e_c), (o_e, r_e, e_e) in zip(got, want, strict=True):
+        assert o_c.keys() == o_e.keys() and e_c == e_e
+        for agent in o_e:
+            np.testing.assert_allclose(o_c[agent], o_e[agent], atol=1e-4)
+        for agent in r_e:
+            assert r_c[agent] == pytest.approx(r_e[agent], abs=1e-4)
+    step = _step_random(compiled)
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        step()
+    assert sum(e.name == "mazone::realize" for e in prof.events()) >= 10
+
+
 def test_compiled_env_passes_the_parallel_api_test():
     parallel_api_test(intersection_v0.parallel_env(num_learned=2, compile=True), num_cycles=60)
 
@@ -217,22 +244,26 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows):
         assert torch.equal(eager.gen.get_state(), compiled.gen.get_state())
 
 
-def test_compiled_engines_of_other_shapes_stay_compiled(monkeypatch):
+def test_compiled_engines_of_other_shapes_stay_compiled():
     """Each compiled engine with other shapes adds a graph to the engine's shared functions; past
     dynamo's recompile limit they would silently run eagerly. A compiled engine raises the limit
-    (here from 1: the second shape would already be past it)."""
+    (here from 1: the second shape would already be past it). Dynamo's own ``config.patch``
+    restores the limit afterwards (pytest's ``monkeypatch`` deletes the attribute on undo, which
+    hides it in torch's config module: every later recompile in the process would then raise)."""
     import torch
     import torch._dynamo.config as dynamo_config
 
     import mazone
     from mazone.core.world import RECOMPILE_LIMIT
 
-    monkeypatch.setattr(dynamo_config, "recompile_limit", 1)
-    for num_worlds in (2, 4):  # the shapes of the tests above (their graphs: no compile time here)
-        env = mazone.vector_env("intersection", num_worlds=num_worlds, num_learned=2, compile=True)
-        env.reset(seed=0)
-        assert _compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0, num_worlds  # noqa: B023
-    assert dynamo_config.recompile_limit == RECOMPILE_LIMIT
+    before = dynamo_config.recompile_limit
+    with dynamo_config.patch(recompile_limit=1):
+        for num_worlds in (2, 4):  # the shapes of the tests above (their graphs: no compile time here)
+            env = mazone.vector_env("intersection", num_worlds=num_worlds, num_learned=2, compile=True)
+            env.reset(seed=0)
+            assert _compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0, num_worlds  # noqa: B023
+        assert dynamo_config.recompile_limit == RECOMPILE_LIMIT
+    assert dynamo_config.recompile_limit == before
 
 
 def test_realize_computes_a_buffer_only_under_compile():
