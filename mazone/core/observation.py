@@ -302,6 +302,7 @@ class Observer:
         g_to_stop = torch.where(torch.isfinite(g_stop), (g_stop - gs) / 100.0, torch.ones_like(gs)).clamp(-1, 1)
         g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
         g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
+        # Two blocks only: concatenated under compile they measured no faster (1024 worlds).
         critic = torch.empty(*x.shape, 5 + 3 * self.k, device=x.device)
         stack_into(
             [

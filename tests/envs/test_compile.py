@@ -106,7 +106,8 @@ def test_compiled_engine_state_has_the_eager_layout():
 
 def test_compiled_highway_makes_the_eager_lane_changes():
     """On the highway the compiled step runs MOBIL on every world, masked (no data-dependent world
-    selection): the same lane changes, counts and observations as the eager engine."""
+    selection): the same lane changes, counts and observations (the critic's too) as the eager
+    engine."""
     import torch
 
     import mazone
@@ -116,7 +117,10 @@ def test_compiled_highway_makes_the_eager_lane_changes():
         env = mazone.vector_env("highway", num_worlds=4, num_learned=4, compile=compile)
         env.reset(seed=3)
         gen = torch.Generator().manual_seed(0)
-        obs = [env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)[0].clone() for _ in range(300)]
+        obs = []
+        for _ in range(300):
+            o = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)[0]
+            obs.append(torch.cat([o, env.critic_observation()], -1))  # the policy's and the critic's
         runs.append((dict(env.world.stats), torch.stack(obs)))
         assert (_compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0) == compile  # noqa: B023
     (stats_e, obs_e), (stats_c, obs_c) = runs
