@@ -147,12 +147,24 @@ def bench_pettingzoo(
     }
 
 
+def _run_fresh(code: str, what: str) -> dict[str, Any]:
+    """Run ``code`` (which prints its result as a JSON line last) in a fresh Python process; its
+    result, or ``RuntimeError`` naming ``what`` with the process's error output."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{what} failed:\n{proc.stderr[-2000:]}")
+    lines = proc.stdout.strip().splitlines()
+    if not lines:
+        raise RuntimeError(f"{what} printed nothing")
+    return json.loads(lines[-1])
+
+
 def bench_pettingzoo_fresh(scenario: str, steps: int, compile: bool, repeats: int, threads: int) -> dict[str, Any]:  # noqa: A002
     """:func:`bench_pettingzoo` in a fresh Python process: in one process the figures of an env
     depend on what ran before (after the 1,024-world batches small ops ran 1.3-2.4x slower; a
     compiled highway env after a compiled intersection env 10-15 % slower)."""
-    import subprocess
-
     code = (
         "import json, sys, torch\n"
         f"torch.set_num_threads({int(threads)})\n"
@@ -160,13 +172,7 @@ def bench_pettingzoo_fresh(scenario: str, steps: int, compile: bool, repeats: in
         f"res = bench_pettingzoo({scenario!r}, {int(steps)}, compile={bool(compile)}, repeats={int(repeats)})\n"
         "print(json.dumps(res))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise RuntimeError(f"single-world benchmark of {scenario!r} (compile={compile}) failed:\n{proc.stderr[-2000:]}")
-    lines = proc.stdout.strip().splitlines()
-    if not lines:
-        raise RuntimeError(f"single-world benchmark of {scenario!r} (compile={compile}) printed nothing")
-    return json.loads(lines[-1])
+    return _run_fresh(code, f"single-world benchmark of {scenario!r} (compile={compile})")
 
 
 def bench_memory(num_worlds: int = 4096, steps: int = 5) -> dict[str, Any]:
@@ -187,8 +193,6 @@ def bench_memory_fresh(num_worlds: int = 4096, steps: int = 5, threads: int = 1)
     """:func:`bench_memory` in a fresh Python process with ``threads`` torch threads (the growth is
     measured from the process's peak so far: after the other benchmarks, that peak would hide part
     of it)."""
-    import subprocess
-
     code = (
         "import json, torch\n"
         f"torch.set_num_threads({int(threads)})\n"
@@ -197,11 +201,7 @@ def bench_memory_fresh(num_worlds: int = 4096, steps: int = 5, threads: int = 1)
         "res['torch_threads'] = torch.get_num_threads()\n"
         "print(json.dumps(res))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    lines = proc.stdout.strip().splitlines()
-    if proc.returncode != 0 or not lines:
-        raise RuntimeError(f"memory benchmark failed:\n{proc.stderr[-2000:]}")
-    return json.loads(lines[-1])
+    return _run_fresh(code, "memory benchmark")
 
 
 def bench_training(iterations: int = 5, threads: int | None = None, **overrides: Any) -> dict[str, Any]:
@@ -245,19 +245,13 @@ def bench_training(iterations: int = 5, threads: int | None = None, **overrides:
 
 def bench_training_fresh(iterations: int, threads: int, **overrides: Any) -> dict[str, Any]:
     """:func:`bench_training` in a fresh Python process (not after the large engine batches)."""
-    import subprocess
-
     code = (
         "import json\n"
         "from mazone.bench import bench_training\n"
         f"res = bench_training({int(iterations)}, {int(threads)}, **json.loads({json.dumps(json.dumps(overrides))}))\n"
         "print(json.dumps(res))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    lines = proc.stdout.strip().splitlines()
-    if proc.returncode != 0 or not lines:
-        raise RuntimeError(f"training benchmark failed:\n{proc.stderr[-2000:]}")
-    return json.loads(lines[-1])
+    return _run_fresh(code, "training benchmark")
 
 
 _DEFAULT_THREADS = torch.get_num_threads()

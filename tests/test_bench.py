@@ -68,3 +68,12 @@ def test_bench_memory_in_a_fresh_process():
     del big
     assert r["num_worlds"] == 8 and r["torch_threads"] == 1 and r["peak_rss_mib"] < 1024
     assert r["peak_rss_mib"] > r["peak_rss_growth_mib"] >= 0
+
+
+def test_fresh_process_failures_name_the_benchmark():
+    import pytest
+
+    with pytest.raises(RuntimeError, match="(?s)memory benchmark failed:.*boom"):
+        bench._run_fresh("raise SystemExit('boom')", "memory benchmark")
+    with pytest.raises(RuntimeError, match="training benchmark printed nothing"):
+        bench._run_fresh("pass", "training benchmark")
