@@ -258,11 +258,66 @@ def smallest(d2: torch.Tensor, k: int, sorted: bool = False) -> tuple[torch.Tens
 
     Large inputs select on the float32 bit patterns as int32 (same order for non-negative
     floats), which ``topk`` does about 1.5x faster on CPU; the values come back as float32.
+    Compiled, large inputs go through a selection network (:func:`network_smallest`).
     """
     if d2.dtype != torch.float32 or d2.numel() < 4096:  # small: one op less
         return torch.topk(d2, k, dim=-1, largest=False, sorted=sorted)
+    if torch.compiler.is_compiling() and d2.shape[-1] <= NETWORK_MAX_WIRES:
+        return network_smallest(d2, k)
     bits, idx = torch.topk(d2.contiguous().view(torch.int32), k, dim=-1, largest=False, sorted=sorted)
     return bits.view(torch.float32), idx
+
+
+NETWORK_MAX_WIRES = 128
+"""The widest rows a compiled engine selects with :func:`network_smallest` (its comparators grow
+as ``n log^2 n``); wider ones use ``topk``."""
+
+
+def selection_network(n: int, k: int) -> list[tuple[int, int, bool, bool]]:
+    """The comparators of Batcher's odd-even merge sort on ``n`` wires that its ``k`` first
+    outputs depend on, in order: ``(a, b, keep_min, keep_max)`` puts ``min`` on wire ``a`` (if
+    ``keep_min``) and ``max`` on wire ``b > a`` (if ``keep_max``). The network is built for the
+    next power of two; wires from ``n`` on would hold ``+inf``, so their comparators are dropped."""
+    size = 1
+    while size < n:
+        size *= 2
+    comps = []
+    p = 1
+    while p < size:
+        step = p
+        while step >= 1:
+            for j in range(step % p, size - step, 2 * step):
+                for i in range(min(step, size - j - step)):
+                    if (i + j) // (2 * p) == (i + j + step) // (2 * p):
+                        comps.append((i + j, i + j + step))
+            step //= 2
+        p *= 2
+    live, kept = set(range(k)), []
+    for a, b in reversed([c for c in comps if c[1] < n]):
+        if a in live or b in live:
+            kept.append((a, b, a in live, b in live))
+            live |= {a, b}
+    return kept[::-1]
+
+
+def network_smallest(d2: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.topk(d2, k, dim=-1, largest=False, sorted=True)`` for non-negative float32 ``d2``
+    (``inf`` allowed; at most 65,536 columns) through :func:`selection_network`, elementwise
+    ``min`` / ``max`` on the columns: compiled, one fused loop, about 3.5x faster than ``topk``
+    on ``[1024, 20, 20]``. Each key packs a value's bit pattern (the same order as the value)
+    above its column index, so equal values come out in column order and every index is exact."""
+    n = d2.shape[-1]
+    key = d2.contiguous().view(torch.int32).to(torch.int64).bitwise_left_shift(16)
+    key = key | torch.arange(n, device=d2.device)
+    cols = list(key.unbind(-1))
+    for a, b, keep_min, keep_max in selection_network(n, k):
+        lo, hi = cols[a], cols[b]
+        if keep_min:
+            cols[a] = torch.minimum(lo, hi)
+        if keep_max:
+            cols[b] = torch.maximum(lo, hi)
+    out = realize(torch.stack(cols[:k], -1))  # computed once, not inlined into every reader
+    return out.bitwise_right_shift(16).to(torch.int32).view(torch.float32), out & 0xFFFF
 
 
 _SELF_INFINITY: dict = {}

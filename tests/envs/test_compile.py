@@ -291,3 +291,30 @@ def test_realize_computes_a_buffer_only_under_compile():
         seen.clear()
         torch.testing.assert_close(f(t), torch.cos(t) * 2, rtol=0, atol=0)
         assert any("mazone.realize" in op for op in seen[0]) == traced, seen
+
+
+def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
+    """32 worlds x 8 learned cars: large enough for the compiled engine's selection networks
+    (control and observation neighbours) and the eager engine's compact pair lists. Same events,
+    scripted-traffic counts and observations over 50 steps."""
+    import torch
+
+    import mazone
+
+    runs = []
+    for compile in (False, True):  # noqa: A001
+        env = mazone.vector_env("intersection", num_worlds=32, num_learned=8, compile=compile)
+        env.reset(seed=3)
+        gen = torch.Generator().manual_seed(0)
+        steps = []
+        for _ in range(50):
+            obs, rew, term, trunc, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+            steps.append((obs, rew, term, trunc))
+        runs.append((dict(env.world.stats), steps))
+    (stats_e, steps_e), (stats_c, steps_c) = runs
+    assert stats_c == stats_e and stats_e["scripted_spawned"] > 50
+    for (o_e, r_e, te_e, tr_e), (o_c, r_c, te_c, tr_c) in zip(steps_e, steps_c, strict=True):
+        assert torch.equal(te_e, te_c) and torch.equal(tr_e, tr_c)
+        torch.testing.assert_close(o_c, o_e, atol=1e-4, rtol=0)
+        torch.testing.assert_close(r_c, r_e, atol=1e-4, rtol=0)
+    assert sum(bool(t.any()) for _, _, t, _ in steps_e) > 5  # cars finished (and respawned)
