@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import importlib
 import math
+import numbers
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch
 
-from mazone.core.world import EVENT_NAMES
+from mazone.core.world import EVENT_NAMES, check_seed
 from mazone.policies.loader import Policy, load_policy
 
 
@@ -97,12 +98,7 @@ def evaluate(
         max_env_episodes: Safety cap on env episodes (default ``10 * episodes``).
 
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if num_learned < 1:
-        raise ValueError(f"num_learned must be >= 1, got {num_learned}")
-    if opponents and not 0.0 < opponent_fraction < 1.0:
-        raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
+    _check_eval_args(episodes, seed, num_learned, opponents, opponent_fraction)
     config = scenario_config(policy_env_config(policy) if env_config is None else env_config)
     env = make_parallel_env(scenario, num_learned, config)
     raw_env = env.unwrapped
@@ -159,6 +155,22 @@ def evaluate(
     return summarize(records, env_episode, speed_sum / max(speed_steps, 1))
 
 
+MAX_EVAL_WORLDS = 65536
+"""The most worlds :func:`evaluate_vector` builds (about 5 GB of engine state)."""
+
+
+def _check_eval_args(
+    episodes: Any, seed: Any, num_learned: Any, opponents: Sequence[Policy], opponent_fraction: Any
+) -> None:
+    """``ValueError`` naming the first bad argument of :func:`evaluate` / :func:`evaluate_vector`."""
+    for name, value in (("episodes", episodes), ("num_learned", num_learned)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    check_seed(seed)
+    if opponents and not (isinstance(opponent_fraction, numbers.Real) and 0.0 < opponent_fraction < 1.0):
+        raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction!r}")
+
+
 def evaluate_vector(
     policy: Policy,
     scenario: str,
@@ -180,18 +192,23 @@ def evaluate_vector(
     """
     import mazone
 
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if opponents and not 0.0 < opponent_fraction < 1.0:
-        raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction}")
+    _check_eval_args(episodes, seed, num_learned, opponents, opponent_fraction)
     fraction = opponent_fraction if opponents else 0.0
     num_worlds = max(1, math.ceil(episodes / (num_learned * (1.0 - fraction))))
-    while True:
+    if opponents:  # at least one opponent row: round(fraction * rows) >= 1
+        num_worlds = max(num_worlds, math.ceil(0.5 / (fraction * num_learned)))
+    for _ in range(1024):  # the estimates above are at most a few worlds short (rounding)
         rows = num_worlds * num_learned
         num_opp = round(fraction * rows)
         if rows - num_opp >= episodes and (not opponents or num_opp >= 1):
             break
         num_worlds += 1
+    if num_worlds > MAX_EVAL_WORLDS:
+        raise ValueError(
+            f"{episodes} episodes with num_learned={num_learned} and opponent_fraction={opponent_fraction} "
+            f"need {num_worlds} worlds, more than the {MAX_EVAL_WORLDS} the vector backend runs at once "
+            "(fewer episodes, more learned cars per world, or a larger opponent fraction)"
+        )
     config = scenario_config(policy_env_config(policy) if env_config is None else env_config)
     venv = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, **config)
     for p in (policy, *opponents):
