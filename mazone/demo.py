@@ -18,8 +18,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
     from mazone.cli import main as cli_main
 
+    # The recording's arguments are checked before the evaluation runs (record checks them too).
+    out = Path(args.out)
+    problem = None
+    if out.suffix != ".rrd":
+        problem = f"--out must end in .rrd, got {args.out!r}"
+    elif out.is_dir():
+        problem = f"--out {args.out!r} is a folder (name a .rrd file)"
+    elif args.steps < 1 or args.episodes < 1:
+        problem = f"--steps and --episodes must be >= 1, got {args.steps} and {args.episodes}"
+    if problem:
+        print(f"mazone demo: error: {problem}", file=sys.stderr)
+        return 2
     common = ["--checkpoint", "pretrained", "--scenario", args.scenario, "--seed", str(args.seed)]
     print(f"== mazone eval: pretrained {args.scenario} policy, {args.episodes} episodes ==", flush=True)
     rc = cli_main(["eval", *common, "--episodes", str(args.episodes)])

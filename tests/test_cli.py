@@ -30,3 +30,12 @@ def test_demo_writes_its_recording(tmp_path, capsys):
     assert "success" in printed and str(out) in printed
     paths = {chunk.entity_path for chunk in RrdReader(str(out)).store().stream()}
     assert "/world/vehicles/learned" in paths and any(p.startswith("/world/attribution") for p in paths)
+
+
+def test_demo_checks_its_recording_path_before_the_evaluation(tmp_path, capsys):
+    from mazone import cli
+
+    (tmp_path / "d.rrd").mkdir()
+    assert cli.main(["demo", "--out", str(tmp_path / "d.rrd")]) == 2
+    err = capsys.readouterr()
+    assert "is a folder" in err.err and "== mazone eval" not in err.out

@@ -156,6 +156,8 @@ class RerunLogger:
             recording.set_log_time_enabled(False)
         self.recording = recording
         if self.path is not None:
+            if self.path.is_dir():  # found late otherwise: when the finished file is moved there
+                raise IsADirectoryError(f"the recording path {str(self.path)!r} is a folder (name a .rrd file)")
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._tmp_path = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.tmp")
             try:
@@ -224,7 +226,12 @@ class RerunLogger:
         self.recording.flush()
         if self._tmp_path is not None and self.path is not None:
             self.recording.disconnect()
-            os.replace(self._tmp_path, self.partial_path if partial else self.path)
+            target = self.partial_path if partial else self.path
+            try:
+                os.replace(self._tmp_path, target)
+            except OSError as exc:  # e.g. a folder made at the path meanwhile: keep the data, say where
+                kept = str(self._tmp_path)
+                raise OSError(f"cannot move the recording to {str(target)!r} ({exc}); it is kept in {kept!r}") from None
 
     def abort(self) -> None:
         """Stop without writing ``path`` (the temporary file is deleted; idempotent)."""

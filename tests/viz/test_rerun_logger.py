@@ -292,3 +292,21 @@ def test_unwritable_path_is_an_os_error_naming_it():
     # /proc takes no new files (root or not); rerun's own error is a RuntimeError
     with pytest.raises(OSError, match="cannot write the recording '/proc/mazone_test.rrd'"):
         RerunLogger("/proc/mazone_test.rrd")
+
+
+def test_a_folder_as_the_path_is_refused_at_once_and_a_failed_move_keeps_the_file(tmp_path):
+    """Found by an audit: a folder at the path showed only when the finished file was moved there
+    (after the whole rollout), and the data stayed in a hidden temporary file nobody was told of."""
+    from pathlib import Path
+
+    folder = tmp_path / "run.rrd"
+    folder.mkdir()
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        RerunLogger(folder)
+    path = tmp_path / "late.rrd"
+    lg = RerunLogger(path)
+    path.mkdir()  # appears while the recording runs
+    with pytest.raises(OSError, match="it is kept in") as info:
+        lg.close()
+    kept = Path(str(info.value).rsplit("it is kept in ", 1)[1].strip("'"))
+    assert kept.name.endswith(".tmp") and kept.stat().st_size > 0
