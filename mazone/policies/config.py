@@ -16,6 +16,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from mazone.scenarios.config import plain_number
 from mazone.tomlfile import read_toml
 
 if sys.version_info >= (3, 11):
@@ -146,7 +147,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for fld in fields(self):
-            _check_field(fld, getattr(self, fld.name))
+            value = plain_number(getattr(self, fld.name))
+            object.__setattr__(self, fld.name, value)  # numpy scalars as int / float (frozen)
+            _check_field(fld, value)
         if not isinstance(self.env, dict):
             raise ValueError(f"config key 'env' must be a table of scenario keys (got {self.env!r})")
         from mazone.policies.eval import ENGINE_ARGS

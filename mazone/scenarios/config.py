@@ -9,6 +9,7 @@ the valid range for unknown keys or bad values.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
@@ -78,6 +79,14 @@ def _resolve_aliases(values: dict[str, Any], where: str) -> tuple[dict[str, Any]
             raise ValueError(f"give config key {key!r} or its alias {alias!r}, not both{where}")
         values[key] = values.pop(alias)
     return values, used
+
+
+def plain_number(value: Any) -> Any:
+    """A numpy integer or float scalar as a Python ``int`` / ``float`` (``np.float64`` is one
+    already, ``np.int64`` and ``np.float32`` are not); anything else as it is."""
+    if isinstance(value, (bool, int, float)) or not isinstance(value, numbers.Real):
+        return value
+    return int(value) if isinstance(value, numbers.Integral) else float(value)
 
 
 @dataclass(frozen=True)
@@ -159,7 +168,8 @@ class ScenarioConfig:
         object.__setattr__(self, "meta_target_speeds", _check_target_speeds(self.meta_target_speeds))
         _check_traffic_params(self.traffic_params)
         for fld in fields(self):
-            value = getattr(self, fld.name)
+            value = plain_number(getattr(self, fld.name))
+            object.__setattr__(self, fld.name, value)  # numpy scalars as int / float (frozen)
             rng = fld.metadata.get("range")
             choices = fld.metadata.get("choices")
             if fld.name == "reward":

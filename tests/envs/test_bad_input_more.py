@@ -66,3 +66,19 @@ def test_vector_actions_sparse_meta_and_float8():
         with pytest.raises(ValueError, match="dense tensor with data"):
             venv.step(bad)
     venv.step(torch.ones(4).to(torch.float8_e4m3fn))  # float8 indices: exact in float32
+
+
+def test_numpy_scalars_are_accepted_as_config_numbers():
+    """Found by an audit: ``np.int64`` / ``np.float32`` values (a sweep over ``np.arange``) were
+    refused as "must be a number" while ``np.float64`` passed; they are stored as int / float."""
+    from mazone.envs import intersection_v0
+    from mazone.policies.config import TrainConfig
+
+    cfg = intersection_v0.parallel_env(num_learned=np.int64(2), traffic_density=np.float32(0.25)).unwrapped.config
+    assert (cfg.num_learned, cfg.traffic_density) == (2, 0.25)
+    assert type(cfg.num_learned) is int and type(cfg.traffic_density) is float
+    assert type(TrainConfig().replace(num_worlds=np.int64(8)).num_worlds) is int
+    with pytest.raises(ValueError, match="'num_learned' must be an integer"):
+        intersection_v0.parallel_env(num_learned=np.float32(2.5))
+    with pytest.raises(ValueError, match="'num_learned' must be a number"):
+        intersection_v0.parallel_env(num_learned=np.bool_(True))
