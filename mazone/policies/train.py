@@ -164,6 +164,8 @@ class OpponentPool:
         self.current: str | None = None
         self.generator = torch.Generator().manual_seed(cfg.seed + 7919)
         self._cache: dict[str, Policy] = {}
+        for entry in self.fixed:  # a bad file fails now, not after the DAgger phase
+            self.policy(entry)
 
     def add(self, file_name: str) -> None:
         """Make a new run checkpoint available (the oldest beyond ``pool_size`` drop out)."""

@@ -172,3 +172,11 @@ def test_a_checkpoint_cannot_name_the_code_that_runs(tmp_path):
     torch.save(data, tmp_path / "version.pt")
     with pytest.raises(CheckpointError, match="invalid format version"):
         read(tmp_path / "version.pt")
+
+
+def test_a_bad_opponent_checkpoint_fails_before_anything_runs(tmp_path):
+    """Found by an audit: a missing opponent file failed only after the DAgger phase, with the
+    bad path stored in last.pt (so neither --resume nor a rerun in the folder could go on)."""
+    with pytest.raises(ValueError, match="does not exist"):
+        _runner(tmp_path, opponents="pool", opponent_fraction=0.5, opponent_checkpoints=(str(tmp_path / "no.pt"),))
+    assert not (tmp_path / LAST).exists()
