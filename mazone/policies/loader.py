@@ -127,6 +127,11 @@ class Policy:
 
     def _act_tensor(self, obs: torch.Tensor, deterministic: bool, action_mask: torch.Tensor | None) -> torch.Tensor:
         model = self.model
+        if not isinstance(obs, torch.Tensor):
+            raise ValueError(
+                f"obs must be a torch.Tensor [N, {model.obs_dim}] or a dict agent -> observation "
+                f"(got {type(obs).__name__}; torch.as_tensor converts an array)"
+            )
         if obs.dim() != 2 or obs.shape[-1] != model.obs_dim:
             raise ValueError(f"obs must have shape [N, {model.obs_dim}], got {tuple(obs.shape)}")
         with torch.inference_mode():

@@ -87,3 +87,14 @@ def test_evaluation_refuses_bad_arguments_before_building_anything(kwargs, messa
     run = evaluate if backend == "pettingzoo" else evaluate_vector
     with pytest.raises(ValueError, match=message):
         run(scripted, "intersection", **args)
+
+
+def test_act_names_a_batch_that_is_not_a_tensor():
+    """Found by an audit: a numpy batch or a list gave ``AttributeError: ... has no attribute 'dim'``."""
+    import numpy as np
+
+    policy = load_policy("pretrained", "intersection")
+    for batch in (np.zeros((3, policy.model.obs_dim), np.float32), [[0.0] * policy.model.obs_dim]):
+        with pytest.raises(ValueError, match="obs must be a torch.Tensor"):
+            policy.act(batch)
+    assert policy.act(torch.zeros(3, policy.model.obs_dim)).shape[0] == 3
