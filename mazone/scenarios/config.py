@@ -277,13 +277,40 @@ def _check_traffic_params(value: Any) -> None:
     if unknown:
         raise ValueError(f"config key 'traffic_params' has unknown name(s) {unknown}; valid names: {valid}")
     for k, v in value.items():
+        v = plain_number(v)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
             raise ValueError(f"config key 'traffic_params.{k}' must be a finite number (got {v!r})")
-        negative = k == "comfort_acc_min"
-        positive = k == "comfort_acc_max"  # IDM's desired gap divides by sqrt(comfort_acc_max * -comfort_acc_min)
-        if (float(v) >= 0) if negative else (float(v) <= 0) if positive else (float(v) < 0):
-            rule = "< 0" if negative else "> 0" if positive else ">= 0"
-            raise ValueError(f"config key 'traffic_params.{k}' = {v!r} is out of range; valid range is {rule}")
+        low, high = TRAFFIC_PARAM_RANGES.get(k, (0.0, 1e6))
+        if not low <= float(v) <= high:
+            raise ValueError(f"config key 'traffic_params.{k}' = {v!r} is out of range; valid range is [{low}, {high}]")
+
+
+TRAFFIC_PARAM_RANGES: dict[str, tuple[float, float]] = {
+    "acc_max": (0.0, 50.0),
+    "brake_max": (0.0, 50.0),
+    # IDM's desired gap divides by sqrt(comfort_acc_max * -comfort_acc_min): both bounded away from 0
+    "comfort_acc_max": (0.01, 50.0),
+    "comfort_acc_min": (-50.0, -0.01),
+    "distance_wanted": (0.0, 100.0),
+    "delta": (0.0, 20.0),
+    "tau_pursuit": (0.0, 10.0),
+    "kp_lateral": (0.0, 100.0),
+    "kp_heading": (0.0, 100.0),
+    "max_steering": (0.0, math.pi / 2),
+    "politeness": (0.0, 10.0),
+    "lane_change_min_gain": (0.0, 50.0),
+    "lane_change_max_braking": (0.0, 50.0),
+    "lane_change_delay": (0.0, 3600.0),
+    "stop_margin": (0.0, 100.0),
+    "gap_margin": (0.0, 60.0),
+    "yield_horizon": (0.0, 600.0),
+    "emergency_horizon": (0.0, 60.0),
+    "emergency_margin": (0.0, 20.0),
+    "emergency_min_speed": (0.0, 50.0),
+}
+"""Valid ``traffic_params`` values (:class:`mazone.core.traffic.IDMParams`; SI units): physical
+bounds, generous around highway-env's values (an acceleration of 1e300 or a delay of 1e30 s
+failed only inside the step)."""
 
 
 def _check_reward(value: Any) -> None:

@@ -106,8 +106,12 @@ def test_bad_config_names_key_and_range():
     with pytest.raises(ValueError, match="render_mode"):
         intersection_v0.parallel_env(render_mode="ansi")
     # 0 would divide IDM's desired gap by zero (NaN positions at the first reset)
-    with pytest.raises(ValueError, match=r"traffic_params.comfort_acc_max.*> 0"):
+    with pytest.raises(ValueError, match=r"traffic_params.comfort_acc_max.*range is \[0.01, 50.0\]"):
         intersection_v0.parallel_env(traffic_params={"comfort_acc_max": 0.0})
+    # Found by an audit: these failed inside the step (float overflow, NaN, int overflow).
+    for name, value in (("acc_max", 1e300), ("comfort_acc_max", 1e-300), ("lane_change_delay", 1e30)):
+        with pytest.raises(ValueError, match=rf"traffic_params.{name}' = .* is out of range"):
+            intersection_v0.parallel_env(traffic_params={name: value})
 
 
 def test_bad_vector_env_arguments_raise_value_errors():
