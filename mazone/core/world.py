@@ -59,6 +59,10 @@ casts do not compile). No size asserts in the generated code: dynamo's guards al
 input's shape and strides (``dynamic=False``)."""
 
 
+MAX_WORLDS = 2**20
+"""The most worlds an engine holds (about 75 GiB of state at the intersection's 20 slots; 4,096
+measured 300 MiB): more is a mistake (an allocator traceback otherwise)."""
+
 SPAWN_CANDIDATES = 4
 """Spawn cells a respawning learned car tries (:meth:`World.spawn_learned`)."""
 
@@ -174,6 +178,8 @@ class World:
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, numbers.Integral) or num_worlds < 1:
             raise ValueError(f"num_worlds must be an integer >= 1 (got {num_worlds!r})")
         num_worlds = int(num_worlds)
+        if num_worlds > MAX_WORLDS:
+            raise ValueError(f"num_worlds must be at most {MAX_WORLDS} (got {num_worlds})")
         self.cfg = cfg
         self.device = _device(device)
         self.num_worlds = num_worlds

@@ -120,6 +120,8 @@ def test_bad_vector_env_arguments_raise_value_errors():
     for bad in (1.5, "2", None, True, 0):
         with pytest.raises(ValueError, match="num_worlds"):
             mazone.vector_env("intersection", num_worlds=bad)
+    with pytest.raises(ValueError, match=r"num_worlds must be at most 1048576 \(got 1000000000000\)"):
+        mazone.vector_env("intersection", num_worlds=10**12)  # an allocator traceback before (audit)
     with pytest.raises(ValueError, match="device"):
         mazone.vector_env("intersection", device="bogus")
     with pytest.raises(ValueError, match="render_mode"):
