@@ -103,14 +103,22 @@ def check_seed(seed: Any, what: str = "seed") -> int | None:
     return int(seed)
 
 
-def _device(device: str | torch.device) -> torch.device:
-    """``torch.device(device)``; ``ValueError`` naming the value for an unknown or absent device."""
+def resolve_device(device: str | torch.device) -> torch.device:
+    """``torch.device(device)``; ``ValueError`` naming the value for an unknown or absent device
+    (and for ``meta``, which holds no data)."""
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
         raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda' (got {device!r}): {exc}") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {device!r}: CUDA is not available on this machine (use 'cpu')")
+    if dev.type == "meta":
+        raise ValueError(f"device {device!r} holds no data: use 'cpu' or 'cuda'")
+    if dev.type not in ("cpu", "cuda"):
+        try:  # mps, xpu, ...: present in this build and on this machine?
+            torch.empty(1, device=dev)
+        except (RuntimeError, AssertionError, NotImplementedError):  # torch's text: a dispatcher dump
+            raise ValueError(f"device {device!r} is not available in this torch build or here; use 'cpu'") from None
     return dev
 
 
@@ -181,7 +189,7 @@ class World:
         if num_worlds > MAX_WORLDS:
             raise ValueError(f"num_worlds must be at most {MAX_WORLDS} (got {num_worlds})")
         self.cfg = cfg
-        self.device = _device(device)
+        self.device = resolve_device(device)
         self.num_worlds = num_worlds
         self.num_learned = cfg.num_learned
         self.num_slots = cfg.num_learned + cfg.num_scripted

@@ -23,6 +23,7 @@ import torch.nn as nn
 from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 
+from mazone.core.world import resolve_device
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.networks import ACTION_MASK_GROUP
 
@@ -191,6 +192,7 @@ def load_policy(spec: str, scenario: str, device: str = "cpu") -> Policy:
             another scenario; or no pretrained checkpoint ships for ``scenario``.
 
     """
+    dev = resolve_device(device)  # ValueError naming a bad or absent device
     if spec == "scripted":
         return Policy(scenario, "scripted", action_type="scripted", discrete=False)
     if spec == "pretrained":
@@ -200,7 +202,7 @@ def load_policy(spec: str, scenario: str, device: str = "cpu") -> Policy:
     else:
         path = Path(spec)
     data = read_checkpoint(path, scenario=scenario)
-    model = build_actor(data, device)
+    model = build_actor(data, str(dev))
     info = {k: v for k, v in data.items() if not k.endswith("state_dict") and k != "env_state"}
     spaces = data["spaces"]
     return Policy(

@@ -82,3 +82,15 @@ def test_numpy_scalars_are_accepted_as_config_numbers():
         intersection_v0.parallel_env(num_learned=np.float32(2.5))
     with pytest.raises(ValueError, match="'num_learned' must be a number"):
         intersection_v0.parallel_env(num_learned=np.bool_(True))
+
+
+@pytest.mark.parametrize("device", ["gpu", "mps", "meta"] + ([] if torch.cuda.is_available() else ["cuda"]))
+def test_bad_or_absent_devices_are_value_errors_for_the_engine_and_the_policy_loader(device):
+    """Found by an audit: ``load_policy(..., device=...)`` raised torch's RuntimeError /
+    AssertionError, and ``vector_env`` torch's errors for mps and meta."""
+    from mazone.policies.loader import load_policy
+
+    with pytest.raises(ValueError, match=f"device.*{device}"):
+        mazone.vector_env("intersection", num_worlds=2, device=device)
+    with pytest.raises(ValueError, match=f"device.*{device}"):
+        load_policy("pretrained", "intersection", device=device)
