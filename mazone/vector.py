@@ -145,6 +145,8 @@ class VectorEnv:
             both = gymnasium.spaces.Dict(vector=vec, bev=img)
             self.single_observation_space = img if obs_set.kind == "image" else both
         self.single_action_space = adapter.space
+        if not isinstance(final_observation, bool):
+            raise ValueError(f"final_observation must be a bool (got {final_observation!r})")
         self.final_observation = final_observation
         self._ready = False
         # The last observation's raw features, critic extras and neighbour ids (None before the
@@ -207,6 +209,7 @@ class VectorEnv:
 
     def vehicle_ids(self) -> torch.Tensor:
         """Vehicle id of the car in each row ``[N]``."""
+        self._require_reset()
         return self._flat(self.world.state.vid[:, : self.num_learned]).clone()
 
     def scripted_actions(self) -> torch.Tensor:

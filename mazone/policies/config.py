@@ -159,8 +159,16 @@ class TrainConfig:
             top = sorted(k for k in engine if k in {f.name for f in fields(self)})
             where = f"; set {top} at the top level of the training config" if top else ""
             raise ValueError(f"[env] holds scenario config keys, not {engine} (training sets them{where})")
-        if any(int(w) < 1 for w in self.mlp_hidden_dims) or len(self.mlp_hidden_dims) == 0:
-            raise ValueError(f"config key 'mlp_hidden_dims' must be positive widths (got {self.mlp_hidden_dims!r})")
+        widths = [plain_number(w) for w in self.mlp_hidden_dims]
+        if not widths or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in widths):
+            raise ValueError(
+                f"config key 'mlp_hidden_dims' must be a list of positive integer widths (got {self.mlp_hidden_dims!r})"
+            )
+        object.__setattr__(self, "mlp_hidden_dims", tuple(widths))
+        if not all(isinstance(c, (str, Path)) for c in self.opponent_checkpoints):
+            raise ValueError(
+                f"config key 'opponent_checkpoints' must be a list of file paths (got {self.opponent_checkpoints!r})"
+            )
         rows = self.num_worlds * self.num_learned
         if self.opponents == "pool":
             trained = rows - round(self.opponent_fraction * rows)

@@ -94,3 +94,15 @@ def test_bad_or_absent_devices_are_value_errors_for_the_engine_and_the_policy_lo
         mazone.vector_env("intersection", num_worlds=2, device=device)
     with pytest.raises(ValueError, match=f"device.*{device}"):
         load_policy("pretrained", "intersection", device=device)
+
+
+def test_vector_env_checks_final_observation_and_needs_a_reset_for_vehicle_ids():
+    """Found by an audit: ``final_observation='no'`` was accepted, ``vehicle_ids()`` before
+    ``reset()`` returned -1s where the other accessors raise."""
+    with pytest.raises(ValueError, match="final_observation must be a bool"):
+        mazone.vector_env("intersection", num_worlds=2, final_observation="no")
+    env = mazone.vector_env("intersection", num_worlds=2)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.vehicle_ids()
+    env.reset(seed=0)
+    assert env.vehicle_ids().shape == (env.num_envs,)

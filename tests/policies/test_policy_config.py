@@ -158,3 +158,20 @@ def test_train_config_refuses_env_constructor_arguments_in_env(key):
 
     with pytest.raises(ValueError, match=key):
         TrainConfig(env={key: 3})
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"mlp_hidden_dims": ("a",)},
+        {"mlp_hidden_dims": (1.5,)},
+        {"mlp_hidden_dims": (True, 2)},
+        {"opponent_checkpoints": (1,)},
+    ],
+)
+def test_list_keys_check_their_elements(kwargs):
+    """Found by an audit: a width "a" failed with int()'s text, 1.5 after about 50 s of training
+    inside torch, True counted as 1; a number as an opponent checkpoint was accepted."""
+    (key,) = kwargs
+    with pytest.raises(ValueError, match=f"config key '{key}' must be a list of"):
+        TrainConfig(**kwargs)
