@@ -102,6 +102,7 @@ class DrivingParallelEnv(ParallelEnv):
         self._slot_agent: list[str | None] = [None] * n_l
         self._next_name = 0
         self._t = 0
+        self._was_reset = False
         self._drawing: Any = None
         self._window: Any = None  # render_mode "human": the pygame display (False: none available)
         self._clock: Any = None  # its frame clock (render_fps)
@@ -188,6 +189,7 @@ class DrivingParallelEnv(ParallelEnv):
             self.world.gen.manual_seed(int(seed))
         self.world.reset()
         self.variant.reset()
+        self._was_reset = True
         self.agents = []
         self._slot_agent = [None] * self.config.num_learned
         self._next_name = 0
@@ -224,6 +226,8 @@ class DrivingParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not isinstance(actions, Mapping):
             raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        if not self._was_reset:
+            raise RuntimeError("call reset() before step()")
         if not self.agents:
             if actions:
                 raise ValueError(f"actions given for agents that are not alive: {sorted(actions)} (no agent is alive)")

@@ -106,3 +106,15 @@ def test_vector_env_checks_final_observation_and_needs_a_reset_for_vehicle_ids()
         env.vehicle_ids()
     env.reset(seed=0)
     assert env.vehicle_ids().shape == (env.num_envs,)
+
+
+def test_parallel_step_before_reset_is_an_error_and_after_the_last_agent_an_empty_step():
+    """Found by an audit: ``step({})`` before ``reset()`` returned five empty dicts. After the
+    last agent finished, ``step({})`` stays an empty step (SuperSuit's black death ends with it)."""
+    env = intersection_v0.parallel_env(num_learned=1, max_steps=3)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step({})
+    env.reset(seed=0)
+    while env.agents:
+        env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert env.step({}) == ({}, {}, {}, {}, {})
