@@ -118,3 +118,15 @@ def test_parallel_step_before_reset_is_an_error_and_after_the_last_agent_an_empt
     while env.agents:
         env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert env.step({}) == ({}, {}, {}, {}, {})
+
+
+def test_ragged_and_meta_actions_name_the_agent():
+    """Found by an audit: numpy's "setting an array element with a sequence" without the agent,
+    and torch's "Cannot copy out of meta tensor"."""
+    env = intersection_v0.parallel_env(num_learned=2)
+    env.reset(seed=0)
+    for bad in ([[0.0], [0.0, 1.0]], torch.zeros(2, device="meta")):
+        act = {a: np.zeros(2, np.float32) for a in env.agents}
+        act[env.agents[0]] = bad
+        with pytest.raises(ValueError, match=f"action of {env.agents[0]}"):
+            env.step(act)
