@@ -18,7 +18,6 @@ import html
 import io
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,6 +27,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mazone.atomic import write_bytes_atomic  # noqa: E402
 from mazone.explain.analysis import analysis_features, value_features  # noqa: E402
 from mazone.explain.collect import Samples  # noqa: E402
 from mazone.explain.stats import strength  # noqa: E402
@@ -43,17 +43,8 @@ SCATTER_POINTS = 3000
 
 
 def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    payload = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``data`` to ``path`` atomically (:func:`mazone.atomic.write_bytes_atomic`)."""
+    write_bytes_atomic(path, data)
 
 
 def write_samples_csv(samples: Samples, path: Path) -> None:

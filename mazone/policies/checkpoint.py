@@ -16,13 +16,13 @@ it loads with ``torch.load(..., weights_only=True)``: no pickled code is ever ex
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from mazone.atomic import write_atomic
 
 FORMAT = "mazone.policy"
 FORMAT_VERSION = 1
@@ -67,24 +67,8 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
 
 
 def save_atomic(path: str | Path, data: Any) -> Path:
-    """``torch.save(data)`` to ``path`` through a temp file in the same folder, fsync and
-    ``os.replace`` (the folder is created if needed)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """``torch.save(data)`` to ``path`` atomically (:func:`mazone.atomic.write_atomic`)."""
+    return write_atomic(path, lambda fh: torch.save(data, fh))
 
 
 def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, Any]:

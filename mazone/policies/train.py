@@ -24,7 +24,6 @@ import copy
 import io
 import json
 import math
-import os
 import tempfile
 import time
 from collections.abc import Callable
@@ -36,6 +35,7 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
 
 import mazone
+from mazone.atomic import write_bytes_atomic
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from mazone.policies.config import TrainConfig
 from mazone.policies.imitation import BUFFER_DIR
@@ -672,12 +672,4 @@ def _plain(value: Any) -> Any:
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, text)
