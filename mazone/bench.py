@@ -324,7 +324,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     if args.threads < 1:
-        raise SystemExit(f"--threads must be >= 1 (got {args.threads})")
+        print(f"mazone bench: error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
+        return 2
     res = run(quick=args.quick, threads=args.threads)
     if args.json:
         print(json.dumps(res))  # one line, as `mazone eval --json`

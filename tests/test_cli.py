@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 
 def test_python_dash_m_mazone_is_the_mazone_command():
     """``python -m mazone`` runs the same command line as the ``mazone`` script (exit codes too)."""
@@ -39,3 +41,13 @@ def test_demo_checks_its_recording_path_before_the_evaluation(tmp_path, capsys):
     assert cli.main(["demo", "--out", str(tmp_path / "d.rrd")]) == 2
     err = capsys.readouterr()
     assert "is a folder" in err.err and "== mazone eval" not in err.out
+
+
+@pytest.mark.parametrize("command", ["train", "bench", "eval"])
+def test_threads_zero_is_a_usage_error_of_each_command(command, capsys, tmp_path):
+    """An audit found train and bench exiting with 1 and no 'mazone X: error:' prefix."""
+    from mazone import cli
+
+    extra = {"eval": ["--checkpoint", "scripted"], "train": ["--out", str(tmp_path / "run")]}.get(command, [])
+    assert cli.main([command, "--threads", "0", *extra]) == 2
+    assert f"mazone {command}: error: --threads must be >= 1" in capsys.readouterr().err

@@ -53,7 +53,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.threads is not None:
         if args.threads < 1:
-            raise SystemExit(f"--threads must be >= 1, got {args.threads}")
+            print(f"mazone train: error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
+            return 2
         torch.set_num_threads(args.threads)
     try:
         log = lambda line: print(line, flush=True)  # noqa: E731
