@@ -606,6 +606,11 @@ def train(
     elif out_dir is not None and (Path(out_dir) / LAST).exists():
         raise ValueError(f"{str(out_dir)!r} already holds a run ({LAST}); pass resume or another out dir")
     if iterations is not None:
+        if resume and iterations < int(data["iteration"]):
+            raise ValueError(
+                f"the run in {str(out_dir)!r} has done {int(data['iteration'])} iterations already: a total of "
+                f"{iterations} would undo none of them (iterations is the total to reach)"
+            )
         cfg = cfg.replace(iterations=iterations)
     env = make_env(cfg)
     runner = SelfPlayRunner(env, cfg, out_dir, log=log)

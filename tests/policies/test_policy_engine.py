@@ -56,6 +56,8 @@ def test_training_smoke_resume_and_eval(tmp_path):
     assert len(lines) == 2
     for record in runner.history:
         assert all(math.isfinite(record[k]) for k in ("loss_value", "loss_surrogate"))
+    with pytest.raises(ValueError, match="has done 2 iterations already"):  # silently nothing before (audit)
+        train(None, tmp_path, resume=True, iterations=1, log=lines.append)
     resumed = train(None, tmp_path, resume=True, iterations=3, log=lines.append)
     assert resumed.iteration == 3 and len(resumed.history) == 3
     losses = lambda hist: [(h["loss_value"], h["loss_surrogate"]) for h in hist]  # noqa: E731
