@@ -21,7 +21,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mazone", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="mazone",
+        description="mazone: multi-agent driving environments, shared-policy PPO, Rerun recordings "
+        "with attributions. 'mazone demo' runs the shipped pretrained policy and writes a recording; "
+        "'mazone COMMAND --help' describes a command.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
