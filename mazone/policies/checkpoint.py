@@ -115,6 +115,7 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks the entries {missing}")
+    _check_entries(data, path)
     if not isinstance(data["rsl_cfg"], dict):
         raise CheckpointError(f"checkpoint {str(path)!r} has no valid rsl_cfg (the network configuration)")
     foreign = sorted({repr(n) for n in _class_names(data["rsl_cfg"]) if n not in ALLOWED_CLASSES})
@@ -128,3 +129,29 @@ def read_checkpoint(path: str | Path, scenario: str | None = None) -> dict[str, 
             f"checkpoint {str(path)!r} was trained on scenario {data['scenario']!r}, not {scenario!r}"
         )
     return data
+
+
+SPACE_KEYS = {"obs_dim": int, "critic_obs_dim": int, "num_actions": int, "action_type": str, "discrete": bool}
+"""The ``spaces`` entries a policy is rebuilt from, with their types."""
+
+
+def _check_entries(data: dict[str, Any], path: Path) -> None:
+    """``CheckpointError`` naming the file and the entry whose type is wrong (a hand-edited or
+    foreign file: the network would fail to build with a message that names neither)."""
+    where = f"checkpoint {str(path)!r}"
+    if not isinstance(data["scenario"], str):
+        raise CheckpointError(f"{where}: entry 'scenario' must be a string (got {data['scenario']!r})")
+    if isinstance(data["iteration"], bool) or not isinstance(data["iteration"], int):
+        raise CheckpointError(f"{where}: entry 'iteration' must be an integer (got {data['iteration']!r})")
+    if not isinstance(data["train_config"], dict):
+        kind = type(data["train_config"]).__name__
+        raise CheckpointError(f"{where}: entry 'train_config' must be a table (got {kind})")
+    spaces = data["spaces"]
+    if not isinstance(spaces, dict):
+        raise CheckpointError(f"{where}: entry 'spaces' must be a table (got {type(spaces).__name__})")
+    for key, kind in SPACE_KEYS.items():
+        value = spaces.get(key)
+        bad = not isinstance(value, kind) or (kind is int and (isinstance(value, bool) or value < 1))
+        if bad:
+            rule = "a positive integer" if kind is int else f"a {kind.__name__}"
+            raise CheckpointError(f"{where}: entry 'spaces.{key}' must be {rule} (got {value!r})")

@@ -202,7 +202,10 @@ def load_policy(spec: str, scenario: str, device: str = "cpu") -> Policy:
     else:
         path = Path(spec)
     data = read_checkpoint(path, scenario=scenario)
-    model = build_actor(data, str(dev))
+    try:
+        model = build_actor(data, str(dev))
+    except CheckpointError as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: {exc}") from None
     info = {k: v for k, v in data.items() if not k.endswith("state_dict") and k != "env_state"}
     spaces = data["spaces"]
     return Policy(
@@ -234,6 +237,6 @@ def build_actor(data: Mapping[str, Any], device: str = "cpu") -> nn.Module:
         obs_groups = data["rsl_cfg"]["obs_groups"]
         model = cls(example_observations(spaces), obs_groups, "actor", int(spaces["num_actions"]), **kwargs)
         model.load_state_dict(data["actor_state_dict"], strict=True)
-    except (KeyError, TypeError, RuntimeError, ImportError, AttributeError) as exc:
-        raise CheckpointError(f"checkpoint actor could not be rebuilt: {exc}") from None
+    except (KeyError, TypeError, ValueError, RuntimeError, ImportError, AttributeError) as exc:
+        raise CheckpointError(f"the actor could not be rebuilt: {exc}") from None
     return model.to(device).eval()

@@ -98,3 +98,30 @@ def test_act_names_a_batch_that_is_not_a_tensor():
         with pytest.raises(ValueError, match="obs must be a torch.Tensor"):
             policy.act(batch)
     assert policy.act(torch.zeros(3, policy.model.obs_dim)).shape[0] == 3
+
+
+@pytest.mark.parametrize(
+    ("entry", "value", "message"),
+    [
+        ("spaces.obs_dim", "abc", "entry 'spaces.obs_dim' must be a positive integer"),
+        ("spaces.obs_dim", 7, "the actor could not be rebuilt"),
+        ("train_config", "x", "entry 'train_config' must be a table"),
+        ("iteration", "3", "entry 'iteration' must be an integer"),
+    ],
+)
+def test_a_checkpoint_with_a_bad_entry_names_the_file_and_the_entry(tmp_path, entry, value, message):
+    """Found by an audit: int()'s text without the file, a network layout error, and an
+    AttributeError in mazone eval for a string train_config."""
+    import copy
+
+    from mazone.policies.checkpoint import CheckpointError, save_atomic
+
+    data = copy.deepcopy(read_checkpoint(pretrained_path("intersection")))
+    head, _, key = entry.partition(".")
+    if key:
+        data[head][key] = value
+    else:
+        data[head] = value
+    path = save_atomic(tmp_path / "bad.pt", data)
+    with pytest.raises(CheckpointError, match=f"checkpoint '{path}'.*{message}"):
+        load_policy(str(path), "intersection")
