@@ -104,31 +104,41 @@ def test_compiled_engine_state_has_the_eager_layout():
     assert np.array_equal(compiled.observation().numpy(), eager.observation().numpy())
 
 
-def test_compiled_highway_makes_the_eager_lane_changes():
-    """On the highway the compiled step runs MOBIL on every world, masked (no data-dependent world
-    selection): the same lane changes, counts and observations (the critic's too) as the eager
-    engine."""
+def _vector_rollouts(scenario, num_worlds, num_learned, steps):
+    """The eager and the compiled ``vector_env`` from the same seed and random actions: per engine
+    ``(stats, [(obs, critic_obs, reward, terminated, truncated)] per step)``; checks that the
+    compiled one runs compiled regions and the eager one none."""
     import torch
 
     import mazone
 
     runs = []
     for compile in (False, True):  # noqa: A001
-        env = mazone.vector_env("highway", num_worlds=4, num_learned=4, compile=compile)
+        env = mazone.vector_env(scenario, num_worlds=num_worlds, num_learned=num_learned, compile=compile)
         env.reset(seed=3)
         gen = torch.Generator().manual_seed(0)
-        obs = []
-        for _ in range(300):
-            o = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)[0]
-            obs.append(torch.cat([o, env.critic_observation()], -1))  # the policy's and the critic's
-        runs.append((dict(env.world.stats), torch.stack(obs)))
+        out = []
+        for _ in range(steps):
+            obs, rew, term, trunc, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+            out.append((obs, env.critic_observation(), rew, term, trunc))
+        runs.append((dict(env.world.stats), out))
         assert (_compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0) == compile  # noqa: B023
-    (stats_e, obs_e), (stats_c, obs_c) = runs
+    return runs
+
+
+def test_compiled_highway_makes_the_eager_lane_changes():
+    """On the highway the compiled step runs MOBIL on every world, masked (no data-dependent world
+    selection): the same lane changes, counts and observations (the critic's too) as the eager
+    engine."""
+    import torch
+
+    (stats_e, steps_e), (stats_c, steps_c) = _vector_rollouts("highway", 4, 4, 300)
     assert stats_e["lane_changes"] > 10
     # Exact: the masked decisions take the same comparisons on values equal to float rounding; a
     # tie within rounding of a MOBIL threshold would show here first.
     assert stats_c == stats_e
-    torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
+    for (o_e, c_e, *_), (o_c, c_c, *_) in zip(steps_e, steps_c, strict=True):
+        torch.testing.assert_close(torch.cat([o_c, c_c], -1), torch.cat([o_e, c_e], -1), atol=1e-4, rtol=0)
 
 
 @pytest.mark.parametrize("scenario", ["intersection", "highway", "merge"])
@@ -299,22 +309,10 @@ def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
     scripted-traffic counts and observations over 50 steps."""
     import torch
 
-    import mazone
-
-    runs = []
-    for compile in (False, True):  # noqa: A001
-        env = mazone.vector_env("intersection", num_worlds=32, num_learned=8, compile=compile)
-        env.reset(seed=3)
-        gen = torch.Generator().manual_seed(0)
-        steps = []
-        for _ in range(50):
-            obs, rew, term, trunc, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
-            steps.append((obs, rew, term, trunc))
-        runs.append((dict(env.world.stats), steps))
-    (stats_e, steps_e), (stats_c, steps_c) = runs
+    (stats_e, steps_e), (stats_c, steps_c) = _vector_rollouts("intersection", 32, 8, 50)
     assert stats_c == stats_e and stats_e["scripted_spawned"] > 50
-    for (o_e, r_e, te_e, tr_e), (o_c, r_c, te_c, tr_c) in zip(steps_e, steps_c, strict=True):
+    for (o_e, c_e, r_e, te_e, tr_e), (o_c, c_c, r_c, te_c, tr_c) in zip(steps_e, steps_c, strict=True):
         assert torch.equal(te_e, te_c) and torch.equal(tr_e, tr_c)
-        torch.testing.assert_close(o_c, o_e, atol=1e-4, rtol=0)
+        torch.testing.assert_close(torch.cat([o_c, c_c], -1), torch.cat([o_e, c_e], -1), atol=1e-4, rtol=0)
         torch.testing.assert_close(r_c, r_e, atol=1e-4, rtol=0)
-    assert sum(bool(t.any()) for _, _, t, _ in steps_e) > 5  # cars finished (and respawned)
+    assert sum(bool(step[3].any()) for step in steps_e) > 5  # cars finished (and respawned)
