@@ -63,27 +63,30 @@ def test_eval_refuses_an_env_the_policy_cannot_drive(backend, override, message)
         run(policy, "intersection", episodes=1, env_config=config)
 
 
+_BAD_EVAL_ARGS = [
+    ({"num_learned": -2}, "num_learned must be an integer >= 1, got -2"),
+    ({"num_learned": 0}, "num_learned must be an integer >= 1, got 0"),
+    ({"episodes": 0}, "episodes must be an integer >= 1"),
+    ({"seed": -1}, "seed must be None or an integer"),
+]
+_BAD_VECTOR_ARGS = [  # the vector backend's world limit
+    ({"episodes": 10**12}, "more than the 65536"),
+    ({"opponent_fraction": 1e-12}, "need 125000000001 worlds"),
+]
+
+
 @pytest.mark.parametrize(
-    ("kwargs", "message"),
-    [
-        ({"num_learned": -2}, "num_learned must be an integer >= 1, got -2"),
-        ({"num_learned": 0}, "num_learned must be an integer >= 1, got 0"),
-        ({"episodes": 0}, "episodes must be an integer >= 1"),
-        ({"seed": -1}, "seed must be None or an integer"),
-        ({"episodes": 10**12}, "more than the 65536"),
-        ({"opponent_fraction": 1e-12}, "need 125000000001 worlds"),
-    ],
+    ("backend", "kwargs", "message"),
+    [("pettingzoo", *case) for case in _BAD_EVAL_ARGS]
+    + [("vector", *case) for case in _BAD_EVAL_ARGS + _BAD_VECTOR_ARGS],
 )
-@pytest.mark.parametrize("backend", ["pettingzoo", "vector"])
-def test_evaluation_refuses_bad_arguments_before_building_anything(kwargs, message, backend):
+def test_evaluation_refuses_bad_arguments_before_building_anything(backend, kwargs, message):
     """Found by an audit: the vector backend's world count loop never ended for num_learned < 1
     or a tiny opponent fraction (now a ValueError, checked before any env is built)."""
     from mazone.policies.eval import evaluate, evaluate_vector
 
     scripted = load_policy("scripted", "intersection")
     args = {"episodes": 4, "seed": 0, "num_learned": 4, "opponents": [scripted], **kwargs}
-    if backend == "pettingzoo" and ("more than" in message or "worlds" in message):
-        pytest.skip("a vector-backend limit")
     run = evaluate if backend == "pettingzoo" else evaluate_vector
     with pytest.raises(ValueError, match=message):
         run(scripted, "intersection", **args)
