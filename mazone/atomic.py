@@ -22,10 +22,11 @@ def write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as fh:
+            try:
+                os.fchmod(fh.fileno(), 0o666 & ~_umask())
+            except OSError:  # a file system without modes (some network mounts): keep mkstemp's
+                pass
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
@@ -40,3 +41,18 @@ def write_bytes_atomic(path: str | Path, data: bytes | str) -> Path:
     """:func:`write_atomic` of ``data`` (``str``: UTF-8)."""
     payload = data.encode("utf-8") if isinstance(data, str) else data
     return write_atomic(path, lambda fh: fh.write(payload))
+
+
+def _umask() -> int:
+    """The process's umask, read from ``/proc/self/status`` where there is one (setting it to read
+    it, the portable way, changes it for every thread for a moment)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask

@@ -268,9 +268,11 @@ def smallest(d2: torch.Tensor, k: int, sorted: bool = False) -> tuple[torch.Tens
     return bits.view(torch.float32), idx
 
 
-NETWORK_MAX_WIRES = 128
+NETWORK_MAX_WIRES = 48
 """The widest rows a compiled engine selects with :func:`network_smallest` (its comparators grow
-as ``n log^2 n``); wider ones use ``topk``."""
+as ``n log^2 n``); wider ones use ``topk``. A review measured (1 thread, k = 8): 0.32 against
+0.69 ms for ``topk`` at 44 columns (the highway's 4 + 40 slots), 1.69 against 1.29 ms at 128
+(about 1,000 comparators, 48 s to compile)."""
 
 
 def selection_network(n: int, k: int) -> list[tuple[int, int, bool, bool]]:

@@ -16,7 +16,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from mazone.scenarios.config import plain_number
+from mazone.scenarios.config import _is_int_field, plain_number
 from mazone.tomlfile import read_toml
 
 if sys.version_info >= (3, 11):
@@ -147,7 +147,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for fld in fields(self):
-            value = plain_number(getattr(self, fld.name))
+            value = plain_number(getattr(self, fld.name), integer=_is_int_field(fld))
             object.__setattr__(self, fld.name, value)  # numpy scalars as int / float (frozen)
             _check_field(fld, value)
         if not isinstance(self.env, dict):
@@ -169,6 +169,8 @@ class TrainConfig:
             raise ValueError(
                 f"config key 'opponent_checkpoints' must be a list of file paths (got {self.opponent_checkpoints!r})"
             )
+        # strings: the config goes into TOML and into checkpoints (weights_only loads no Path)
+        object.__setattr__(self, "opponent_checkpoints", tuple(str(c) for c in self.opponent_checkpoints))
         rows = self.num_worlds * self.num_learned
         if self.opponents == "pool":
             trained = rows - round(self.opponent_fraction * rows)

@@ -98,7 +98,7 @@ def evaluate(
         max_env_episodes: Safety cap on env episodes (default ``10 * episodes``).
 
     """
-    _check_eval_args(episodes, seed, num_learned, opponents, opponent_fraction)
+    seed = _check_eval_args(episodes, seed, num_learned, opponents, opponent_fraction)
     config = scenario_config(policy_env_config(policy) if env_config is None else env_config)
     env = make_parallel_env(scenario, num_learned, config)
     raw_env = env.unwrapped
@@ -161,14 +161,17 @@ MAX_EVAL_WORLDS = 65536
 
 def _check_eval_args(
     episodes: Any, seed: Any, num_learned: Any, opponents: Sequence[Policy], opponent_fraction: Any
-) -> None:
-    """``ValueError`` naming the first bad argument of :func:`evaluate` / :func:`evaluate_vector`."""
+) -> int:
+    """``ValueError`` naming the first bad argument of :func:`evaluate` / :func:`evaluate_vector`;
+    returns the seed as ``int``."""
     for name, value in (("episodes", episodes), ("num_learned", num_learned)):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    check_seed(seed)
     if opponents and not (isinstance(opponent_fraction, numbers.Real) and 0.0 < opponent_fraction < 1.0):
         raise ValueError(f"opponent_fraction must be in (0, 1), got {opponent_fraction!r}")
+    if seed is None:
+        raise ValueError("seed must be an integer in [0, 2**63) (got None: evaluation uses fixed seeds)")
+    return check_seed(seed)  # numpy integers as int
 
 
 def evaluate_vector(
@@ -192,8 +195,13 @@ def evaluate_vector(
     """
     import mazone
 
-    _check_eval_args(episodes, seed, num_learned, opponents, opponent_fraction)
+    seed = _check_eval_args(episodes, seed, num_learned, opponents, opponent_fraction)
     fraction = opponent_fraction if opponents else 0.0
+    if episodes > MAX_EVAL_WORLDS * num_learned:  # (and no float overflow below)
+        raise ValueError(
+            f"{episodes} episodes with num_learned={num_learned} need more than the {MAX_EVAL_WORLDS} worlds "
+            "the vector backend runs at once"
+        )
     num_worlds = max(1, math.ceil(episodes / (num_learned * (1.0 - fraction))))
     if opponents:  # at least one opponent row: round(fraction * rows) >= 1
         num_worlds = max(num_worlds, math.ceil(0.5 / (fraction * num_learned)))

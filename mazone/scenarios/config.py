@@ -81,12 +81,23 @@ def _resolve_aliases(values: dict[str, Any], where: str) -> tuple[dict[str, Any]
     return values, used
 
 
-def plain_number(value: Any) -> Any:
+def plain_number(value: Any, integer: bool = False) -> Any:
     """A numpy integer or float scalar as a Python ``int`` / ``float`` (``np.float64`` is one
-    already, ``np.int64`` and ``np.float32`` are not); anything else as it is."""
-    if isinstance(value, (bool, int, float)) or not isinstance(value, numbers.Real):
+    already, ``np.int64`` and ``np.float32`` are not); with ``integer`` (the value of an integer
+    key), a whole-number float as ``int`` too; anything else as it is."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return value
-    return int(value) if isinstance(value, numbers.Integral) else float(value)
+    if not isinstance(value, (int, float)):
+        value = int(value) if isinstance(value, numbers.Integral) else float(value)
+    if integer and isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def _is_int_field(fld: Any) -> bool:
+    """The dataclass field holds an integer (its default is an ``int``, not a ``bool``)."""
+    default = fld.default if fld.default is not MISSING else None
+    return isinstance(default, int) and not isinstance(default, bool)
 
 
 @dataclass(frozen=True)
@@ -168,7 +179,7 @@ class ScenarioConfig:
         object.__setattr__(self, "meta_target_speeds", _check_target_speeds(self.meta_target_speeds))
         _check_traffic_params(self.traffic_params)
         for fld in fields(self):
-            value = plain_number(getattr(self, fld.name))
+            value = plain_number(getattr(self, fld.name), integer=_is_int_field(fld))
             object.__setattr__(self, fld.name, value)  # numpy scalars as int / float (frozen)
             rng = fld.metadata.get("range")
             choices = fld.metadata.get("choices")

@@ -78,6 +78,9 @@ def test_numpy_scalars_are_accepted_as_config_numbers():
     assert (cfg.num_learned, cfg.traffic_density) == (2, 0.25)
     assert type(cfg.num_learned) is int and type(cfg.traffic_density) is float
     assert type(TrainConfig().replace(num_worlds=np.int64(8)).num_worlds) is int
+    # a whole-number numpy float for an integer key is an int too (a review found 2.0 crash in torch)
+    assert type(intersection_v0.parallel_env(num_learned=np.float32(2.0)).unwrapped.config.num_learned) is int
+    assert type(TrainConfig().replace(num_worlds=np.float32(8)).num_worlds) is int
     with pytest.raises(ValueError, match="'num_learned' must be an integer"):
         intersection_v0.parallel_env(num_learned=np.float32(2.5))
     with pytest.raises(ValueError, match="'num_learned' must be a number"):

@@ -68,6 +68,7 @@ _BAD_EVAL_ARGS = [
     ({"num_learned": 0}, "num_learned must be an integer >= 1, got 0"),
     ({"episodes": 0}, "episodes must be an integer >= 1"),
     ({"seed": -1}, "seed must be None or an integer"),
+    ({"seed": None}, "seed must be an integer in"),  # a review: None passed the check, failed deeper
 ]
 _BAD_VECTOR_ARGS = [  # the vector backend's world limit
     ({"episodes": 10**12}, "more than the 65536"),
@@ -128,3 +129,16 @@ def test_a_checkpoint_with_a_bad_entry_names_the_file_and_the_entry(tmp_path, en
     path = save_atomic(tmp_path / "bad.pt", data)
     with pytest.raises(CheckpointError, match=f"checkpoint '{path}'.*{message}"):
         load_policy(str(path), "intersection")
+
+
+def test_evaluation_takes_a_numpy_seed():
+    """A review found ``seed=np.int64(3)`` passing the argument check and failing in
+    ``torch.Generator().manual_seed``."""
+    import numpy as np
+
+    from mazone.policies.eval import evaluate_vector
+
+    scripted = load_policy("scripted", "intersection")
+    a = evaluate_vector(scripted, "intersection", episodes=4, seed=np.int64(3))
+    b = evaluate_vector(scripted, "intersection", episodes=4, seed=3)
+    assert a["per_episode"] == b["per_episode"]

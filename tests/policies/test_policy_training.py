@@ -177,6 +177,10 @@ def test_a_checkpoint_cannot_name_the_code_that_runs(tmp_path):
 def test_a_bad_opponent_checkpoint_fails_before_anything_runs(tmp_path):
     """Found by an audit: a missing opponent file failed only after the DAgger phase, with the
     bad path stored in last.pt (so neither --resume nor a rerun in the folder could go on)."""
+    from mazone.policies.train import train
+
+    cfg = TrainConfig(**SMALL, opponents="pool", opponent_fraction=0.5, opponent_checkpoints=(tmp_path / "no.pt",))
+    assert cfg.opponent_checkpoints == (str(tmp_path / "no.pt"),)  # a Path is stored as a string (TOML, checkpoints)
     with pytest.raises(ValueError, match="does not exist"):
-        _runner(tmp_path, opponents="pool", opponent_fraction=0.5, opponent_checkpoints=(str(tmp_path / "no.pt"),))
-    assert not (tmp_path / LAST).exists()
+        train(cfg, tmp_path / "run", log=lambda line: None)
+    assert not (tmp_path / "run").exists()  # nothing written: no run folder, config or last.pt
