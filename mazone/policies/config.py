@@ -16,7 +16,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from mazone.scenarios.config import _is_int_field, plain_number
+from mazone.scenarios.config import coerce_number_field, plain_number
 from mazone.tomlfile import read_toml
 
 if sys.version_info >= (3, 11):
@@ -147,8 +147,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for fld in fields(self):
-            value = plain_number(getattr(self, fld.name), integer=_is_int_field(fld))
-            object.__setattr__(self, fld.name, value)  # numpy scalars as int / float (frozen)
+            value = coerce_number_field(self, fld)
             _check_field(fld, value)
         if not isinstance(self.env, dict):
             raise ValueError(f"config key 'env' must be a table of scenario keys (got {self.env!r})")

@@ -94,10 +94,14 @@ def plain_number(value: Any, integer: bool = False) -> Any:
     return value
 
 
-def _is_int_field(fld: Any) -> bool:
-    """The dataclass field holds an integer (its default is an ``int``, not a ``bool``)."""
+def coerce_number_field(obj: Any, fld: Any) -> Any:
+    """The value of the frozen dataclass ``obj``'s field ``fld`` through :func:`plain_number`
+    (``integer`` where the field's default is an ``int``), stored back; returns it."""
     default = fld.default if fld.default is not MISSING else None
-    return isinstance(default, int) and not isinstance(default, bool)
+    integer = isinstance(default, int) and not isinstance(default, bool)
+    value = plain_number(getattr(obj, fld.name), integer=integer)
+    object.__setattr__(obj, fld.name, value)  # numpy scalars as int / float (frozen)
+    return value
 
 
 @dataclass(frozen=True)
@@ -179,8 +183,7 @@ class ScenarioConfig:
         object.__setattr__(self, "meta_target_speeds", _check_target_speeds(self.meta_target_speeds))
         _check_traffic_params(self.traffic_params)
         for fld in fields(self):
-            value = plain_number(getattr(self, fld.name), integer=_is_int_field(fld))
-            object.__setattr__(self, fld.name, value)  # numpy scalars as int / float (frozen)
+            value = coerce_number_field(self, fld)
             rng = fld.metadata.get("range")
             choices = fld.metadata.get("choices")
             if fld.name == "reward":
