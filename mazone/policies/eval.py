@@ -211,6 +211,8 @@ def evaluate_vector(
         if rows - num_opp >= episodes and (not opponents or num_opp >= 1):
             break
         num_worlds += 1
+    else:  # never reached (the estimates are within a few worlds): not a silently short evaluation
+        raise RuntimeError(f"no world count found for {episodes} episodes (num_learned={num_learned}, {fraction=})")
     if num_worlds > MAX_EVAL_WORLDS:
         raise ValueError(
             f"{episodes} episodes with num_learned={num_learned} and opponent_fraction={opponent_fraction} "
