@@ -608,8 +608,8 @@ def train(
     if iterations is not None:
         if resume and iterations < int(data["iteration"]):
             raise ValueError(
-                f"the run in {str(out_dir)!r} has done {int(data['iteration'])} iterations already: a total of "
-                f"{iterations} would undo none of them (iterations is the total to reach)"
+                f"the run in {str(out_dir)!r} has done {int(data['iteration'])} iterations already: iterations "
+                f"= {iterations} is below that (it is the total to reach, not a number to add)"
             )
         cfg = cfg.replace(iterations=iterations)
     env = make_env(cfg)
