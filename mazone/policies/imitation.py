@@ -34,6 +34,7 @@ import torch
 from tensordict import TensorDict
 
 from mazone.policies.checkpoint import save_atomic
+from mazone.policies.optim import adam
 from mazone.policies.rsl_adapter import OUTCOME_KEYS
 
 EXPERT_ACTION_TYPES = ("continuous", "meta")
@@ -71,7 +72,7 @@ class Dagger:
         alg = runner.alg  # type: ignore[attr-defined]
         self.actor, self.critic = alg.actor, alg.critic
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
-        self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.imitation_learning_rate)
+        self.optimizer = adam(self.params, self.cfg.imitation_learning_rate)
         self.buffer: list[tuple[TensorDict, torch.Tensor]] = []
         self.buffer_iterations: list[int] = []
         """The DAgger iteration each buffer entry comes from."""
@@ -282,7 +283,7 @@ class Anchor:
                 f"{list(EXPERT_ACTION_TYPES)}; this run has action_type {self.env.action_type!r}"
             )
         self.params = list(self.actor.parameters())
-        self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.imitation_learning_rate)
+        self.optimizer = adam(self.params, self.cfg.imitation_learning_rate)
         self.obs: list[TensorDict] = []
         self.labels: list[torch.Tensor] = []
 

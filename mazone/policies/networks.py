@@ -37,6 +37,28 @@ ACTION_MASK_GROUP = "action_mask"
 _OUTPUT_ACTIVATIONS = (None, "tanh")
 
 
+def update_normalizer(norm: EmpiricalNormalization, x: torch.Tensor) -> None:
+    """``norm.update(x)`` (rsl-rl's running mean and variance of the batch ``x [N, F]``, the same
+    formulas and state), with the batch variance computed in two passes, ``mean((x - mean)^2)``:
+    ``torch.var(x, dim=0)`` took 20-35 ms on the ``[32768, 150-250]`` rollouts of the
+    intersection default where this takes 5-7 (2 threads), twice per PPO iteration. Distributed
+    runs (rsl-rl's all-reduce) use rsl-rl's own update."""
+    if not norm.training or (norm.until is not None and norm.count >= norm.until):
+        return
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        norm.update(x)
+        return
+    count_x = torch.tensor(x.shape[0], dtype=norm.count.dtype, device=norm.count.device)
+    mean_x = torch.mean(x, dim=0, keepdim=True)
+    var_x = torch.mean((x - mean_x).square_(), dim=0, keepdim=True)
+    norm.count += count_x
+    rate = count_x / norm.count
+    delta_mean = mean_x - norm._mean
+    norm._mean += rate * delta_mean
+    norm._var += rate * (var_x - norm._var + delta_mean * (mean_x - norm._mean))
+    norm._std = torch.sqrt(norm._var)
+
+
 class _PolicyModel(nn.Module):
     """Shared rsl-rl model plumbing: observation groups, normalization, distribution, masking.
 
@@ -146,7 +168,7 @@ class _PolicyModel(nn.Module):
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the running input statistics (no-op without ``obs_normalization``)."""
         if self.obs_normalization:
-            self.obs_normalizer.update(torch.cat([obs[g] for g in self.obs_groups], dim=-1))
+            update_normalizer(self.obs_normalizer, torch.cat([obs[g] for g in self.obs_groups], dim=-1))
 
     def reset(self, dones: torch.Tensor | None = None, hidden_state: None = None) -> None:
         """No recurrent state: nothing to reset."""

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
+import itertools
 import json
 import math
 import tempfile
@@ -41,6 +42,7 @@ from mazone.policies.config import TrainConfig
 from mazone.policies.imitation import BUFFER_DIR
 from mazone.policies.loader import Policy, load_policy
 from mazone.policies.networks import layout_to_ranges
+from mazone.policies.optim import adam
 from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
 
 LAST = "last.pt"
@@ -230,6 +232,12 @@ class SelfPlayRunner(OnPolicyRunner):
         # rsl-rl prints the models and observation sets; keep the console to one line per iteration.
         with contextlib.redirect_stdout(io.StringIO()):
             super().__init__(env, copy.deepcopy(self.rsl_cfg), log_dir=None, device=cfg.device)
+        # rsl-rl's PPO optimizer (its "adam": torch's default Adam) on the same parameters, with
+        # the fused kernel (mazone.policies.optim.adam).
+        self.alg.optimizer = adam(
+            dict.fromkeys(itertools.chain(self.alg.actor.parameters(), self.alg.critic.parameters())),
+            cfg.learning_rate,
+        )
         self.env: MazoneVecEnv
         self.iteration = 0
         self.history: list[dict[str, float]] = []

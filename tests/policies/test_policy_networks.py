@@ -181,3 +181,36 @@ def test_layout_errors_are_clear():
         _model(obs, output_dim=5, dist=CAT, act="tanh")
     with pytest.raises(ValueError, match="contiguous"):
         layout_to_ranges({"ego": slice(0, 4, 2)})
+
+
+@pytest.mark.parametrize("until", [None, 300])
+def test_normalizer_update_matches_rsl_rl(until):
+    """The two-pass variance update keeps rsl-rl's EmpiricalNormalization state (same formulas),
+    stops at ``until`` and does nothing in eval mode."""
+    from rsl_rl.modules import EmpiricalNormalization
+
+    from mazone.policies.networks import update_normalizer
+
+    ref, ours = EmpiricalNormalization(F, until=until), EmpiricalNormalization(F, until=until)
+    g = torch.Generator().manual_seed(3)
+    for n in (128, 64, 256, 32):
+        x = torch.randn(n, F, generator=g) * torch.linspace(0.1, 50.0, F) + torch.linspace(-100.0, 100.0, F)
+        ref.update(x)
+        update_normalizer(ours, x)
+        for name in ("_mean", "_var", "_std", "count"):
+            torch.testing.assert_close(getattr(ours, name), getattr(ref, name), rtol=1e-5, atol=1e-4)
+    assert int(ours.count) == (256 + 128 + 64 if until else 480)
+    ours.eval()
+    before = ours.state_dict()
+    update_normalizer(ours, torch.randn(16, F))
+    assert all(torch.equal(before[k], v) for k, v in ours.state_dict().items())
+
+
+def test_model_update_normalization_uses_its_groups():
+    model = ResidualSetModel(
+        _obs(), GROUPS, "critic", 1, observation_layout=layout_to_ranges(LAYOUT), obs_normalization=True
+    )
+    obs = _obs(200, seed=4)
+    model.update_normalization(obs)
+    torch.testing.assert_close(model.obs_normalizer.mean, obs["critic"].mean(0))
+    torch.testing.assert_close(model.obs_normalizer.std, obs["critic"].std(0, unbiased=False), rtol=1e-5, atol=1e-6)
