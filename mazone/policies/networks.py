@@ -315,6 +315,12 @@ class ResidualSetNet(nn.Module):
             torch.tensor([c for r in neighbor_ranges for c in r], dtype=torch.long),
         )
         self.register_buffer("other_index", torch.tensor(other, dtype=torch.long))
+        # Contiguous column sets are read as views (narrow), the others by index_select: the
+        # copies took 15 % of a 4,096-row forward pass of the intersection default.
+        self._spans = {
+            name: _span(getattr(self, name).tolist())
+            for name in ("ego_index", "route_index", "neighbor_index", "other_index")
+        }
 
         def encoder(width: int, layers: int) -> nn.Sequential:
             modules: list[nn.Module] = [
@@ -348,14 +354,19 @@ class ResidualSetNet(nn.Module):
             h = module(h)
         return act(h.amax(dim=-2))
 
+    def _columns(self, x: torch.Tensor, name: str) -> torch.Tensor:
+        """The columns of the index buffer ``name`` of ``x [..., F]`` (a view where contiguous)."""
+        span = self._spans[name]
+        return x.narrow(-1, *span) if span is not None else x.index_select(-1, getattr(self, name))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, F]`` -> ``[N, output_dim]``."""
-        ego = self.ego_encoder(x.index_select(-1, self.ego_index))
-        neighbors = x.index_select(-1, self.neighbor_index).unflatten(-1, (self.num_neighbors, self.neighbor_dim))
+        ego = self.ego_encoder(self._columns(x, "ego_index"))
+        neighbors = self._columns(x, "neighbor_index").unflatten(-1, (self.num_neighbors, self.neighbor_dim))
         pooled = self._pool_neighbors(neighbors)
-        parts = [ego, pooled, self.route_encoder(x.index_select(-1, self.route_index))]
+        parts = [ego, pooled, self.route_encoder(self._columns(x, "route_index"))]
         if self.other_encoder is not None:
-            parts.append(self.other_encoder(x.index_select(-1, self.other_index)))
+            parts.append(self.other_encoder(self._columns(x, "other_index")))
         return self.head(self.blocks(self.project(torch.cat(parts, dim=-1))))
 
 
@@ -395,6 +406,13 @@ class ResidualSetModel(_PolicyModel):
 
     def _build_core(self, input_dim: int, output_dim: int, **kwargs: object) -> nn.Module:
         return ResidualSetNet(input_dim, output_dim, **kwargs)
+
+
+def _span(columns: list[int]) -> tuple[int, int] | None:
+    """``(start, length)`` of consecutive ``columns``, else ``None``."""
+    if columns and columns == list(range(columns[0], columns[0] + len(columns))):
+        return columns[0], len(columns)
+    return None
 
 
 def layout_to_ranges(layout: dict[str, slice]) -> dict[str, list[int]]:

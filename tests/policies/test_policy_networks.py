@@ -214,3 +214,14 @@ def test_model_update_normalization_uses_its_groups():
     model.update_normalization(obs)
     torch.testing.assert_close(model.obs_normalizer.mean, obs["critic"].mean(0))
     torch.testing.assert_close(model.obs_normalizer.std, obs["critic"].std(0, unbiased=False), rtol=1e-5, atol=1e-6)
+
+
+def test_contiguous_columns_are_views_with_the_same_output():
+    """Contiguous column sets are read by narrow, the others by index_select: the same forward."""
+    net = ResidualSetNet(FC, 2, layout_to_ranges(LAYOUT), encoder_dim=8, hidden_dim=16)
+    assert net._spans["ego_index"] == (0, 5) and net._spans["neighbor_index"] == (5, K * D)
+    assert net._spans["other_index"] == (5 + K * D + 8, 3 + 7)
+    x = _obs(64)["critic"]
+    out = net(x)
+    net._spans = dict.fromkeys(net._spans)  # every part through index_select
+    torch.testing.assert_close(net(x), out, rtol=1e-6, atol=1e-6)
