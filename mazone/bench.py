@@ -16,7 +16,8 @@ Figures:
 - ``training``: agent-steps/s of ``mazone train``'s intersection default in its PPO phase
   (collection + rsl-rl's PPO update + the anchor steps, per iteration; a DAgger-free start, 2
   warm-up iterations, then ``iterations`` timed ones), at torch's default thread count as
-  ``mazone train`` runs it, in a fresh process.
+  ``mazone train`` runs it, in a fresh process (``build_s``: building the runner, which compiles
+  the engine where the config's ``compile`` is set, as the intersection default's is).
 
 Every rate is the median of 3 timed blocks (each block's figure is reported too). Timings on
 shared machines are noisy: compare ratios measured in one run.
@@ -220,7 +221,9 @@ def bench_training(iterations: int = 5, threads: int | None = None, **overrides:
         torch.set_num_threads(threads)
     try:
         cfg = default_config("intersection").replace(imitation_iterations=0, **overrides)
+        start = time.perf_counter()
         runner = SelfPlayRunner(make_env(cfg), cfg, out_dir=None)
+        build_s = time.perf_counter() - start
         runner.log_fn = lambda *a, **k: None
         runner.learn(2)
         runner.learn(iterations)
@@ -230,6 +233,8 @@ def bench_training(iterations: int = 5, threads: int | None = None, **overrides:
             "torch_threads": torch.get_num_threads(),
             "num_worlds": cfg.num_worlds,
             "num_learned": cfg.num_learned,
+            "compile": cfg.compile,
+            "build_s": build_s,
             "num_steps_per_env": cfg.num_steps_per_env,
             "samples_per_iteration": cfg.num_worlds * cfg.num_learned * cfg.num_steps_per_env,
             "iterations": len(recs),
@@ -350,7 +355,8 @@ def main(args: argparse.Namespace) -> int:
         tr = res["training"]
         print(
             f"training (intersection default, {tr['num_worlds']} worlds x {tr['num_steps_per_env']} steps, "
-            f"PPO phase, {tr['torch_threads']} threads): "
-            f"{tr['agent_steps_per_s']:.0f} agent-steps/s (collection {tr['collect_agent_steps_per_s']:.0f})"
+            f"PPO phase, {tr['torch_threads']} threads{', compiled engine' if tr['compile'] else ''}): "
+            f"{tr['agent_steps_per_s']:.0f} agent-steps/s (collection {tr['collect_agent_steps_per_s']:.0f}; "
+            f"build {tr['build_s']:.1f} s)"
         )
     return 0

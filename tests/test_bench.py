@@ -29,7 +29,8 @@ def test_bench_training_reports_the_timed_iterations():
     import torch
 
     before = torch.get_num_threads()
-    r = bench.bench_training(iterations=3, threads=1, num_worlds=4, num_steps_per_env=4)
+    r = bench.bench_training(iterations=3, threads=1, num_worlds=4, num_steps_per_env=4, compile=False)
+    assert not r["compile"] and r["build_s"] > 0
     assert torch.get_num_threads() == before  # restored
     assert r["torch_threads"] == 1 and r["samples_per_iteration"] == 4 * 4 * 4
     rates = r["iterations_agent_steps_per_s"]
@@ -43,7 +44,7 @@ def test_bench_training_reports_the_timed_iterations():
 
 
 def test_bench_training_in_a_fresh_process():
-    r = bench.bench_training_fresh(1, 1, num_worlds=2, num_steps_per_env=2)
+    r = bench.bench_training_fresh(1, 1, num_worlds=2, num_steps_per_env=2, compile=False)
     assert r["torch_threads"] == 1 and r["num_worlds"] == 2 and r["iterations"] == 1
 
 

@@ -53,6 +53,13 @@ class TrainConfig:
     num_steps_per_env: int = _f(32, "rollout steps per row and iteration", range=(1, 4096))
     save_interval: int = _f(25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000))
     device: str = _f("cpu", "torch device of the engine and the networks")
+    compile: bool = _f(
+        False,
+        "compile the training worlds' engine with torch.compile (mazone.vector_env's compile key, for the "
+        "rollouts of DAgger and PPO only; validation, evaluation and recordings run the [env] config): "
+        "faster steps after a one-off compile when the run starts (about 10 s with inductor's on-disk "
+        "cache, 45 s without)",
+    )
     # PPO (rsl_rl.algorithms.PPO)
     learning_rate: float = _f(1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0))
     schedule: str = _f("adaptive", "'adaptive' (KL-driven) or 'fixed' learning rate", choices=("adaptive", "fixed"))
@@ -280,6 +287,7 @@ def default_config(scenario: str) -> TrainConfig:
     return TrainConfig(
         scenario="intersection",
         num_worlds=1024,
+        compile=True,
         num_steps_per_env=8,
         iterations=150,
         obs_normalization=True,

@@ -51,13 +51,15 @@ BEST_POLICY = "best.pt"
 
 
 def make_env(cfg: TrainConfig) -> MazoneVecEnv:
-    """The training environment of ``cfg``: ``mazone.vector_env`` wrapped for rsl-rl."""
+    """The training environment of ``cfg``: ``mazone.vector_env`` wrapped for rsl-rl (with
+    ``cfg.compile``, the engine's ``compile`` key set)."""
+    env = {**cfg.env, "compile": True} if cfg.compile else cfg.env
     venv = mazone.vector_env(
         cfg.scenario,
         num_worlds=cfg.num_worlds,
         device=cfg.device,
         num_learned=cfg.num_learned,
-        **cfg.env,
+        **env,
     )
     fraction = cfg.opponent_fraction if cfg.opponents == "pool" else 0.0
     return MazoneVecEnv(venv, opponent_fraction=fraction, seed=cfg.seed)

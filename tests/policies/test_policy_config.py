@@ -26,6 +26,16 @@ def test_precedence_defaults_toml_flags(tmp_path):
     assert config_from_args(args).obs_normalization is True
 
 
+def test_the_intersection_default_compiles_its_training_engine():
+    """The intersection default compiles the training worlds (``--no-compile`` turns it off);
+    the highway default and a plain ``TrainConfig`` do not."""
+    assert default_config("intersection").compile and "compile" not in default_config("intersection").env
+    assert not default_config("highway").compile and not TrainConfig().compile
+    assert config_from_args(_parse()).compile is True
+    assert config_from_args(_parse("--no-compile")).compile is False
+    assert config_from_args(_parse("--scenario", "highway", "--compile")).compile is True
+
+
 def test_the_toml_files_scenario_is_used_without_a_scenario_flag(tmp_path):
     path = tmp_path / "hw.toml"
     path.write_text('scenario = "highway"\nnum_worlds = 8\n')

@@ -82,6 +82,25 @@ def test_training_smoke_resume_and_eval(tmp_path):
     assert pool["episodes"] == 4
 
 
+def test_compiled_training_engine_resumes_exactly(tmp_path):
+    """``compile``: the training worlds run the compiled engine (not the env config that
+    evaluation reads), and a resumed run continues the saved one exactly."""
+    from mazone.policies.eval import policy_env_config
+
+    cfg = TrainConfig(**TINY, iterations=3, compile=True)
+    full = train(cfg, tmp_path / "a", log=lambda line: None)
+    assert full.env.venv.world.cfg.compile and full.train_config.compile
+    train(cfg.replace(iterations=2), tmp_path / "b", log=lambda line: None)
+    resumed = train(None, tmp_path / "b", resume=True, iterations=3, log=lambda line: None)
+    assert resumed.env.venv.world.cfg.compile
+    keys = ("loss_value", "loss_surrogate", "episodes")  # (mean_return is nan without finished episodes)
+    assert [[h[k] for k in keys] for h in resumed.history] == [[h[k] for k in keys] for h in full.history]
+    for key, value in full.alg.get_policy().state_dict().items():
+        assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
+    policy = load_policy(str(tmp_path / "a" / "policy.pt"), "intersection")
+    assert "compile" not in policy_env_config(policy)  # evaluation of the checkpoint stays eager
+
+
 def test_eval_cli_json_for_scripted(capsys):
     code = cli_main(
         [
@@ -155,6 +174,7 @@ def test_train_cli_and_resume_flags(tmp_path, capsys, monkeypatch):
         "4",
         "--env",
         "max_steps=20",
+        "--no-compile",  # (the compiled training engine: test_compiled_training_engine_resumes_exactly)
     ]
     assert cli_main(argv) == 0
     assert (out / "policy.pt").exists() and (out / "config.toml").exists()
