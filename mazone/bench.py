@@ -309,7 +309,7 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     }
     if not quick:
         out["memory"] = bench_memory_fresh(threads=threads)
-    small = {"num_worlds": 16, "num_steps_per_env": 4} if quick else {}
+    small = {"num_worlds": 16, "num_steps_per_env": 4, "compile": False} if quick else {}
     out["training"] = bench_training_fresh(5 if not quick else 1, _DEFAULT_THREADS, **small)
     print(f"# training: {out['training']['agent_steps_per_s']:.0f} agent-steps/s", file=sys.stderr)
     return out

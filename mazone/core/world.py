@@ -122,6 +122,24 @@ def resolve_device(device: str | torch.device) -> torch.device:
     return dev
 
 
+class CompileError(RuntimeError):
+    """``compile=True`` and torch.compile could not build the engine (e.g. no C++ compiler)."""
+
+
+def _is_compile_failure(exc: BaseException) -> bool:
+    """Whether ``exc`` comes from dynamo / inductor building a graph (not from the engine's code)."""
+    import torch._dynamo.exc as dynamo_exc
+
+    kinds: tuple[type, ...] = (dynamo_exc.BackendCompilerFailed,)
+    try:
+        from torch._inductor.exc import InductorError
+
+        kinds += (InductorError,)
+    except ImportError:  # pragma: no cover (older torch)
+        pass
+    return isinstance(exc, kinds)
+
+
 def _inductor_backend(gm: Any, example_inputs: Any) -> Any:
     """Inductor with :data:`COMPILE_OPTIONS` (one module-level function: dynamo reuses compiled
     graphs across engines only for the same backend object)."""
@@ -256,11 +274,22 @@ class World:
                 torch.where(conf.exists, conf.s_in, inf).amin(1) - LC_BLOCK_BEFORE_M,
                 torch.where(conf.exists, conf.s_out, -inf).amax(1),
             )
-        if cfg.compile:
+        if not cfg.compile:
+            self.ctl = self.scripted_control()
+            return
+        try:  # the first graphs compile here: a machine without a working C++ compiler fails now
             self._compile()
-        self.ctl = self.scripted_control()
-        if cfg.compile:
+            self.ctl = self.scripted_control()
             self._precompile_spawns()
+        except Exception as exc:  # dynamo / inductor wrap the cause in their own exception types
+            if not _is_compile_failure(exc):
+                raise
+            lines = str(exc).strip().splitlines()
+            raise CompileError(
+                f"compile=True: torch.compile could not build the engine ({type(exc).__name__}"
+                f"{': ' + lines[0] if lines else ''}). Inductor needs a working C++ compiler; "
+                "without one, run the eager engine: compile=False (mazone train: --no-compile)"
+            ) from exc
 
     def _compile(self) -> None:
         """``compile``: the step up to the spawns (:meth:`_core`: dynamics with the route

@@ -16,6 +16,7 @@ import json
 import sys
 import time
 
+from mazone.core.world import CompileError
 from mazone.explain.attribution import BASELINES
 from mazone.explain.ig import PRECISIONS
 
@@ -108,7 +109,7 @@ def main(args: argparse.Namespace) -> int:
             final_observation=False,
             **policy_env_config(policy),
         )
-    except ValueError as exc:
+    except (ValueError, CompileError) as exc:
         print(f"mazone explain: error: {exc}", file=sys.stderr)
         return 2
     progress = not args.no_progress

@@ -17,6 +17,7 @@ import sys
 
 import torch
 
+from mazone.core.world import CompileError
 from mazone.policies.config import SCENARIOS, parse_value
 
 
@@ -97,7 +98,7 @@ def main(args: argparse.Namespace) -> int:
             opponent_fraction=args.opponent_fraction,
             deterministic=not args.stochastic,
         )
-    except ValueError as exc:
+    except (ValueError, CompileError) as exc:
         print(f"mazone eval: error: {exc}", file=sys.stderr)
         return 2
     result = {

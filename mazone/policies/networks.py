@@ -316,11 +316,10 @@ class ResidualSetNet(nn.Module):
         )
         self.register_buffer("other_index", torch.tensor(other, dtype=torch.long))
         # Contiguous column sets are read as views (narrow), the others by index_select: the
-        # copies took 15 % of a 4,096-row forward pass of the intersection default.
-        self._spans = {
-            name: _span(getattr(self, name).tolist())
-            for name in ("ego_index", "route_index", "neighbor_index", "other_index")
-        }
+        # copies took 15 % of a 4,096-row forward pass of the intersection default. The spans
+        # follow the index buffers (recomputed after a load_state_dict).
+        self._update_spans()
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._update_spans())
 
         def encoder(width: int, layers: int) -> nn.Sequential:
             modules: list[nn.Module] = [
@@ -353,6 +352,12 @@ class ResidualSetNet(nn.Module):
         for module in pre:
             h = module(h)
         return act(h.amax(dim=-2))
+
+    def _update_spans(self) -> None:
+        self._spans = {
+            name: _span(getattr(self, name).tolist())
+            for name in ("ego_index", "route_index", "neighbor_index", "other_index")
+        }
 
     def _columns(self, x: torch.Tensor, name: str) -> torch.Tensor:
         """The columns of the index buffer ``name`` of ``x [..., F]`` (a view where contiguous)."""

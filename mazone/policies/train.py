@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
-import itertools
 import json
 import math
 import tempfile
@@ -42,7 +41,7 @@ from mazone.policies.config import TrainConfig
 from mazone.policies.imitation import BUFFER_DIR
 from mazone.policies.loader import Policy, load_policy
 from mazone.policies.networks import layout_to_ranges
-from mazone.policies.optim import adam
+from mazone.policies.optim import fuse_rsl_optimizer
 from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
 
 LAST = "last.pt"
@@ -235,11 +234,8 @@ class SelfPlayRunner(OnPolicyRunner):
         with contextlib.redirect_stdout(io.StringIO()):
             super().__init__(env, copy.deepcopy(self.rsl_cfg), log_dir=None, device=cfg.device)
         # rsl-rl's PPO optimizer (its "adam": torch's default Adam) on the same parameters, with
-        # the fused kernel (mazone.policies.optim.adam).
-        self.alg.optimizer = adam(
-            dict.fromkeys(itertools.chain(self.alg.actor.parameters(), self.alg.critic.parameters())),
-            cfg.learning_rate,
-        )
+        # the fused kernel.
+        self.alg.optimizer = fuse_rsl_optimizer(self.alg.optimizer)
         self.env: MazoneVecEnv
         self.iteration = 0
         self.history: list[dict[str, float]] = []
@@ -512,7 +508,7 @@ class SelfPlayRunner(OnPolicyRunner):
             "mazone_version": mazone.__version__,
             "scenario": self.train_config.scenario,
             "train_config": self.train_config.to_dict(),
-            "env_config": _plain(config),
+            "env_config": _plain({k: v for k, v in config.items() if k != "compile"}),  # (the training engine's)
             "spaces": spaces,
             "rsl_cfg": copy.deepcopy(self.rsl_cfg),
             "iteration": self.iteration,
@@ -588,6 +584,7 @@ def train(
     iterations: int | None = None,
     log: Callable[[str], None] = print,
     _last: dict | None = None,
+    compile: bool | None = None,  # noqa: A002
 ) -> SelfPlayRunner:
     """Train until ``iterations`` (default ``cfg.iterations``) PPO iterations are done in total.
 
@@ -597,6 +594,10 @@ def train(
         resume: Continue the run in ``out_dir`` from ``last.pt``: the engine state, the RNGs,
             the optimizer and the opponent pool continue exactly.
         iterations: New total iteration count (e.g. to extend a resumed run).
+        compile: With ``resume``: run the training engine compiled (``True``) or eager
+            (``False``) from here on, whatever the run used (``None``: as stored). The engine's
+            state does not depend on it, but the continuation then follows the uninterrupted run
+            to float rounding only.
         log: Receives one line per iteration.
         _last: (internal) the run's ``last.pt`` as the caller already read it with
             :func:`read_checkpoint` (``mazone train --resume``), so that it is read once.
@@ -622,6 +623,12 @@ def train(
                 f"= {iterations} is below that (it is the total to reach, not a number to add)"
             )
         cfg = cfg.replace(iterations=iterations)
+    if compile is not None:
+        if not resume:
+            raise ValueError("compile= is for resume; set it in the config otherwise")
+        if compile != cfg.compile:
+            log(f"resume: the training engine runs {'compiled' if compile else 'eagerly'} from here on")
+        cfg = cfg.replace(compile=bool(compile))
     env = make_env(cfg)
     runner = SelfPlayRunner(env, cfg, out_dir, log=log)
     if resume:

@@ -15,6 +15,7 @@ import sys
 
 import torch
 
+from mazone.core.world import CompileError
 from mazone.policies.config import (
     SCENARIOS,
     add_config_arguments,
@@ -59,11 +60,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         log = lambda line: print(line, flush=True)  # noqa: E731
         if args.resume:
-            extra = [n for n in explicit_flags(args) if n != "iterations"]
+            extra = [n for n in explicit_flags(args) if n not in ("iterations", "compile")]
             if extra or args.config:
                 raise ValueError(
-                    "--resume continues with the run's stored config; only --iterations may be "
-                    f"given (got {extra + (['--config'] if args.config else [])})"
+                    "--resume continues with the run's stored config; only --iterations and "
+                    f"--compile / --no-compile may be given (got {extra + (['--config'] if args.config else [])})"
                 )
             last = _read_last(args.out)
             stored = str(last["scenario"])
@@ -72,12 +73,14 @@ def main(args: argparse.Namespace) -> int:
                     f"--scenario {args.scenario!r}: the run in {args.out!r} trains {stored!r} (--resume continues it)"
                 )
             args.scenario = stored
-            runner = train(None, args.out, resume=True, iterations=args.iterations, log=log, _last=last)
+            runner = train(
+                None, args.out, resume=True, iterations=args.iterations, log=log, _last=last, compile=args.compile
+            )
         else:
             cfg = config_from_args(args)
             args.scenario = cfg.scenario
             runner = train(cfg, args.out, log=log)
-    except ValueError as exc:
+    except (ValueError, CompileError) as exc:
         print(f"mazone train: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

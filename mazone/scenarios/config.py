@@ -150,11 +150,11 @@ class ScenarioConfig:
     compile: bool = _f(
         False,
         "compile the step (dynamics, lane changes, collisions, outcome, scripted controller), the "
-        "observation and the KPI update with torch.compile (inductor, scalar loops): several times "
-        "faster for small batches such as the single-world PettingZoo env (up to about 64 worlds; "
-        "from 256 worlds on the eager engine is faster), after a "
-        "one-off compile when the world is built (seconds with inductor's on-disk cache, about a "
-        "minute without); equal to the eager engine up to float rounding, not bit for bit",
+        "observation and the KPI update with torch.compile (inductor, scalar loops; needs a C++ "
+        "compiler): several times faster for small batches such as the single-world PettingZoo env "
+        "(4-5x), about 1.2-1.6x at 1,024 worlds (mazone bench), after a one-off compile when the world "
+        "is built (seconds with inductor's on-disk cache, about a minute without); equal to the eager "
+        "engine up to float rounding, not bit for bit",
     )
     render_mode: Any = _f(
         None,

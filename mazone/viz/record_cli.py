@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from mazone.core.world import CompileError
 from mazone.scenarios.config import CONFIGS
 from mazone.viz.rerun_logger import partial_path
 from mazone.viz.rollout import BASELINE_CHOICES, record_policy
@@ -85,7 +86,7 @@ def main(args: argparse.Namespace) -> int:
             explain_output=args.explain_output,
             deterministic=not args.stochastic,
         )
-    except (ValueError, OSError, KeyboardInterrupt) as exc:
+    except (ValueError, OSError, KeyboardInterrupt, CompileError) as exc:
         fresh = partial.exists() and partial.stat().st_mtime_ns != stale
         kept = f"; the steps recorded so far are in {partial}" if fresh else ""
         if isinstance(exc, KeyboardInterrupt):

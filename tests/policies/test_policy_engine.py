@@ -99,6 +99,32 @@ def test_compiled_training_engine_resumes_exactly(tmp_path):
         assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
     policy = load_policy(str(tmp_path / "a" / "policy.pt"), "intersection")
     assert "compile" not in policy_env_config(policy)  # evaluation of the checkpoint stays eager
+    assert "compile" not in policy.checkpoint["env_config"]
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        full.learn(1)
+    assert any(e.name.startswith("Torch-Compiled Region") for e in prof.events())  # it ran compiled
+    # A resumed run may switch the engine (its state does not depend on it).
+    lines = []
+    eager = train(None, tmp_path / "b", resume=True, iterations=4, log=lines.append, compile=False)
+    assert not eager.env.venv.world.cfg.compile and "runs eagerly from here on" in lines[0]
+    with pytest.raises(ValueError, match="compile= is for resume"):
+        train(cfg, tmp_path / "c", compile=False)
+
+
+def test_a_failing_compiler_is_a_clear_error(tmp_path):
+    """Without a working C++ compiler the compiled default fails when the engine is built, with a
+    message that names the way out (no traceback)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "CXX": str(tmp_path / "no-such-compiler"), "TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "c")}
+    argv = [sys.executable, "-m", "mazone", "train", "--out", str(tmp_path / "run"), "--num-worlds", "2"]
+    argv += ["--num-learned", "1", "--iterations", "1", "--imitation-iterations", "0", "--threads", "1"]
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "mazone train: error: compile=True: torch.compile could not build the engine" in proc.stderr
+    assert "--no-compile" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_eval_cli_json_for_scripted(capsys):
@@ -195,6 +221,7 @@ def test_train_cli_and_resume_flags(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(torch, "load", counting_load)
     assert cli_main(["train", "--out", str(out), "--resume", "--iterations", "2"]) == 0
     assert reads.count(str(out / "last.pt")) == 1, reads  # read once (it holds every world's state)
+    assert cli_main(["train", "--out", str(out), "--resume", "--iterations", "3", "--no-compile"]) == 0
 
 
 def test_meta_actions_train_and_evaluate_through_both_backends(tmp_path):

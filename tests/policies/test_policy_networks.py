@@ -201,7 +201,7 @@ def test_normalizer_update_matches_rsl_rl(until):
             torch.testing.assert_close(getattr(ours, name), getattr(ref, name), rtol=1e-5, atol=1e-4)
     assert int(ours.count) == (256 + 128 + 64 if until else 480)
     ours.eval()
-    before = ours.state_dict()
+    before = {k: v.clone() for k, v in ours.state_dict().items()}
     update_normalizer(ours, torch.randn(16, F))
     assert all(torch.equal(before[k], v) for k, v in ours.state_dict().items())
 
@@ -222,6 +222,18 @@ def test_contiguous_columns_are_views_with_the_same_output():
     assert net._spans["ego_index"] == (0, 5) and net._spans["neighbor_index"] == (5, K * D)
     assert net._spans["other_index"] == (5 + K * D + 8, 3 + 7)
     x = _obs(64)["critic"]
+    assert net._columns(x, "ego_index").data_ptr() == x.data_ptr()  # a view, not a copy
     out = net(x)
     net._spans = dict.fromkeys(net._spans)  # every part through index_select
     torch.testing.assert_close(net(x), out, rtol=1e-6, atol=1e-6)
+
+
+def test_column_spans_follow_loaded_index_buffers():
+    """A state dict with other index buffers: the loaded buffers decide the columns read."""
+    other = dict(LAYOUT, ego=slice(FC - 5, FC))  # the same widths: ego from the critic's last columns
+    a = ResidualSetNet(FC, 2, layout_to_ranges(LAYOUT), encoder_dim=8, hidden_dim=16)
+    b = ResidualSetNet(FC, 2, layout_to_ranges(other), encoder_dim=8, hidden_dim=16)
+    a.load_state_dict(b.state_dict())
+    assert a._spans["ego_index"] == (FC - 5, 5) and a._spans["other_index"] is None
+    x = _obs(16)["critic"]
+    torch.testing.assert_close(a(x), b(x))

@@ -184,3 +184,29 @@ def test_a_bad_opponent_checkpoint_fails_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         train(cfg, tmp_path / "run", log=lambda line: None)
     assert not (tmp_path / "run").exists()  # nothing written: no run folder, config or last.pt
+
+
+def test_every_training_optimizer_is_the_fused_adam_over_its_parameters(tmp_path):
+    """PPO's optimizer is rebuilt fused over rsl-rl's actor and critic parameters (in rsl-rl's
+    order, with its learning rate); the anchor's and DAgger's are fused too."""
+    import itertools
+
+    from mazone.policies.imitation import Dagger
+    from mazone.policies.optim import fuse_rsl_optimizer
+
+    runner, _ = _runner(tmp_path, imitation_anchor_updates=2, learning_rate=3e-4)
+    alg = runner.alg
+    (group,) = alg.optimizer.param_groups
+    expected = list(dict.fromkeys(itertools.chain(alg.actor.parameters(), alg.critic.parameters())))
+    assert group["fused"] is True and group["lr"] == 3e-4
+    assert len(group["params"]) == len(expected) and all(p is q for p, q in zip(group["params"], expected, strict=True))
+    assert runner.anchor.optimizer.param_groups[0]["fused"] is True
+    assert Dagger(runner).optimizer.param_groups[0]["fused"] is True
+    runner.learn(1)  # the fused steps run
+    # Anything but a fresh default Adam (another optimizer, other settings, a state) is kept.
+    params = [torch.nn.Parameter(torch.zeros(3))]
+    for opt in (torch.optim.SGD(params, lr=0.1), torch.optim.Adam(params, lr=0.1, weight_decay=0.01)):
+        assert fuse_rsl_optimizer(opt) is opt
+    assert fuse_rsl_optimizer(torch.optim.Adam(params, lr=0.1)).param_groups[0]["fused"] is True
+    complex_params = [torch.nn.Parameter(torch.zeros(2, dtype=torch.complex64))]
+    assert not fuse_rsl_optimizer(torch.optim.Adam(complex_params, lr=0.1)).param_groups[0]["fused"]
