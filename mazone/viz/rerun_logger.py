@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import os
 import uuid
+import warnings
 from collections import defaultdict, deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -201,7 +202,10 @@ class RerunLogger:
         elif self._steps_logged == 0:
             self.abort()
         else:
-            self.close(partial=True)
+            try:
+                self.close(partial=True)
+            except OSError as move_exc:  # the block's own exception goes on; say where the data is
+                warnings.warn(f"RerunLogger: {move_exc}", RuntimeWarning, stacklevel=2)
 
     @property
     def partial_path(self) -> Path | None:

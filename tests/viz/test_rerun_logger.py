@@ -310,3 +310,17 @@ def test_a_folder_as_the_path_is_refused_at_once_and_a_failed_move_keeps_the_fil
         lg.close()
     kept = Path(str(info.value).rsplit("it is kept in ", 1)[1].strip("'"))
     assert kept.name.endswith(".tmp") and kept.stat().st_size > 0
+
+
+def test_a_failed_partial_move_leaves_the_blocks_exception_and_warns(tmp_path):
+    """A ``with`` block that raises after steps were logged: the partial recording goes beside
+    the path; when even that move fails, the block's own exception propagates and a warning says
+    where the data is kept (before, the OSError replaced the block's exception)."""
+    path = tmp_path / "late.rrd"
+    with pytest.warns(RuntimeWarning, match="it is kept in") as caught:
+        with pytest.raises(KeyError, match="boom"), RerunLogger(path) as lg:
+            lg.log_step(0, moving_frame(0))
+            lg.partial_path.mkdir()  # the partial file's place is taken meanwhile
+            raise KeyError("boom")
+    kept = str(caught[0].message).rsplit("it is kept in ", 1)[1].strip("'")
+    assert kept.endswith(".tmp") and len(read_rows(kept)["/world/vehicles/learned"]) == 1
