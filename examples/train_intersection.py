@@ -27,7 +27,9 @@ args = parser.parse_args()
 # 1. Config: the scenario defaults, changed where you like (every field is validated).
 cfg = default_config("intersection").replace(iterations=args.iterations, num_learned=4)
 
-# 2. Environment: mazone.vector_env (batched worlds) wrapped as an rsl-rl VecEnv.
+# 2. Environment: mazone.vector_env (batched worlds) wrapped as an rsl-rl VecEnv. The intersection
+#    default compiles the training engine (cfg.compile: about 10 s at the start with inductor's
+#    on-disk cache; .replace(compile=False) runs it eagerly).
 env = make_env(cfg)
 print(f"{env.num_envs} learned cars in {cfg.num_worlds} worlds, obs {env.venv.obs_dim} features")
 
