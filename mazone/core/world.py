@@ -71,6 +71,13 @@ DENSE_SPAWN_ROWS = 512
 many learned slots (``num_worlds * num_learned``); above it, the few slots that respawn are
 checked on their own (the eager code: the same cars), which costs less than every slot."""
 
+SPAWN_BUCKET_ROWS = 256
+"""Above :data:`DENSE_SPAWN_ROWS` learned slots, a compiled engine checks up to this many
+respawning slots in one graph of this fixed size (the respawning slots first, then other slots,
+computed and dropped); more at once are checked eagerly. With random actions at 1,024 worlds x 8,
+150-225 learned cars respawn a step; the respawns took 2.4 ms of a 24 ms step eagerly, 1.5 ms
+this way (2 threads; the graph's fixed cost is the placement's passes over every slot)."""
+
 LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
 """MOBIL makes no lane change into a route with conflict zones (a merge) from
 ``LC_BLOCK_BEFORE_M`` m plus ``LC_BLOCK_BEFORE_S`` s of driving at the car's speed before them to
@@ -781,16 +788,22 @@ class World:
 
         Eager, the checks run on the slots in ``mask`` only; with ``compile`` and at most
         :data:`DENSE_SPAWN_ROWS` learned slots (or ``dense=True``), on every learned slot (fixed
-        shapes, one compiled graph) with the eager engine's random numbers: the same cars.
-        Reset's placements run eager (another candidate count would compile a second graph).
+        shapes, one compiled graph) with the eager engine's random numbers: the same cars. With
+        ``compile`` and more learned slots, up to :data:`SPAWN_BUCKET_ROWS` respawning slots are
+        checked in one compiled graph of that many rows (:meth:`_spawn_learned_bucket`), more
+        eagerly. Reset's placements run eager (another candidate count would compile a second graph).
         """
         if not bool(mask.any()):
             return
         n_c, w_n, n_l = self.scenario.learned_cells.shape[0], self.num_worlds, self.num_learned
         perm_u = self._rand(w_n, n_c)
+        bucket = dense is None and self._bucket_rows() > 0
         if dense is None:
             dense = self._dense_learned_spawns()
-        if dense:
+        n_p = int(mask.sum()) if bucket else 0
+        if bucket and n_p <= self._bucket_rows():
+            conflicts = self._spawn_learned_bucket(mask, perm_u, candidates, n_p)
+        elif dense:
             # The eager draws ([spawns, candidates] each), placed at the rows of their slots.
             flat = mask.reshape(-1)
             n_p = int(flat.sum())
@@ -804,6 +817,33 @@ class World:
             u_s0 = self._rand(len(w_idx), candidates)
             conflicts = self._spawn_learned_rows(mask, w_idx, l_idx, perm_u, u_s0, self._rand(*u_s0.shape), True)
         self.stats["spawn_conflicts"] += int(conflicts)
+
+    def _bucket_rows(self) -> int:
+        """Rows of the compiled respawn graph over the respawning slots (0: none; compiled
+        engines with more than :data:`DENSE_SPAWN_ROWS` learned slots)."""
+        rows = self.num_worlds * self.num_learned
+        if not self.cfg.compile or rows <= DENSE_SPAWN_ROWS:
+            return 0
+        return min(SPAWN_BUCKET_ROWS, rows)
+
+    def _spawn_learned_bucket(
+        self, mask: torch.Tensor, perm_u: torch.Tensor, candidates: int, n_p: int, rows: int | None = None
+    ) -> torch.Tensor:
+        """:meth:`_spawn_learned_rows` on ``rows`` (default :meth:`_bucket_rows`) distinct learned
+        slots: the ``n_p <= rows`` slots of ``mask`` first (in the eager engine's order, with its
+        random numbers), then slots outside it (computed and dropped: their rows write nothing, as
+        in the graph over every slot). Compiled with ``compile``; the same cars as eager."""
+        rows = self._bucket_rows() if rows is None else rows
+        flat = mask.reshape(-1)
+        order = torch.argsort((~flat).to(torch.int8), stable=True)[:rows]  # mask rows first
+        n_l = self.num_learned
+        u = torch.zeros(2, rows, candidates, device=self.device)
+        u[0, :n_p] = self._rand(n_p, candidates)
+        u[1, :n_p] = self._rand(n_p, candidates)
+        rows_fn = self._spawn_learned_dense if self.cfg.compile else self._spawn_learned_rows
+        conflicts = rows_fn(mask, order // n_l, order % n_l, perm_u, u[0], u[1], False)
+        self._lane_change_phases(torch.nn.functional.pad(mask, (0, self.num_slots - n_l)))
+        return conflicts
 
     def _dense_learned_spawns(self) -> bool:
         """Respawns run as the compiled graph over every learned slot: ``compile`` and at most
@@ -835,6 +875,12 @@ class World:
             perm_u = torch.zeros(w_n, n_c, device=self.device)
             u = torch.zeros(2, w_n * n_l, SPAWN_CANDIDATES, device=self.device)
             self._spawn_learned_all(mask, perm_u, u)
+        elif n_l and self._bucket_rows():
+            mask = torch.zeros(w_n, n_l, dtype=torch.bool, device=self.device)
+            perm_u = torch.zeros(w_n, self.scenario.learned_cells.shape[0], device=self.device)
+            state = self.gen.get_state()
+            self._spawn_learned_bucket(mask, perm_u, SPAWN_CANDIDATES, 0)
+            self.gen.set_state(state)  # (its lane-change phases drew numbers: nothing was placed)
         if v_n > n_l and self.cfg.traffic_density > 0:
             e_n = self.scenario.entry_routes.shape[0]
             u = torch.zeros(4, w_n, e_n, device=self.device)

@@ -94,18 +94,27 @@ def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
         mask = torch.rand(6, 4, generator=gen) < 0.4
         mask[0, :] = True  # every slot of one world at once (disjoint cells)
         worlds = []
-        for dense in (False, True):
+        # eager rows; every slot; then the respawning slots first in a fixed number of rows (the
+        # compiled engine's above DENSE_SPAWN_ROWS, run eagerly here): all 24 slots, 20, exactly them
+        for mode in (False, True, 24, 20, "exact"):
             w = World(cfg, num_worlds=6, seed=2)
             snapshot.load_state_dict(w, saved)
             w.state.alive[:, :4] &= ~mask
-            w.spawn_learned(mask, dense=dense)
+            if isinstance(mode, bool):
+                w.spawn_learned(mask, dense=mode)
+            else:
+                rows = int(mask.sum()) if mode == "exact" else mode
+                w._bucket_rows = lambda rows=rows: rows  # noqa: B023
+                w.spawn_learned(mask)
             worlds.append(w)
-        sparse, dense_w = worlds
-        for name, value in vars(sparse.state).items():
-            assert torch.equal(value, getattr(dense_w.state, name)), name
-        assert torch.equal(sparse.next_vid, dense_w.next_vid)
-        assert sparse.stats == dense_w.stats
-        assert bool(dense_w.state.alive[:, :4][mask].all())
+        sparse = worlds[0]
+        for other in worlds[1:]:
+            for name, value in vars(sparse.state).items():
+                assert torch.equal(value, getattr(other.state, name)), name
+            assert torch.equal(sparse.next_vid, other.next_vid)
+            assert sparse.stats == other.stats
+            assert torch.equal(sparse.gen.get_state(), other.gen.get_state())
+        assert bool(sparse.state.alive[:, :4][mask].all())
 
 
 @pytest.mark.parametrize("s_b", [111.0, 112.3])

@@ -222,12 +222,13 @@ def test_shared_graphs_keep_each_engines_constants(config):
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("dense_rows", [512, 0])
-def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows):
+@pytest.mark.parametrize("dense_rows, bucket_rows", [(512, 256), (0, 256), (0, 1)])
+def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_rows):
     """From one snapshot, a compiled engine's learned respawns and scripted arrivals (graphs over
     every slot / world) leave exactly the eager engine's state; building the spawn graphs with the
     engine changes nothing. Above ``DENSE_SPAWN_ROWS`` learned slots (here 0) a compiled engine
-    checks the respawning slots only, eagerly: the same cars again."""
+    checks the respawning slots first in a graph of ``SPAWN_BUCKET_ROWS`` rows (here all 8), or,
+    when more respawn than that (here 1), eagerly: the same cars again."""
     import torch
 
     from mazone.core import snapshot, world
@@ -235,6 +236,7 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows):
     from mazone.scenarios.config import make_config
 
     monkeypatch.setattr(world, "DENSE_SPAWN_ROWS", dense_rows)
+    monkeypatch.setattr(world, "SPAWN_BUCKET_ROWS", bucket_rows)
 
     eager, compiled = (World(make_config("intersection", num_learned=2, compile=c), 4, seed=5) for c in (False, True))
     assert all(torch.equal(v, getattr(compiled.state, k)) for k, v in vars(eager.state).items())
@@ -250,7 +252,7 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows):
         for w in (eager, compiled):
             w.state.alive[:, :2] &= ~mask
             regions = _compiled_regions(lambda: w.spawn_learned(mask))  # noqa: B023
-            assert (regions > 0) == (w is compiled and dense_rows > 0)
+            assert (regions > 0) == (w is compiled and (dense_rows > 0 or bucket_rows > 1))
             w._spawn_scripted(rate=3.0)
         for name, value in vars(eager.state).items():
             assert torch.equal(value, getattr(compiled.state, name)), name
