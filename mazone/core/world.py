@@ -78,6 +78,12 @@ computed and dropped); more at once are checked eagerly. With random actions at 
 150-225 learned cars respawn a step; the respawns took 2.4 ms of a 24 ms step eagerly, 1.5 ms
 this way (2 threads; the graph's fixed cost is the placement's passes over every slot)."""
 
+ARRIVAL_BUCKET_WORLDS = 128
+"""A compiled engine with more worlds checks the scripted arrivals of up to this many worlds with
+an arrival in one graph of this fixed size (those worlds first, then worlds without one, which
+place nothing); more at once are checked in the graph over every world. About 48 of 1,024
+intersection worlds have an arrival in a step at the default density."""
+
 LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
 """MOBIL makes no lane change into a route with conflict zones (a merge) from
 ``LC_BLOCK_BEFORE_M`` m plus ``LC_BLOCK_BEFORE_S`` s of driving at the car's speed before them to
@@ -635,7 +641,8 @@ class World:
     def _spawn_scripted(self, rate: float = 1.0) -> None:
         """Poisson arrivals at every entry (``traffic_density`` per second); an arrival enters when
         its entry is clear and a scripted slot is free. Eager, only worlds with an arrival are
-        examined; with ``compile``, every world in one compiled graph (when any has an arrival)."""
+        examined; with ``compile``, every world in one compiled graph (when any has an arrival), or,
+        above :data:`ARRIVAL_BUCKET_WORLDS` worlds, that many worlds, those with an arrival first."""
         n_s = self.num_slots - self.num_learned
         if n_s == 0 or self.cfg.traffic_density <= 0:
             return
@@ -643,10 +650,16 @@ class World:
         u = self._rand(4, w_n, e_n)
         arrive = u[0] < self.cfg.traffic_density * self.dt * rate
         if self.cfg.compile:
-            if not bool(arrive.any()):
+            has = arrive.any(1)
+            n_a = int(has.sum())
+            if n_a == 0:
                 return
-            worlds = torch.arange(w_n, device=self.device)
-            spawned, mask = self._spawn_scripted_rows(worlds, arrive, u, dense=True)
+            if w_n > ARRIVAL_BUCKET_WORLDS and n_a <= ARRIVAL_BUCKET_WORLDS:  # the worlds with one first
+                worlds = torch.argsort((~has).to(torch.int8), stable=True)[:ARRIVAL_BUCKET_WORLDS]
+                spawned, mask = self._spawn_scripted_rows(worlds, arrive[worlds], u[:, worlds], dense=True)
+            else:
+                worlds = torch.arange(w_n, device=self.device)
+                spawned, mask = self._spawn_scripted_rows(worlds, arrive, u, dense=True)
             spawned = int(spawned)
             if spawned:  # drawn only when a car enters, as eager
                 self._lane_change_phases(mask)
@@ -886,6 +899,9 @@ class World:
             u = torch.zeros(4, w_n, e_n, device=self.device)
             arrive = torch.zeros(w_n, e_n, dtype=torch.bool, device=self.device)
             self._spawn_scripted_rows(torch.arange(w_n, device=self.device), arrive, u, dense=True)
+            if w_n > ARRIVAL_BUCKET_WORLDS:
+                b = ARRIVAL_BUCKET_WORLDS
+                self._spawn_scripted_rows(torch.arange(b, device=self.device), arrive[:b], u[:, :b], dense=True)
 
     def _spawn_learned_rows(
         self,

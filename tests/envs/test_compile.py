@@ -222,13 +222,15 @@ def test_shared_graphs_keep_each_engines_constants(config):
     torch.testing.assert_close(obs_c, obs_e, atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("dense_rows, bucket_rows", [(512, 256), (0, 256), (0, 1)])
-def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_rows):
+@pytest.mark.parametrize("dense_rows, bucket_rows, arrival_worlds", [(512, 256, 128), (0, 256, 2), (0, 1, 1)])
+def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_rows, arrival_worlds):
     """From one snapshot, a compiled engine's learned respawns and scripted arrivals (graphs over
     every slot / world) leave exactly the eager engine's state; building the spawn graphs with the
     engine changes nothing. Above ``DENSE_SPAWN_ROWS`` learned slots (here 0) a compiled engine
     checks the respawning slots first in a graph of ``SPAWN_BUCKET_ROWS`` rows (here all 8), or,
-    when more respawn than that (here 1), eagerly: the same cars again."""
+    when more respawn than that (here 1), eagerly: the same cars again. With more worlds than
+    ``ARRIVAL_BUCKET_WORLDS`` (here 2 or 1 of 4), the scripted arrivals of that many worlds, those
+    with an arrival first, are checked in a graph of that size (more at once: every world)."""
     import torch
 
     from mazone.core import snapshot, world
@@ -237,6 +239,7 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_ro
 
     monkeypatch.setattr(world, "DENSE_SPAWN_ROWS", dense_rows)
     monkeypatch.setattr(world, "SPAWN_BUCKET_ROWS", bucket_rows)
+    monkeypatch.setattr(world, "ARRIVAL_BUCKET_WORLDS", arrival_worlds)
 
     eager, compiled = (World(make_config("intersection", num_learned=2, compile=c), 4, seed=5) for c in (False, True))
     assert all(torch.equal(v, getattr(compiled.state, k)) for k, v in vars(eager.state).items())
@@ -246,6 +249,7 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_ro
     saved = snapshot.state_dict(eager)
     snapshot.load_state_dict(compiled, saved)
     gen = torch.Generator().manual_seed(1)
+    spawned = eager.stats["scripted_spawned"]
     for _ in range(4):
         mask = torch.rand(4, 2, generator=gen) < 0.5
         mask[0] = True
@@ -258,6 +262,7 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_ro
             assert torch.equal(value, getattr(compiled.state, name)), name
         assert torch.equal(eager.next_vid, compiled.next_vid) and eager.stats == compiled.stats
         assert torch.equal(eager.gen.get_state(), compiled.gen.get_state())
+    assert eager.stats["scripted_spawned"] > spawned  # arrivals were placed on the way
 
 
 def test_compiled_engines_of_other_shapes_stay_compiled():
