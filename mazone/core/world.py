@@ -98,6 +98,12 @@ _SPAWN_FIELDS = ("alive", "x", "y", "speed", "length", "route", "prev_route", "s
 """The state fields the spawn checks read (:func:`mazone.core.traffic.path_positions` and the gaps)."""
 
 
+def flagged_first(flags: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Indices along ``dim`` that put the ``True`` entries of the bool ``flags`` first and the
+    others after them, each in their order (a stable sort)."""
+    return torch.argsort((~flags).to(torch.int8), dim=dim, stable=True)
+
+
 def _select_worlds(st: VehicleState, idx: torch.Tensor) -> VehicleState:
     """The rows ``idx`` of the spawn fields of ``st`` (a partial state: copies, not views)."""
     sub = object.__new__(VehicleState)
@@ -655,11 +661,11 @@ class World:
             if n_a == 0:
                 return
             if w_n > ARRIVAL_BUCKET_WORLDS and n_a <= ARRIVAL_BUCKET_WORLDS:  # the worlds with one first
-                worlds = torch.argsort((~has).to(torch.int8), stable=True)[:ARRIVAL_BUCKET_WORLDS]
-                spawned, mask = self._spawn_scripted_rows(worlds, arrive[worlds], u[:, worlds], dense=True)
+                worlds = flagged_first(has)[:ARRIVAL_BUCKET_WORLDS]
+                arrive, u = arrive[worlds], u[:, worlds]
             else:
                 worlds = torch.arange(w_n, device=self.device)
-                spawned, mask = self._spawn_scripted_rows(worlds, arrive, u, dense=True)
+            spawned, mask = self._spawn_scripted_rows(worlds, arrive, u, dense=True)
             spawned = int(spawned)
             if spawned:  # drawn only when a car enters, as eager
                 self._lane_change_phases(mask)
@@ -706,7 +712,7 @@ class World:
         take = empty & (rank < arrive.sum(1, keepdim=True))
         if not dense and not bool(take.any()):
             return take.sum(), take
-        entry = torch.argsort((~arrive).to(torch.int8), dim=1, stable=True).gather(1, rank.clamp(0, e_n - 1))
+        entry = flagged_first(arrive, dim=1).gather(1, rank.clamp(0, e_n - 1))
 
         def full(t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
             out = torch.zeros_like(like)
@@ -806,20 +812,19 @@ class World:
         checked in one compiled graph of that many rows (:meth:`_spawn_learned_bucket`), more
         eagerly. Reset's placements run eager (another candidate count would compile a second graph).
         """
-        if not bool(mask.any()):
+        n_p = int(mask.sum())
+        if n_p == 0:
             return
         n_c, w_n, n_l = self.scenario.learned_cells.shape[0], self.num_worlds, self.num_learned
         perm_u = self._rand(w_n, n_c)
-        bucket = dense is None and self._bucket_rows() > 0
+        bucket = dense is None and n_p <= self._bucket_rows()  # (0 rows: no bucket graph)
         if dense is None:
             dense = self._dense_learned_spawns()
-        n_p = int(mask.sum()) if bucket else 0
-        if bucket and n_p <= self._bucket_rows():
+        if bucket:
             conflicts = self._spawn_learned_bucket(mask, perm_u, candidates, n_p)
         elif dense:
             # The eager draws ([spawns, candidates] each), placed at the rows of their slots.
             flat = mask.reshape(-1)
-            n_p = int(flat.sum())
             u = torch.zeros(2, w_n * n_l, candidates, device=self.device)
             u[0, flat] = self._rand(n_p, candidates)
             u[1, flat] = self._rand(n_p, candidates)
@@ -839,20 +844,19 @@ class World:
             return 0
         return min(SPAWN_BUCKET_ROWS, rows)
 
-    def _spawn_learned_bucket(
-        self, mask: torch.Tensor, perm_u: torch.Tensor, candidates: int, n_p: int, rows: int | None = None
-    ) -> torch.Tensor:
-        """:meth:`_spawn_learned_rows` on ``rows`` (default :meth:`_bucket_rows`) distinct learned
-        slots: the ``n_p <= rows`` slots of ``mask`` first (in the eager engine's order, with its
-        random numbers), then slots outside it (computed and dropped: their rows write nothing, as
-        in the graph over every slot). Compiled with ``compile``; the same cars as eager."""
-        rows = self._bucket_rows() if rows is None else rows
+    def _spawn_learned_bucket(self, mask: torch.Tensor, perm_u: torch.Tensor, cands: int, n_p: int) -> torch.Tensor:
+        """:meth:`_spawn_learned_rows` on :meth:`_bucket_rows` distinct learned slots: the
+        ``n_p`` slots of ``mask`` first (in the eager engine's order, with its random numbers for
+        ``cands`` candidates each),
+        then slots outside it (computed and dropped: their rows write nothing, as in the graph
+        over every slot). Compiled with ``compile``; the same cars as eager."""
+        rows = self._bucket_rows()
         flat = mask.reshape(-1)
-        order = torch.argsort((~flat).to(torch.int8), stable=True)[:rows]  # mask rows first
+        order = flagged_first(flat)[:rows]
         n_l = self.num_learned
-        u = torch.zeros(2, rows, candidates, device=self.device)
-        u[0, :n_p] = self._rand(n_p, candidates)
-        u[1, :n_p] = self._rand(n_p, candidates)
+        u = torch.zeros(2, rows, cands, device=self.device)
+        u[0, :n_p] = self._rand(n_p, cands)
+        u[1, :n_p] = self._rand(n_p, cands)
         rows_fn = self._spawn_learned_dense if self.cfg.compile else self._spawn_learned_rows
         conflicts = rows_fn(mask, order // n_l, order % n_l, perm_u, u[0], u[1], False)
         self._lane_change_phases(torch.nn.functional.pad(mask, (0, self.num_slots - n_l)))
