@@ -162,10 +162,10 @@ class Observer:
         self.empty_neighbor = torch.zeros(len(NEIGHBOR_FEATURES), device=device)
         self.empty_neighbor[0] = -1.0
 
-    def normalize(self, raw: torch.Tensor) -> torch.Tensor:
-        """Raw features ``[..., F]`` -> ``[-1, 1]`` (clipped)."""
+    def normalize(self, raw: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw features ``[..., F]`` -> ``[-1, 1]`` (clipped), into ``out`` if given (eager)."""
         # In place after the first op: one output buffer instead of four (the same arithmetic).
-        return (raw - self.low).mul_(self.scale).sub_(1.0).clamp_(-1.0, 1.0)
+        return torch.sub(raw, self.low, out=out).mul_(self.scale).sub_(1.0).clamp_(-1.0, 1.0)
 
     def normalize_head(self, raw: torch.Tensor) -> torch.Tensor:
         """Like :meth:`normalize` for the features before the neighbour blocks."""
@@ -198,7 +198,9 @@ class Observer:
         """Observations of the learned slots.
 
         Returns:
-            ``(obs [W, L, F], raw [W, L, F], critic_extra [W, L, Fc - F], neighbor_ids [W, L, K])``.
+            ``(joint [W, L, Fc], raw [W, L, F], neighbor_ids [W, L, K])``: ``joint`` is the critic
+            input, the normalised observation ``[..., :F]`` followed by the privileged features
+            (one buffer: the observation is a view of it, no concatenation copy).
         """
         n_l = self.num_learned
         sl = slice(0, n_l)
@@ -279,9 +281,12 @@ class Observer:
         n0 = lay["neighbor_0"].start
         feats = [valid_f, nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned]
         nb_shape = (self.k, len(NEIGHBOR_FEATURES))
+        n_obs, n_extra = self.spec.size, 5 + 3 * self.k
+        joint = None
         if raw is not None:
             put(feats, slice(n0, None), nb_shape).mul_(keep)
-            obs = self.normalize(raw)
+            joint = torch.empty(*x.shape, n_obs + n_extra, device=x.device)
+            obs = self.normalize(raw, out=joint[..., :n_obs])
             nb_obs = obs[..., n0:].unflatten(-1, nb_shape)
             nb_obs.mul_(keep)
             nb_obs[..., 0].sub_(1 - valid_f)  # presence: 1 - 0 = 1, -0 - 1 = -1 (the empty slot's value)
@@ -289,10 +294,10 @@ class Observer:
             nb_raw = torch.stack(feats, -1) * keep
             raw = torch.cat([*blocks, nb_raw.flatten(-2)], -1)
             full = self.normalize(raw)
-            nb_obs = full[..., n0:].unflatten(-1, nb_shape) * keep
-            presence = nb_obs[..., :1] - (1 - valid_f).unsqueeze(-1)
-            nb_obs = torch.cat([presence, nb_obs[..., 1:]], -1)
-            obs = torch.cat([full[..., :n0], nb_obs.flatten(-2)], -1)
+            # The presence column minus 1 - valid, the others minus 0 (x - 0 is x): no concatenation.
+            first = (torch.arange(nb_shape[1], device=x.device) == 0).to(torch.float32)
+            nb_obs = full[..., n0:].unflatten(-1, nb_shape) * keep - (1 - valid_f).unsqueeze(-1) * first
+            head, nb_flat = full[..., :n0], nb_obs.flatten(-2)
         vid = st.vid.gather(1, idx.flatten(1)).view_as(idx)
         ids = torch.where(valid, vid, torch.full_like(vid, -1))
         # Privileged information for a centralised critic.
@@ -303,7 +308,7 @@ class Observer:
         g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
         g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
         # Two blocks only: concatenated under compile they measured no faster (1024 worlds).
-        critic = torch.empty(*x.shape, 5 + 3 * self.k, device=x.device)
+        critic = torch.empty(*x.shape, n_extra, device=x.device) if joint is None else joint[..., n_obs:]
         stack_into(
             [
                 2 * (x - xmin) / (xmax - xmin) - 1,
@@ -316,4 +321,6 @@ class Observer:
         )
         stack_into([g_to_stop, g_yield, g_kind], critic[..., 5:].unflatten(-1, (self.k, 3))).mul_(keep)
         critic.clamp_(-1, 1)
-        return obs, raw, critic, ids
+        if joint is None:  # compiled: one concatenation (0.8 ms faster at 1,024 worlds than two)
+            joint = torch.cat([head, nb_flat, critic], -1)
+        return joint, raw, ids

@@ -140,7 +140,11 @@ class ObservationSet:
 
         ``obs`` is ``[W, L, F]`` (vector), ``[W, L, C, H, W]`` (image) or a dict of both; ``critic``
         is the full critic input (the vector observation plus the engine's privileged features).
+        Without a command group ``obs`` is a view of ``critic`` (no concatenation copy).
         """
+        if not self._command:
+            critic, raw, ids = self.world.observe_joint()
+            return critic[..., : self.spec.size], raw, critic, ids
         obs, raw, extra, ids = self.world.observe()
         obs, raw = self._add_command(obs, raw)
         return obs, raw, torch.cat([obs, extra], -1), ids

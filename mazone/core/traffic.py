@@ -418,9 +418,12 @@ def _path_positions_nb(
     """:func:`path_positions` at the neighbours ``nb``: the same values, built without
     ``torch.where`` on the pair tensors (per-car masks folded into per-car ``nan`` first, then
     float 0 / 1 masks; every blend ``x * 1 + y * 0`` of finite values is exact)."""
+    if torch.compiler.is_compiling():
+        # The same values with plain selects: the float-mask form below is faster eagerly, but
+        # compiled it measured 2x slower (4.2 against 2.1 ms with the leader search, 1,024 worlds).
+        return _path_positions_nb_compiled(st, routes, route_q, nb, lane, local, lane_p, local_p, changing)
     # The per-neighbour lookups that do not depend on route_q: shared by the calls that pass the
     # same coords on the same nb (MOBIL asks for several candidate routes).
-    cached = cached and not torch.compiler.is_compiling()  # the compiler merges the repeats itself
     key = ("path_positions", id(lane))
     hit = nb._cache.get(key) if cached else None
     if hit is not None and hit[0] is lane:
@@ -456,6 +459,31 @@ def _path_positions_nb(
     return val.div_(none.neg_().add_(1))  # 0 / 0 = nan where none applies, else val / 1
 
 
+def _path_positions_nb_compiled(
+    st: VehicleState,
+    routes: RouteSet,
+    route_q: torch.Tensor,
+    nb: Neighbors,
+    lane: torch.Tensor,
+    local: torch.Tensor,
+    lane_p: torch.Tensor,
+    local_p: torch.Tensor,
+    changing: torch.Tensor,
+) -> torch.Tensor:
+    """:func:`_path_positions_nb` for a compiled engine: the same values (``a`` if a number, else
+    ``b`` if a number, else ``s_j`` before the branches part, else ``nan``) through selects."""
+    nan = float("nan")
+    off = routes.lane_offset
+    rq = nb.row(route_q)
+    a = take(off, nb.gather(lane.clamp(min=0)) + rq * off.shape[1]) + nb.gather(torch.where(lane >= 0, local, nan))
+    local_p = torch.where(changing & (lane_p >= 0), local_p, nan)
+    b = take(off, nb.gather(lane_p.clamp(min=0)) + rq * off.shape[1]) + nb.gather(local_p)
+    until = take(routes.shared_until, nb.gather(st.route) + rq * routes.num_routes)
+    before_part = nb.gather(st.s - st.length / 2) < until
+    c = torch.where(before_part, nb.gather(st.s), nan)
+    return torch.where(torch.isnan(a), torch.where(torch.isnan(b), c, b), a)
+
+
 def leaders(
     valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor, dim: int = -1
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -483,7 +511,8 @@ def leader(
 
 def _leaders(valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor, dim: int, rear: bool) -> tuple:
     d = s_q - s_i.unsqueeze(0 if dim == 0 else -1)
-    if d.numel() < 4096:  # small batches: fewer ops
+    # Small batches: fewer ops; compiled: plain selects (the float masks below measured slower).
+    if d.numel() < 4096 or torch.compiler.is_compiling():
         ok = valid.bool() & ~torch.isnan(d)
         d_front, k_front = torch.where(ok & (d > 0), d, INF).min(dim)
         if not rear:
@@ -508,6 +537,57 @@ def pick(nb: Neighbors, k: torch.Tensor) -> torch.Tensor:
     if nb.k_first:
         return nb.idx.gather(0, k.unsqueeze(0)).squeeze(0)
     return nb.idx.gather(2, k.unsqueeze(2)).squeeze(2)
+
+
+COMPACT_MIN_PAIRS = 32768
+"""A compiled engine compacts the pair masks of :class:`PairCompaction` from this many pairs on
+(about 160 worlds of the intersection's 20 slots x 10 neighbours)."""
+CROSSING_ROWS = 1 / 16
+"""Rows of the compacted list of the crossing test (:func:`emergency_brake`), as a fraction of the
+neighbour pairs. Measured at 1,024 worlds: 1.0 % of the pairs need it on average and 2.1 % at most
+with random learned actions, 2.2 % and 3.2 % with scripted ones."""
+
+
+class PairCompaction:
+    """Fixed-size lists of the pairs that need a costly test, for a compiled engine (no
+    data-dependent shapes): :meth:`select` returns the flat indices of the first ``rows`` pairs of a
+    mask (``torch.nonzero_static``), so that the test runs on those rows only instead of on every
+    pair, and records whether the mask had more. A caller whose lists overflowed computes again on
+    every pair (the same per-pair arithmetic on the same values: the same decisions).
+
+    Args:
+        min_pairs: masks with fewer pairs are not compacted (:meth:`rows` gives ``None``): a small
+            batch's counts vary too much for a fixed fraction, and its dense test is cheap.
+    """
+
+    def __init__(self, min_pairs: int | None = None) -> None:
+        self.min_pairs = COMPACT_MIN_PAIRS if min_pairs is None else min_pairs
+        self.flags: list[torch.Tensor] = []
+
+    def rows(self, n_pairs: int, fraction: float) -> int | None:
+        """The rows of a list for a mask of ``n_pairs`` pairs: ``fraction`` of them, rounded up
+        to 64 (``None``: below :attr:`min_pairs`, test every pair)."""
+        if n_pairs < self.min_pairs:
+            return None
+        return min(n_pairs, -(-math.ceil(n_pairs * fraction) // 64) * 64)  # 0 for fraction 0
+
+    def select(self, mask: torch.Tensor, rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(sel [rows], ok [rows])``: the flat indices of the first ``rows`` set pairs of ``mask``
+        in order; past the set ones ``ok`` is False and ``sel`` the last pair (a valid index for
+        gathers: the caller drops those rows)."""
+        n = mask.numel()
+        sel = torch.nonzero_static(mask.reshape(-1), size=rows, fill_value=n).squeeze(1)
+        self.flags.append(mask.sum() > rows)
+        return sel.clamp(max=n - 1), sel < n
+
+    def overflow(self) -> torch.Tensor | None:
+        """0-dim bool: a list had more pairs than rows (``None``: nothing was compacted)."""
+        if not self.flags:
+            return None
+        out = self.flags[0]
+        for f in self.flags[1:]:
+            out = out | f
+        return out
 
 
 @dataclass
@@ -661,13 +741,16 @@ def emergency_brake(
     nb: Neighbors,
     conflicts: ConflictTable | None = None,
     yielding: torch.Tensor | None = None,
+    compaction: PairCompaction | None = None,
 ) -> torch.Tensor:
     """``[W, V]`` bool: a neighbour ahead will come closer than the bodies' half-widths plus a margin
     within :attr:`IDMParams.emergency_horizon` at constant velocities. With ``conflicts`` (the
     routes' conflict zones), also a moving neighbour on a conflicting route that crosses the car's
     heading (by more than 30 degrees) and will come closer than the margin between the two boxes at
     the time of closest approach (the half-widths alone miss a long car passing in front), unless
-    that neighbour is ``yielding`` (``[W, V]``: it holds at its stop line, before the zone)."""
+    that neighbour is ``yielding`` (``[W, V]``: it holds at its stop line, before the zone).
+    Compiled with a ``compaction``, the crossing test runs on a list of :data:`CROSSING_ROWS` of
+    the pairs."""
     c, s = realize(torch.cos(st.heading)), realize(torch.sin(st.heading))
     vx, vy = st.speed * c, st.speed * s
     # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
@@ -716,7 +799,17 @@ def emergency_brake(
         boxes = overlap_parts(dx_, dy_, i_(half_l) + m, i_(half_w) + m, j_(half_l), j_(half_w), c_i, s_i, c_j, s_j)
         return ok & boxes
 
-    if torch.compiler.is_compiling() or cand.numel() < 4096:  # dense (no data-dependent sizes)
+    compiling = torch.compiler.is_compiling()
+    rows = compaction.rows(cand.numel(), CROSSING_ROWS) if compaction is not None and compiling else None
+    if rows is not None:  # compiled: the first candidates, in a list of a fixed size
+        n = cand.numel()
+        sel, ok = compaction.select(cand, rows)  # type: ignore[union-attr]
+        row, col = nb.pair_slots(sel, st.x.shape[1])
+        hit = crossing(lambda x: take(x, row), lambda x: take(x, col), take(dx, sel), take(dy, sel)) & ok
+        # The list's unused rows write to one extra element, dropped.
+        flat = torch.zeros(n + 1, dtype=torch.bool, device=cand.device).index_put((torch.where(ok, sel, n),), hit)
+        return any_along(threat | flat[:n].view(threat.shape), nb.dim)
+    if compiling or cand.numel() < 4096:  # dense (no data-dependent sizes)
         return any_along(threat | (cand & crossing(nb.row, nb.gather, dx, dy)), nb.dim)
     sel = cand.reshape(-1).nonzero().squeeze(1)
     if sel.numel():

@@ -36,7 +36,7 @@ class Variant:
         cfg = world.cfg
         if cfg.traffic_params:
             world.params = replace(world.params, **{k: float(v) for k, v in cfg.traffic_params.items()})
-            world.ctl = world.scripted_control()
+            world._refresh_control()
         self.actions = make_adapter(cfg.action_type, world)
         self.action_names = ACTION_NAMES[cfg.action_type]
         self.weights = dict(world.weights)

@@ -293,12 +293,14 @@ class World:
                 torch.where(conf.exists, conf.s_in, inf).amin(1) - LC_BLOCK_BEFORE_M,
                 torch.where(conf.exists, conf.s_out, -inf).amax(1),
             )
+        # Transient values of a step (not engine state: the snapshot skips ``_cache``).
+        self._cache: dict[str, Any] = {"pair_overflow": None, "yield_before": self.must_yield}
         if not cfg.compile:
-            self.ctl = self.scripted_control()
+            self._refresh_control()
             return
         try:  # the first graphs compile here: a machine without a working C++ compiler fails now
             self._compile()
-            self.ctl = self.scripted_control()
+            self._refresh_control()
             self._precompile_spawns()
         except Exception as exc:  # dynamo / inductor wrap the cause in their own exception types
             if not _is_compile_failure(exc):
@@ -360,12 +362,16 @@ class World:
         self._refresh_control()
 
     # ------------------------------------------------------------------ control
-    def scripted_control(self) -> traffic.Control:
+    def scripted_control(self, dense: bool = False) -> traffic.Control:
         """Scripted commands for every slot in the current state (learned slots included).
 
         Also refreshes :attr:`must_yield` (the right-of-way decision, observed by learned cars).
+        Compiled on a large batch, the costly pair tests run on fixed-size lists of the pairs that
+        need them (:class:`mazone.core.traffic.PairCompaction`), unless ``dense``; whether a list
+        was too short is kept for :meth:`_refresh_control`.
         """
         st, routes, p = self.state, self.routes, self.params
+        compaction = None if dense else traffic.PairCompaction()
         nb = traffic.find_neighbors(st, self.scenario.control_neighbors, k_first=True)
         self.nb = nb
         s_q = traffic.path_positions(st, routes, st.route, nb)
@@ -390,7 +396,8 @@ class World:
         # Crossing cars that must yield are trusted to hold at their line, learned ones too: for a
         # learned car entering out of turn the scripted cars keep only the centre check, as before
         # the crossing check existed (braking harder for it would make barging in pay in training).
-        emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield)
+        emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield, compaction=compaction)
+        self._cache["pair_overflow"] = None if compaction is None else compaction.overflow()
         accel = torch.where(emergency, -p.brake_max, accel)
         accel = accel.clamp(-p.brake_max, p.acc_max)
         # Scripted cars brake to a standstill, never into reverse.
@@ -399,8 +406,24 @@ class World:
         return traffic.Control(accel=accel, steer=steer, must_yield=self.must_yield)
 
     def _refresh_control(self) -> None:
-        """Compute the scripted commands for the next step on the current state (cached)."""
+        """Compute the scripted commands for the next step on the current state (cached).
+
+        A compiled engine's pair lists can be too short for a step; then the commands are
+        computed again on every pair (:meth:`_redo_dense_control`: for eager callers here, after
+        the compiled core in :meth:`step`). The flag and the previous decision are transient
+        (``_cache``: not engine state)."""
+        self._cache["yield_before"] = self.must_yield
         self.ctl = self.scripted_control()
+        if not torch.compiler.is_compiling():
+            self._redo_dense_control(self._cache["pair_overflow"])
+
+    def _redo_dense_control(self, overflow: torch.Tensor | None) -> None:
+        """If ``overflow``: the scripted commands of :meth:`_refresh_control` again, on every pair
+        (the decisions the lists would have made with enough rows)."""
+        if overflow is None or not bool(overflow):
+            return
+        self.must_yield = self._cache["yield_before"]
+        self.ctl = self.scripted_control(dense=True)
 
     def _zero_control(self, mask: torch.Tensor) -> None:
         """Cars placed after the control was computed coast for their first step (they enter on
@@ -444,16 +467,17 @@ class World:
 
     def _core(
         self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor, tick: torch.Tensor | None
-    ) -> tuple[dict[str, Any], torch.Tensor]:
+    ) -> tuple[dict[str, Any], torch.Tensor, torch.Tensor | None]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
-        commands (with ``compile``, one compiled graph). Returns the :class:`StepResult` fields
-        and the step's counts (scripted collisions, exits, exits within 60 s[, lane changes])."""
+        commands (with ``compile``, one compiled graph). Returns the :class:`StepResult` fields,
+        the step's counts (scripted collisions, exits, exits within 60 s[, lane changes]) and
+        whether the commands' pair lists overflowed (see :meth:`_refresh_control`)."""
         hit, changes = self._advance((accel, steer), tick)
         fields, counts = self._outcome(s_before, hit)
         self._refresh_control()
         if changes is not None:
             counts = torch.cat([counts, changes.view(1).to(counts.dtype)])
-        return fields, counts
+        return fields, counts, self._cache["pair_overflow"]
 
     def _move(
         self, accel: torch.Tensor, steer: torch.Tensor, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None
@@ -579,7 +603,8 @@ class World:
         s_before = self.state.s[:, :n_l].clone()
         self._tick += 1
         tick = torch.tensor(self._tick, device=self.device) if self.cfg.compile else None
-        fields, counts = self._core(accel, steer, s_before, tick)
+        fields, counts, overflow = self._core(accel, steer, s_before, tick)
+        self._redo_dense_control(overflow)
         result = StepResult(**fields)
         collided_s, exited, exited_60, *changes = counts.tolist()
         self.stats["scripted_collisions"] += collided_s
@@ -992,6 +1017,14 @@ class World:
 
     # ------------------------------------------------------------------ observation
     def observe(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(obs [W, L, F], raw [W, L, F], critic_extra [W, L, C], neighbor_ids [W, L, K])``."""
+        """``(obs [W, L, F], raw [W, L, F], critic_extra [W, L, C], neighbor_ids [W, L, K])``:
+        ``obs`` and ``critic_extra`` are views of one buffer (:meth:`observe_joint`)."""
+        joint, raw, ids = self.observe_joint()
+        n = self.observer.spec.size
+        return joint[..., :n], raw, joint[..., n:], ids
+
+    def observe_joint(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(critic [W, L, F + C], raw [W, L, F], neighbor_ids [W, L, K])``: the critic input is the
+        normalised observation (``[..., :F]``) followed by the privileged features."""
         stop = self.routes.stop_s[self.state.route]
         return self.observer.observe(self.state, self.must_yield, stop)

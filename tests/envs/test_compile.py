@@ -323,3 +323,51 @@ def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
         torch.testing.assert_close(torch.cat([o_c, c_c], -1), torch.cat([o_e, c_e], -1), atol=1e-4, rtol=0)
         torch.testing.assert_close(r_c, r_e, atol=1e-4, rtol=0)
     assert sum(bool(step[3].any()) for step in steps_e) > 5  # cars finished (and respawned)
+
+
+@pytest.mark.parametrize("fraction", [1.0, 0.0])
+def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction):
+    """A compiled engine on enough pairs runs the emergency brake's crossing test on a fixed-size
+    list of the candidate pairs. The scene of the crossing check's own test (a car standing in the
+    junction, a long car crossing in front: without the check it pulls away into its side) with
+    the lists from one pair on: a list as long as the pairs (``fraction`` 1) takes the decisions
+    of the test on every pair; with no rows (0) the steps with a candidate overflow and are
+    computed again on every pair. Both leave exactly the dense engine's states, step by step, and
+    both cars leave without a crash."""
+    import torch
+
+    from mazone.core import traffic
+    from mazone.core.world import World
+    from mazone.scenarios.config import make_config
+
+    monkeypatch.setattr(traffic, "CROSSING_ROWS", fraction)
+    cfg = make_config(
+        "intersection", num_learned=0, num_scripted=2, traffic_density=0.0, right_of_way="right_hand", compile=True
+    )
+
+    def run(fn, dense):
+        with monkeypatch.context() as m:  # the lists from 1 pair on, or never
+            m.setattr(traffic, "COMPACT_MIN_PAIRS", 10**9 if dense else 1)
+            return fn()
+
+    def scene(dense):  # tests/core/test_traffic.py::test_a_car_stopped_in_the_junction_waits_for_a_crossing_car
+        w = run(lambda: World(cfg, 1, seed=0), dense)
+        run(lambda: w.reset(seed=0, warmup_s=0.0), dense)
+        args = ([[6, 10]], [[104.4, 111.0]], [[0.0, 3.64]], [[10.0, 10.0]], [[1.5, 1.5]])
+        w._place(torch.tensor([[True, True]]), *(torch.tensor(a) for a in args), None)
+        run(w._refresh_control, dense)
+        return w
+
+    listed, dense = scene(False), scene(True)
+    redone = []
+    redo = listed._redo_dense_control
+    monkeypatch.setattr(listed, "_redo_dense_control", lambda o: redone.append(o is not None and bool(o)) or redo(o))
+    for _ in range(300):
+        run(lambda: listed.step(torch.zeros(1, 0), torch.zeros(1, 0)), dense=False)
+        run(lambda: dense.step(torch.zeros(1, 0), torch.zeros(1, 0)), dense=True)
+        for name, value in vars(dense.state).items():
+            assert torch.equal(value, getattr(listed.state, name)), name
+        assert torch.equal(dense.ctl.accel, listed.ctl.accel)
+    assert dense.stats == listed.stats
+    assert (listed.stats["scripted_collisions"], listed.stats["scripted_exited"]) == (0, 2)
+    assert len(redone) == 300 and any(redone) == (fraction == 0.0)
