@@ -273,7 +273,9 @@ class Observer:
         nvx, nvy = dvx_w * ce + dvy_w * se, -dvx_w * se + dvy_w * ce
         rel_h = gh - h.unsqueeze(-1)
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
-        valid_f = as_float(valid)
+        # Realized: compiled, the flag is otherwise recomputed from the selection's packed keys at
+        # every feature that reads it (0.8 of 6.6 ms for 1,024 worlds on 1 thread; the same values).
+        valid_f = realize(as_float(valid))
         keep = valid_f.unsqueeze(-1)
         # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
         # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the
