@@ -61,3 +61,22 @@ def test_state_is_deterministic_over_an_episode():
 
     first, second = run(), run()
     assert len(first) > 30 and np.array_equal(first, second)
+
+
+def test_observation_is_the_first_columns_of_the_critic_input_and_fresh_each_step():
+    """With the default observation set the observation is a view of the step's critic input (one
+    buffer); each step returns new buffers, so a kept observation is not overwritten later."""
+    import torch
+
+    import mazone
+
+    env = mazone.vector_env("intersection", num_worlds=2, num_learned=2)
+    obs0 = env.reset(seed=0)
+    critic0 = env.critic_observation()
+    assert torch.equal(obs0, critic0[:, : env.obs_dim]) and critic0.shape[1] == env.critic_obs_dim
+    kept = obs0.clone()
+    obs, _, _, _, info = env.step(torch.zeros(env.num_envs, 2))
+    assert torch.equal(obs, info["critic_obs"][:, : env.obs_dim])
+    assert obs.untyped_storage().data_ptr() == info["critic_obs"].untyped_storage().data_ptr()
+    assert obs.untyped_storage().data_ptr() != obs0.untyped_storage().data_ptr()
+    assert torch.equal(obs0, kept) and torch.equal(env.observation(), obs)
