@@ -325,15 +325,17 @@ def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
     assert sum(bool(step[3].any()) for step in steps_e) > 5  # cars finished (and respawned)
 
 
-@pytest.mark.parametrize("fraction", [1.0, 0.0])
-def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction):
+@pytest.mark.parametrize(("fraction", "swap"), [(1.0, False), (0.0, False), (1.0, True)])
+def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction, swap):
     """A compiled engine on enough pairs runs the emergency brake's crossing test on a fixed-size
     list of the candidate pairs. The scene of the crossing check's own test (a car standing in the
     junction, a long car crossing in front: without the check it pulls away into its side) with
     the lists from one pair on: a list as long as the pairs (``fraction`` 1) takes the decisions
     of the test on every pair; with no rows (0) the steps with a candidate overflow and are
     computed again on every pair. Both leave exactly the dense engine's states, step by step, and
-    both cars leave without a crash."""
+    both cars leave without a crash. ``swap``: the two cars in the other slots, so that the pair
+    that needs the check is the last one, where the list's unused rows point (they must not
+    overwrite its decision)."""
     import torch
 
     from mazone.core import traffic
@@ -354,6 +356,7 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction)
         w = run(lambda: World(cfg, 1, seed=0), dense)
         run(lambda: w.reset(seed=0, warmup_s=0.0), dense)
         args = ([[6, 10]], [[104.4, 111.0]], [[0.0, 3.64]], [[10.0, 10.0]], [[1.5, 1.5]])
+        args = tuple([a[0][::-1]] if swap else a for a in args)
         w._place(torch.tensor([[True, True]]), *(torch.tensor(a) for a in args), None)
         run(w._refresh_control, dense)
         return w
