@@ -418,10 +418,19 @@ def _path_positions_nb(
     """:func:`path_positions` at the neighbours ``nb``: the same values, built without
     ``torch.where`` on the pair tensors (per-car masks folded into per-car ``nan`` first, then
     float 0 / 1 masks; every blend ``x * 1 + y * 0`` of finite values is exact)."""
+    off = routes.lane_offset
     if torch.compiler.is_compiling():
-        # The same values with plain selects: the float-mask form below is faster eagerly, but
-        # compiled it measured 2x slower (4.2 against 2.1 ms with the leader search, 1,024 worlds).
-        return _path_positions_nb_compiled(st, routes, route_q, nb, lane, local, lane_p, local_p, changing)
+        # The same values with plain selects (a if a number, else b if a number, else s_j before
+        # the branches part, else nan): the float-mask form below is faster eagerly, but compiled
+        # it measured 2x slower (4.2 against 2.1 ms with the leader search, 1,024 worlds).
+        nan = float("nan")
+        rq = nb.row(route_q)
+        a = take(off, nb.gather(lane.clamp(min=0)) + rq * off.shape[1]) + nb.gather(torch.where(lane >= 0, local, nan))
+        local_p = torch.where(changing & (lane_p >= 0), local_p, nan)
+        b = take(off, nb.gather(lane_p.clamp(min=0)) + rq * off.shape[1]) + nb.gather(local_p)
+        until = take(routes.shared_until, nb.gather(st.route) + rq * routes.num_routes)
+        c = torch.where(nb.gather(st.s - st.length / 2) < until, nb.gather(st.s), nan)
+        return torch.where(torch.isnan(a), torch.where(torch.isnan(b), c, b), a)
     # The per-neighbour lookups that do not depend on route_q: shared by the calls that pass the
     # same coords on the same nb (MOBIL asks for several candidate routes).
     key = ("path_positions", id(lane))
@@ -441,7 +450,6 @@ def _path_positions_nb(
         rear_j = nb.gather(st.s - st.length / 2)
         if cached:
             nb._cache[key] = (lane, (lane_j, lane_pj, local_j, local_pj, route_j, rear_j))
-    off = routes.lane_offset
     base = nb.row(route_q.int() * off.shape[1])
     a = take(off, lane_j + base).add_(local_j)
     b = take(off, lane_pj + base).add_(local_pj)
@@ -457,31 +465,6 @@ def _path_positions_nb(
     val.mul_(not_a).add_(a.nan_to_num_(nan=0.0).mul_(1 - not_a))
     none = not_a.mul_(not_b).mul_(not_c)
     return val.div_(none.neg_().add_(1))  # 0 / 0 = nan where none applies, else val / 1
-
-
-def _path_positions_nb_compiled(
-    st: VehicleState,
-    routes: RouteSet,
-    route_q: torch.Tensor,
-    nb: Neighbors,
-    lane: torch.Tensor,
-    local: torch.Tensor,
-    lane_p: torch.Tensor,
-    local_p: torch.Tensor,
-    changing: torch.Tensor,
-) -> torch.Tensor:
-    """:func:`_path_positions_nb` for a compiled engine: the same values (``a`` if a number, else
-    ``b`` if a number, else ``s_j`` before the branches part, else ``nan``) through selects."""
-    nan = float("nan")
-    off = routes.lane_offset
-    rq = nb.row(route_q)
-    a = take(off, nb.gather(lane.clamp(min=0)) + rq * off.shape[1]) + nb.gather(torch.where(lane >= 0, local, nan))
-    local_p = torch.where(changing & (lane_p >= 0), local_p, nan)
-    b = take(off, nb.gather(lane_p.clamp(min=0)) + rq * off.shape[1]) + nb.gather(local_p)
-    until = take(routes.shared_until, nb.gather(st.route) + rq * routes.num_routes)
-    before_part = nb.gather(st.s - st.length / 2) < until
-    c = torch.where(before_part, nb.gather(st.s), nan)
-    return torch.where(torch.isnan(a), torch.where(torch.isnan(b), c, b), a)
 
 
 def leaders(
