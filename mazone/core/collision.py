@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from mazone.core.road import realize
+
+if TYPE_CHECKING:
+    from mazone.core.traffic import PairCompaction
+
+COLLISION_ROWS = 1 / 32
+"""Rows of a compiled engine's list of the candidate pairs of the exact collision test (those whose
+bounding circles overlap), as a fraction of the neighbour pairs
+(:class:`mazone.core.traffic.PairCompaction`). Measured at 1,024 intersection worlds x 8 learned
+cars over 300 steps: 0.27 % of the pairs on average and 0.54 % at most with random learned
+actions, 0.76 % and 1.08 % with scripted ones."""
 
 
 def box_corners(
@@ -127,6 +139,7 @@ def neighbor_collisions(
     idx: torch.Tensor,
     valid: torch.Tensor,
     k_first: bool = False,
+    compaction: PairCompaction | None = None,
 ) -> torch.Tensor:
     """Like :func:`pairwise_collisions` but only over candidate pairs ``(i, idx[w, i, k])``.
 
@@ -135,6 +148,9 @@ def neighbor_collisions(
         idx: ``[W, V, K]`` candidate partner of each slot; valid: ``[W, V, K]`` which are real.
         k_first: ``idx`` and ``valid`` are ``[K, W, V]`` (the control neighbour layout; the same
             pairs, so the same result: a slot's flag does not depend on the order of its pairs).
+        compaction: compiled, the exact test runs on a list of :data:`COLLISION_ROWS` of the pairs
+            (the pairs whose bounding circles overlap, the first ones; ``compaction`` records
+            whether there were more, and then the caller tests every pair again).
 
     Returns:
         ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
@@ -142,7 +158,7 @@ def neighbor_collisions(
     if not k_first:
         # The same pairs in the [K, W, V] layout (views): a slot's flag does not depend on their order.
         idx, valid = idx.permute(2, 0, 1), valid.permute(2, 0, 1)
-    return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid)
+    return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid, compaction)
 
 
 def _neighbor_collisions_k_first(
@@ -153,6 +169,7 @@ def _neighbor_collisions_k_first(
     width: torch.Tensor,
     idx: torch.Tensor,
     valid: torch.Tensor,
+    compaction: PairCompaction | None = None,
 ) -> torch.Tensor:
     k, w_n, v_n = idx.shape
     flat = (idx + torch.arange(w_n, device=idx.device).view(1, w_n, 1) * v_n).reshape(-1)
@@ -164,7 +181,24 @@ def _neighbor_collisions_k_first(
     dx, dy = take(x) - x, take(y) - y
     reach = take(radius) + radius
     cand = valid & (dx * dx + dy * dy < reach * reach)
-    if torch.compiler.is_compiling():
+    compiling = torch.compiler.is_compiling()
+    rows = compaction.rows(cand.numel(), COLLISION_ROWS) if compaction is not None and compiling else None
+    if rows is not None:
+        # The candidates first, in a list of a fixed size: the same predicate on the same values
+        # per pair; each hit marks both cars (scattered hits only: every write is True, and the
+        # list's unused rows write to one extra element, dropped).
+        n = w_n * v_n
+        sel, ok = compaction.select(cand, rows)  # type: ignore[union-attr]
+        p_i, p_j = sel % n, flat.index_select(0, sel)
+        box = torch.stack([x, y, heading, length, width], -1).reshape(n, 5)
+        c, s = realize(torch.cos(heading)).reshape(n), realize(torch.sin(heading)).reshape(n)
+        hit_p = ok & _overlap(box[p_i], box[p_j], c[p_i], s[p_i], c[p_j], s[p_j])
+        dump = torch.full_like(p_i, n)
+        at = torch.cat([torch.where(hit_p, p_i, dump), torch.where(hit_p, p_j, dump)])
+        hit = torch.zeros(n + 1, dtype=torch.bool, device=x.device)
+        hit = hit.index_put((at,), torch.ones_like(at, dtype=torch.bool))
+        return hit[:n].view(w_n, v_n)
+    if compiling:
         # A compiled engine tests every pair (fixed shapes; the same predicate per pair).
         box = torch.stack([x, y, heading, length, width], -1)
         partners = box.reshape(-1, 5).index_select(0, flat).view(k, w_n, v_n, 5)

@@ -444,40 +444,67 @@ class World:
 
     # ------------------------------------------------------------------ step
     def _advance(
-        self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None, tick: torch.Tensor | None = None
+        self,
+        learned_cmd: tuple[torch.Tensor, torch.Tensor] | None,
+        tick: torch.Tensor | None = None,
+        compaction: traffic.PairCompaction | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]`` and
         the number of lane changes when :meth:`_lane_changes` did not count them itself.
 
         The caller advances ``_tick`` (a Python int: inside a compiled :meth:`_core` it would be a
-        guard that fails every step; there the tick comes as the tensor ``tick``)."""
+        guard that fails every step; there the tick comes as the tensor ``tick``); ``compaction``
+        as in :meth:`_hits`."""
         self._move(self.ctl.accel, self.ctl.steer, learned_cmd)
         changes = None
         if self.scenario.lane_neighbors is not None:
             changes = self._lane_changes(tick)
-        self.hit = self._hits()
+        self.hit = self._hits(compaction)
         return self.hit, changes
 
-    def _hits(self) -> torch.Tensor:
-        """``[W, V]`` slots overlapping one of their (alive) control neighbours."""
+    def _hits(self, compaction: traffic.PairCompaction | None = None) -> torch.Tensor:
+        """``[W, V]`` slots overlapping one of their (alive) control neighbours. With a
+        ``compaction`` (the compiled :meth:`_core` on a large batch), the exact test runs on a list
+        of the candidate pairs, and ``compaction`` records whether it was too short."""
         st, nb = self.state, self.nb
         alive_j = nb.gather(st.alive)  # fresh: spawns happened since
         valid = nb.valid & nb.row(st.alive) & alive_j
-        return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first)
+        return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first, compaction)
 
     def _core(
         self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor, tick: torch.Tensor | None
-    ) -> tuple[dict[str, Any], torch.Tensor, torch.Tensor | None]:
+    ) -> tuple[dict[str, Any], torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
         commands (with ``compile``, one compiled graph). Returns the :class:`StepResult` fields,
-        the step's counts (scripted collisions, exits, exits within 60 s[, lane changes]) and
-        whether the commands' pair lists overflowed (see :meth:`_refresh_control`)."""
-        hit, changes = self._advance((accel, steer), tick)
+        the step's counts (scripted collisions, exits, exits within 60 s[, lane changes]),
+        whether the commands' pair lists overflowed (see :meth:`_refresh_control`) and, where the
+        collision test ran on a list of pairs, ``(overflowed, alive before the outcome)`` for
+        :meth:`_redo_outcome`."""
+        compaction = traffic.PairCompaction()
+        hit, changes = self._advance((accel, steer), tick, compaction)
+        hit_overflow = compaction.overflow()
+        redo = None if hit_overflow is None else (hit_overflow, self.state.alive.clone())
         fields, counts = self._outcome(s_before, hit)
         self._refresh_control()
         if changes is not None:
             counts = torch.cat([counts, changes.view(1).to(counts.dtype)])
-        return fields, counts, self._cache["pair_overflow"]
+        return fields, counts, self._cache["pair_overflow"], redo
+
+    def _redo_outcome(
+        self, s_before: torch.Tensor, alive: torch.Tensor, nb: traffic.Neighbors, counts: torch.Tensor
+    ) -> tuple[dict[str, Any], torch.Tensor]:
+        """The compiled core's collision list was too short: the step from its collisions on,
+        again with the test on every pair (the same per-pair arithmetic, so the same hits): the
+        cars ``alive`` before the outcome, the neighbour lists ``nb`` the test used, the previous
+        right-of-way decision. Returns the fields and counts (the lane changes kept from
+        ``counts``); the next commands are refreshed (eagerly callable compiled parts)."""
+        self.state.alive.copy_(alive)
+        self.must_yield = self._cache["yield_before"]
+        self.nb = nb
+        self.hit = self._hits()
+        fields, new_counts = self._outcome(s_before, self.hit)
+        self._refresh_control()
+        return fields, torch.cat([new_counts, counts[new_counts.numel() :]])
 
     def _move(
         self, accel: torch.Tensor, steer: torch.Tensor, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None
@@ -603,7 +630,11 @@ class World:
         s_before = self.state.s[:, :n_l].clone()
         self._tick += 1
         tick = torch.tensor(self._tick, device=self.device) if self.cfg.compile else None
-        fields, counts, overflow = self._core(accel, steer, s_before, tick)
+        nb_before = self.nb
+        fields, counts, overflow, redo = self._core(accel, steer, s_before, tick)
+        if redo is not None and bool(redo[0]):
+            fields, counts = self._redo_outcome(s_before, redo[1], nb_before, counts)
+            overflow = None  # (the refresh made its own commands again if needed)
         self._redo_dense_control(overflow)
         result = StepResult(**fields)
         collided_s, exited, exited_60, *changes = counts.tolist()

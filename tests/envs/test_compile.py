@@ -374,3 +374,50 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction,
     assert dense.stats == listed.stats
     assert (listed.stats["scripted_collisions"], listed.stats["scripted_exited"]) == (0, 2)
     assert len(redone) == 300 and any(redone) == (fraction == 0.0)
+
+
+def test_compiled_collision_list_finds_the_dense_hits(monkeypatch):
+    """A compiled engine on enough pairs runs the exact collision test on a fixed-size list of the
+    pairs whose bounding circles overlap. Learned cars driving at random crash into each other and
+    into scripted cars: a list as long as the pairs gives exactly the dense engine's states,
+    events and rewards, step by step; with no rows, every step with a candidate overflows, is
+    computed again from its collisions on (:meth:`World._redo_outcome`), and gives them too."""
+    import torch
+
+    import mazone
+    from mazone.core import collision, traffic
+    from mazone.core.world import EVENT_COLLISION
+
+    def run(fn, dense, fraction=1.0):
+        with monkeypatch.context() as m:  # the lists from 1 pair on, or never
+            m.setattr(traffic, "COMPACT_MIN_PAIRS", 10**9 if dense else 1)
+            m.setattr(collision, "COLLISION_ROWS", fraction)
+            return fn()
+
+    def make(dense, fraction=1.0):
+        env = run(lambda: mazone.vector_env("intersection", num_worlds=4, num_learned=8, compile=True), dense, fraction)
+        run(lambda: env.reset(seed=5), dense, fraction)
+        redone = []
+        redo = env.world._redo_outcome
+        env.world._redo_outcome = lambda *a: redone.append(True) or redo(*a)
+        return env, redone
+
+    ref, _ = make(dense=True)
+    runs = {f: make(dense=False, fraction=f) for f in (1.0, 0.0)}
+    gen = torch.Generator().manual_seed(1)
+    crashes = 0
+    for _ in range(250):
+        act = torch.rand(ref.num_envs, 2, generator=gen) * 2 - 1
+        want = run(lambda act=act: ref.step(act), dense=True)
+        crashes += int((want[4]["event"] == EVENT_COLLISION).sum())
+        for f, (env, _) in runs.items():
+            got = run(lambda env=env, act=act: env.step(act), dense=False, fraction=f)
+            for name, value in vars(ref.world.state).items():
+                assert torch.equal(value, getattr(env.world.state, name)), (f, name)
+            assert torch.equal(ref.world.hit, env.world.hit), f
+            for a, b in zip(want[:4], got[:4], strict=True):
+                assert torch.equal(a, b), f
+            assert torch.equal(want[4]["event"], got[4]["event"]), f
+    assert crashes > 10, crashes
+    assert all(env.world.stats == ref.world.stats for env, _ in runs.values())
+    assert not runs[1.0][1] and len(runs[0.0][1]) > 5, (len(runs[1.0][1]), len(runs[0.0][1]))
