@@ -91,7 +91,7 @@ class VectorEnv:
         device: torch device (``"cpu"``, ``"cuda"``).
         seed: seed of the first :meth:`reset` when it is given none.
         final_observation: compute ``info["final_observation"]`` (costs one extra observation
-            pass on steps where a car finishes).
+            pass on steps where a car finishes); ``False``: ``info["final_observation"]`` is ``None``.
         **config: scenario config keys (see :mod:`mazone.scenarios.config`).
     """
 
@@ -264,10 +264,14 @@ class VectorEnv:
         if any_done:
             self.world.spawn_learned(done)
         obs, critic = self._observe()
+        if final is not None:
+            final = self._flat(final)
+        elif self.final_observation:
+            final = _clone(obs)  # no car finished: the rows' last observations are the current ones
         info = {
             "reward_terms": {k: self._flat(v) for k, v in res.terms.items()},
             "event": self._flat(res.event),
-            "final_observation": self._flat(final) if final is not None else _clone(obs),
+            "final_observation": final,  # None when off (training): not computed, so not given
             "critic_obs": critic,
             "speed": self._flat(res.speed),
             "episode_length": self._flat(res.episode_length),

@@ -38,6 +38,13 @@ def test_final_observation_and_ids():
     assert done.all()
     assert not torch.equal(info["final_observation"][done], obs[done])
     assert (env.vehicle_ids() != ids0).all()
+    # Off (as in training): not computed, and not given as a stand-in (the new cars' observations).
+    off = mazone.vector_env("intersection", num_worlds=2, num_learned=2, max_steps=5, final_observation=False)
+    off.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, info = off.step(torch.zeros(4, 2))
+        assert info["final_observation"] is None
+    assert (term | trunc).all()
 
 
 def test_bad_actions():
