@@ -26,14 +26,14 @@ ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 """Turn classification of a route, from its total heading change."""
 
 
-@torch.library.custom_op("mazone::realize", mutates_args=())
-def _realize_op(x: torch.Tensor) -> torch.Tensor:
-    return x.clone()
-
-
-@_realize_op.register_fake
-def _(x: torch.Tensor) -> torch.Tensor:
-    return torch.empty_like(x)
+# ``mazone::realize``: a copy that inductor cannot inline (an op it has no lowering for). Defined
+# with ``torch.library.Library`` rather than ``custom_op``: a call from a compiled graph then costs
+# 4 us instead of 10 (no Python autograd wrapper and alias checks; the engine needs no gradients).
+_LIB = torch.library.Library("mazone", "DEF")
+_LIB.define("realize(Tensor x) -> Tensor")
+_LIB.impl("realize", lambda x: x.clone(), "CompositeExplicitAutograd")
+torch.library.register_fake("mazone::realize", lambda x: torch.empty_like(x), lib=_LIB)
+_realize_op = torch.ops.mazone.realize.default
 
 
 def realize(x: torch.Tensor) -> torch.Tensor:
