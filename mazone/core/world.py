@@ -100,8 +100,16 @@ _SPAWN_FIELDS = ("alive", "x", "y", "speed", "length", "route", "prev_route", "s
 
 def flagged_first(flags: torch.Tensor, dim: int = -1) -> torch.Tensor:
     """Indices along ``dim`` that put the ``True`` entries of the bool ``flags`` first and the
-    others after them, each in their order (a stable sort)."""
-    return torch.argsort((~flags).to(torch.int8), dim=dim, stable=True)
+    others after them, each in their order: a stable sort of ``~flags``, computed as a stable
+    partition (each entry's rank among its kind, scattered; linear, where a sort took 3x as long
+    on 8,192 flags)."""
+    f = flags.long()
+    n_true = f.sum(dim, keepdim=True)
+    pos = torch.where(flags, f.cumsum(dim) - 1, n_true + (1 - f).cumsum(dim) - 1)
+    shape = [1] * flags.dim()
+    shape[dim] = flags.shape[dim]
+    idx = torch.arange(flags.shape[dim], device=flags.device).view(shape).expand_as(pos)
+    return torch.empty_like(pos).scatter_(dim, pos, idx)
 
 
 def _select_worlds(st: VehicleState, idx: torch.Tensor) -> VehicleState:
@@ -979,7 +987,7 @@ class World:
         Returns the number of spawns without a clear candidate."""
         st, routes, sd = self.state, self.routes, self.scenario
         n_c = sd.learned_cells.shape[0]
-        perm = torch.argsort(perm_u, dim=1)[w_idx]  # [P, C]
+        perm = torch.argsort(perm_u[w_idx], dim=1)  # [P, C] (the rows' worlds only: the same orders)
         rank = (torch.cumsum(mask.long(), 1) - 1)[w_idx, l_idx]
         n_sp = mask.long().sum(1)[w_idx]
         m = torch.arange(u_s0.shape[1], device=self.device)

@@ -204,3 +204,18 @@ def test_selection_network_selects_every_zero_one_input(n):
             lo, hi = cols[a], cols[b]
             cols[a], cols[b] = (torch.minimum(lo, hi) if keep_min else lo), (torch.maximum(lo, hi) if keep_max else hi)
         assert torch.equal(torch.stack(cols[:k], 1), bits.sort(1).values[:, :k]), k
+
+
+def test_flagged_first_is_a_stable_sort_of_the_flags():
+    """The spawn paths' order of the flagged entries first (a linear stable partition) equals the
+    stable argsort of ``~flags`` it replaces, along either dimension, for empty and full masks."""
+    import torch
+
+    from mazone.core.world import flagged_first
+
+    gen = torch.Generator().manual_seed(0)
+    for shape, dim in (((8192,), -1), ((1024,), 0), ((37, 8), 1), ((5, 9), 0), ((0,), -1)):
+        for p in (0.0, 0.3, 1.0):
+            flags = torch.rand(*shape, generator=gen) < p
+            want = torch.argsort((~flags).to(torch.int8), dim=dim, stable=True)
+            assert torch.equal(flagged_first(flags, dim), want), (shape, dim, p)
