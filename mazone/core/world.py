@@ -102,7 +102,9 @@ def flagged_first(flags: torch.Tensor, dim: int = -1) -> torch.Tensor:
     """Indices along ``dim`` that put the ``True`` entries of the bool ``flags`` first and the
     others after them, each in their order: a stable sort of ``~flags``, computed as a stable
     partition (each entry's rank among its kind, scattered; linear, where a sort took 3x as long
-    on 8,192 flags)."""
+    on 8,192 flags). Small masks keep the one sort (fewer ops)."""
+    if flags.numel() < 1024:
+        return torch.argsort((~flags).to(torch.int8), dim=dim, stable=True)
     f = flags.long()
     n_true = f.sum(dim, keepdim=True)
     pos = torch.where(flags, f.cumsum(dim) - 1, n_true + (1 - f).cumsum(dim) - 1)

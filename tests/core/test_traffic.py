@@ -214,7 +214,7 @@ def test_flagged_first_is_a_stable_sort_of_the_flags():
     from mazone.core.world import flagged_first
 
     gen = torch.Generator().manual_seed(0)
-    for shape, dim in (((8192,), -1), ((1024,), 0), ((37, 8), 1), ((5, 9), 0), ((0,), -1)):
+    for shape, dim in (((8192,), -1), ((1024,), 0), ((371, 8), 1), ((5, 900), 0), ((37, 8), 1), ((0,), -1)):
         for p in (0.0, 0.3, 1.0):
             flags = torch.rand(*shape, generator=gen) < p
             want = torch.argsort((~flags).to(torch.int8), dim=dim, stable=True)
