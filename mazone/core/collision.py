@@ -185,19 +185,15 @@ def _neighbor_collisions_k_first(
     rows = compaction.rows(cand.numel(), COLLISION_ROWS) if compaction is not None and compiling else None
     if rows is not None:
         # The candidates first, in a list of a fixed size: the same predicate on the same values
-        # per pair; each hit marks both cars (scattered hits only: every write is True, and the
-        # list's unused rows write to one extra element, dropped).
+        # per pair; each hit marks both cars.
         n = w_n * v_n
         sel, ok = compaction.select(cand, rows)  # type: ignore[union-attr]
         p_i, p_j = sel % n, flat.index_select(0, sel)
         box = torch.stack([x, y, heading, length, width], -1).reshape(n, 5)
         c, s = realize(torch.cos(heading)).reshape(n), realize(torch.sin(heading)).reshape(n)
         hit_p = ok & _overlap(box[p_i], box[p_j], c[p_i], s[p_i], c[p_j], s[p_j])
-        dump = torch.full_like(p_i, n)
-        at = torch.cat([torch.where(hit_p, p_i, dump), torch.where(hit_p, p_j, dump)])
-        hit = torch.zeros(n + 1, dtype=torch.bool, device=x.device)
-        hit = hit.index_put((at,), torch.ones_like(at, dtype=torch.bool))
-        return hit[:n].view(w_n, v_n)
+        hit = compaction.mark(n, torch.cat([p_i, p_j]), torch.cat([hit_p, hit_p]))  # type: ignore[union-attr]
+        return hit.view(w_n, v_n)
     if compiling:
         # A compiled engine tests every pair (fixed shapes; the same predicate per pair).
         box = torch.stack([x, y, heading, length, width], -1)

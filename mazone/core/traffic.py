@@ -563,6 +563,15 @@ class PairCompaction:
         self.flags.append(mask.sum() > rows)
         return sel.clamp(max=n - 1), sel < n
 
+    @staticmethod
+    def mark(n: int, index: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+        """``[n]`` bool: True at the entries ``index`` whose ``flags`` are set (a listed test's
+        results written back). Only True is written, so repeated indices cannot conflict; rows
+        not flagged write to one extra element, dropped."""
+        at = torch.where(flags, index, torch.full_like(index, n))
+        out = torch.zeros(n + 1, dtype=torch.bool, device=index.device)
+        return out.index_put((at,), torch.ones_like(at, dtype=torch.bool))[:n]
+
     def overflow(self) -> torch.Tensor | None:
         """0-dim bool: a list had more pairs than rows (``None``: nothing was compacted)."""
         if not self.flags:
@@ -789,9 +798,7 @@ def emergency_brake(
         sel, ok = compaction.select(cand, rows)  # type: ignore[union-attr]
         row, col = nb.pair_slots(sel, st.x.shape[1])
         hit = crossing(lambda x: take(x, row), lambda x: take(x, col), take(dx, sel), take(dy, sel)) & ok
-        # The list's unused rows write to one extra element, dropped.
-        flat = torch.zeros(n + 1, dtype=torch.bool, device=cand.device).index_put((torch.where(ok, sel, n),), hit)
-        return any_along(threat | flat[:n].view(threat.shape), nb.dim)
+        return any_along(threat | compaction.mark(n, sel, hit).view(threat.shape), nb.dim)  # type: ignore[union-attr]
     if compiling or cand.numel() < 4096:  # dense (no data-dependent sizes)
         return any_along(threat | (cand & crossing(nb.row, nb.gather, dx, dy)), nb.dim)
     sel = cand.reshape(-1).nonzero().squeeze(1)
