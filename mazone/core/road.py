@@ -26,33 +26,28 @@ ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 """Turn classification of a route, from its total heading change."""
 
 
-# ``mazone::realize``: a copy that inductor cannot inline (an op it has no lowering for). Defined
-# with ``torch.library.Library`` rather than ``custom_op``: a call from a compiled graph then costs
-# 4 us instead of 10 (no Python autograd wrapper and alias checks; the engine needs no gradients).
-_LIB = torch.library.Library("mazone", "DEF")
-_LIB.define("realize(Tensor x) -> Tensor")
-_LIB.impl("realize", lambda x: x.clone(), "CompositeExplicitAutograd")
-torch.library.register_fake("mazone::realize", lambda x: torch.empty_like(x), lib=_LIB)
-_realize_op = torch.ops.mazone.realize.default
-
-
 def realize(x: torch.Tensor) -> torch.Tensor:
     """``x`` itself; inside a compiled graph, ``x`` computed once into a buffer.
 
     Inductor inlines a pointwise producer into every load of it: a per-car tensor read by a
     gather at the ``K`` neighbours of every car (or broadcast over them) is recomputed for each
     pair, ``cos(heading)`` included. The engine realizes the per-car tensors its pair code reads
-    (an opaque op: one copy of ``[W, V]`` floats, against ``K`` recomputations). Small tensors
-    stay inlined: there the op's call costs more than the recomputation."""
+    with inductor's ``force_stride_order`` prim: its lowering stores the producer into a buffer
+    of ``x``'s strides, inside the fused kernel (no op call, no copy; an opaque custom op measured
+    0.35 ms a step slower at 1,024 worlds: 30 calls from Python and their copies). Small tensors
+    stay inlined: there a buffer costs more than the recomputation."""
     if torch.compiler.is_compiling() and x.numel() >= REALIZE_MIN_NUMEL:
-        return _realize_op(x)
+        from torch._inductor import inductor_prims  # (imported by the compile already: ~1 s cold)
+
+        return inductor_prims.force_stride_order(x, x.stride())
     return x
 
 
 REALIZE_MIN_NUMEL = 1024
-"""The smallest tensor :func:`realize` computes into a buffer (shapes are fixed under compile):
-realizing the per-car tensors measured 2-3 % faster at 64 worlds (1,280 slots), 5-15 % slower at
-16 (320 slots)."""
+"""The smallest tensor :func:`realize` computes into a buffer (shapes are fixed under compile).
+With an op call per realized tensor, realizing measured 2-3 % faster at 64 worlds (1,280 slots)
+and 5-15 % slower at 16 (320 slots); inside the kernels, 0 and 1,024 measure the same at 16 and 32
+worlds (2.52 / 2.48 and 2.66 / 2.71 ms a step on 2 threads)."""
 
 
 def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

@@ -60,13 +60,19 @@ def test_compiled_engine_matches_eager_and_is_deterministic(mod):
 
 def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
     """With every per-car tensor of the pair code realized (``REALIZE_MIN_NUMEL`` 0: what large
-    batches do), the compiled engine runs ``mazone::realize`` in its step and still follows the
-    eager one over an episode."""
-    import torch
-
-    from mazone.core import road
+    batches do), the compiled engine's graphs store them into buffers (inductor's
+    ``force_stride_order`` prim) and it still follows the eager one over an episode."""
+    from mazone.core import road, world
 
     monkeypatch.setattr(road, "REALIZE_MIN_NUMEL", 0)
+    traced: list[int] = []
+    inductor = world._inductor_backend
+
+    def counting(gm, example_inputs):
+        traced.append(sum("inductor_force_stride_order" in str(n.target) for n in gm.graph.nodes))
+        return inductor(gm, example_inputs)
+
+    monkeypatch.setattr(world, "_inductor_backend", counting)
     compiled = intersection_v0.parallel_env(num_learned=3, compile=True)
     eager = intersection_v0.parallel_env(num_learned=3)
     # The seed of the test above: with others the rounding differences grow to about 2e-4 by the
@@ -79,10 +85,7 @@ def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
             np.testing.assert_allclose(o_c[agent], o_e[agent], atol=1e-4)
         for agent in r_e:
             assert r_c[agent] == pytest.approx(r_e[agent], abs=1e-4)
-    step = _step_random(compiled)
-    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
-        step()
-    assert sum(e.name == "mazone::realize" for e in prof.events()) >= 10
+    assert max(traced) >= 10, traced
 
 
 def test_compiled_env_passes_the_parallel_api_test():
@@ -288,9 +291,10 @@ def test_compiled_engines_of_other_shapes_stay_compiled():
 
 
 def test_realize_computes_a_buffer_only_under_compile():
-    """``realize`` is the identity eagerly; in a traced graph large tensors go through the opaque
-    ``mazone::realize`` op (inductor would otherwise recompute their producer at every pair that
-    reads them), small ones stay inlined; the values are the same."""
+    """``realize`` is the identity eagerly; in a traced graph large tensors go through inductor's
+    ``force_stride_order`` prim (inductor would otherwise recompute their producer at every pair
+    that reads them), small ones stay inlined; the values are the same. Compiled with inductor,
+    the realized tensor is a buffer of its own, the inlined one is not."""
     import torch
 
     from mazone.core.road import REALIZE_MIN_NUMEL, realize
@@ -307,7 +311,23 @@ def test_realize_computes_a_buffer_only_under_compile():
     for t, traced in ((x, True), (x[:, :3], False)):  # the second shape is a second graph
         seen.clear()
         torch.testing.assert_close(f(t), torch.cos(t) * 2, rtol=0, atol=0)
-        assert any("mazone.realize" in op for op in seen[0]) == traced, seen
+        assert any("inductor_force_stride_order" in op for op in seen[0]) == traced, seen
+    from torch._inductor.utils import run_and_get_code
+
+    from mazone.core.world import compile_fn
+
+    index = torch.randint(0, x.numel(), (x.numel(), 8), generator=torch.Generator().manual_seed(0))
+
+    def pairs(realized):
+        def f(a, i):
+            c = torch.cos(a)
+            return (realize(c) if realized else c).reshape(-1)[i]
+
+        out, code = run_and_get_code(compile_fn(f), x, index)
+        torch.testing.assert_close(out, torch.cos(x).reshape(-1)[index])
+        return f"empty_strided_cpu({tuple(x.shape)}" in "".join(code)
+
+    assert pairs(True) and not pairs(False)
 
 
 def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
