@@ -935,7 +935,11 @@ class World:
 
     def _lane_change_phases(self, mask: torch.Tensor) -> None:
         """Random phases of the lane-change timers of the new cars in ``mask [W, V]`` (so that
-        neighbours do not decide in lockstep)."""
+        neighbours do not decide in lockstep). None without lane changes (no lane neighbours, as at
+        the intersection): the timers are never read there, and the draw of ``[W, V]`` numbers,
+        eager in every step that places a car, is saved."""
+        if self.scenario.lane_neighbors is None:
+            return
         phase = self._rand(*mask.shape) * self.params.lane_change_delay
         self.state.lc_timer.copy_(torch.where(mask, phase, self.state.lc_timer))
 
