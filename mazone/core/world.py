@@ -780,20 +780,22 @@ class World:
             return take.sum(), take
         entry = flagged_first(arrive, dim=1).gather(1, rank.clamp(0, e_n - 1))
 
-        def full(t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-            out = torch.zeros_like(like)
-            out[wsel] = t.gather(1, entry).to(like.dtype)
-            return out
+        a_n, v_n = take.shape
+        w_rows = wsel.repeat_interleave(v_n)
+        j_rows = torch.arange(v_n, device=self.device).repeat(a_n)
 
-        mask = torch.zeros_like(st.alive)
-        mask[wsel] = take
-        self._place(
-            mask,
-            full(route, st.route),
-            full(s0, st.s),
-            full(speed, st.speed),
-            full(v0, st.v0),
-            full(tw, st.v0),
+        def rows(t: torch.Tensor) -> torch.Tensor:
+            return t.gather(1, entry).reshape(-1)
+
+        mask = self._place_rows(
+            w_rows,
+            j_rows,
+            take.reshape(-1),
+            rows(route),
+            rows(s0),
+            rows(speed),
+            rows(v0),
+            rows(tw),
             None,
             phases=not dense,
         )
@@ -810,56 +812,67 @@ class World:
         goal: torch.Tensor | None,
         phases: bool = True,
     ) -> None:
-        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``).
-        ``phases=False``: the lane-change timers' random phases are left to the caller
-        (:meth:`_lane_change_phases` after a compiled placement, whose graph draws nothing)."""
+        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``): the
+        scene builder of tests and tools (eager; the spawns place rows, :meth:`_place_rows`)."""
+        w, j = mask.nonzero(as_tuple=True)
+        at = (w, j)
+        ok = torch.ones_like(w, dtype=torch.bool)
+        goal_rows = None if goal is None else goal[at]
+        self._place_rows(w, j, ok, route[at], s0[at], speed[at], v0[at], time_wanted[at], goal_rows, phases=phases)
+
+    def _place_rows(
+        self,
+        w: torch.Tensor,
+        j: torch.Tensor,
+        ok: torch.Tensor,
+        route: torch.Tensor,
+        s0: torch.Tensor,
+        speed: torch.Tensor,
+        v0: torch.Tensor,
+        time_wanted: torch.Tensor,
+        goal: torch.Tensor | None,
+        phases: bool = True,
+    ) -> torch.Tensor:
+        """New cars in the distinct slots ``(w, j)`` (``[P]`` each) where ``ok [P]``, the other
+        rows keeping their slots' values (written back); the other arguments are ``[P]`` per row.
+        Returns the mask ``[W, V]`` of the new cars. Only the ``P`` slots of each state field are
+        read and written (the centreline sampled there), not every slot: compiled, the writes are
+        in place at those slots (the respawn and arrival graphs wrote 25 whole fields before, a
+        ``where`` over every slot: 0.3 ms a step at 1,024 worlds). ``phases=False``: the
+        lane-change timers' random phases are left to the caller (:meth:`_lane_change_phases`
+        after a compiled placement, whose graph draws nothing)."""
         st, routes = self.state, self.routes
+        mask = torch.zeros_like(st.alive).index_put((w, j), ok)
         new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
         self.next_vid.add_(mask.long().sum(1))
 
-        # The slots written, as flat indices: index_copy_ / index_fill_ there write the same
-        # values as field.copy_(torch.where(mask, value, field)), without a pass over every slot.
-        big = mask.numel() >= 4096 and not torch.compiler.is_compiling()
-        flat = mask.reshape(-1).nonzero().squeeze(1) if big else None
+        def put(field: torch.Tensor, value: torch.Tensor | float | bool) -> None:
+            cur = field[w, j]
+            new = value.to(field.dtype) if isinstance(value, torch.Tensor) else torch.full_like(cur, value)
+            field.index_put_((w, j), torch.where(ok, new, cur))
 
-        def put(field: torch.Tensor, value: torch.Tensor | float) -> None:
-            if flat is None:  # small batches: one op per field
-                if isinstance(value, torch.Tensor):
-                    field.copy_(torch.where(mask, value, field))
-                else:
-                    field.masked_fill_(mask, value)
-            elif isinstance(value, torch.Tensor):
-                field.view(-1).index_copy_(0, flat, value.reshape(-1).index_select(0, flat).to(field.dtype))
-            else:
-                field.view(-1).index_fill_(0, flat, value)
-
-        if flat is None:
-            pos, head = routes.sample(route, s0)
-            put(st.x, pos[..., 0])
-            put(st.y, pos[..., 1])
-            put(st.heading, head)
-        else:  # the centreline at the written slots only (the same values: sample is per point)
-            pos, head = routes.sample(route.reshape(-1).index_select(0, flat), s0.reshape(-1).index_select(0, flat))
-            for field, value in ((st.x, pos[:, 0]), (st.y, pos[:, 1]), (st.heading, head)):
-                field.view(-1).index_copy_(0, flat, value)
+        pos, head = routes.sample(route, s0)
+        put(st.x, pos[:, 0])
+        put(st.y, pos[:, 1])
+        put(st.heading, head)
         put(st.speed, speed)
         for f in (st.accel, st.prev_accel, st.steer, st.lateral, st.heading_err, st.wait, st.odometer):
             put(f, 0.0)
-        # Random phase of the lane-change decisions, so that neighbours do not decide in lockstep.
-        if phases:
-            self._lane_change_phases(mask)
         put(st.route, route)
         put(st.prev_route, route)
         put(st.s, s0)
         put(st.start_s, s0)
         put(st.goal_s, goal if goal is not None else routes.arrive_s[route])
-        put(st.vid, new_ids)
+        put(st.vid, new_ids[w, j])
         put(st.age, 0)
         put(st.v0, v0)
         put(st.time_wanted, time_wanted)
-        st.crashed.copy_(st.crashed & ~mask)
-        st.alive.copy_(st.alive | mask)
+        put(st.crashed, False)
+        put(st.alive, True)
+        if phases:
+            self._lane_change_phases(mask)
         self._zero_control(mask)
+        return mask
 
     def spawn_learned(self, mask: torch.Tensor, candidates: int = SPAWN_CANDIDATES, dense: bool | None = None) -> None:
         """Place new learned cars into the learned slots ``mask [W, L]``.
@@ -989,7 +1002,7 @@ class World:
     ) -> torch.Tensor:
         """:meth:`spawn_learned` on the rows ``(w_idx, l_idx)`` (the slots of ``mask``, or every
         learned slot: rows outside ``mask`` are computed and dropped). ``perm_u [W, C]`` and
-        ``u_s0``/``u_pick [P, M]`` are its random numbers; ``phases`` as in :meth:`_place`.
+        ``u_s0``/``u_pick [P, M]`` are its random numbers; ``phases`` as in :meth:`_place_rows`.
         Returns the number of spawns without a clear candidate."""
         st, routes, sd = self.state, self.routes, self.scenario
         n_c = sd.learned_cells.shape[0]
@@ -1039,24 +1052,10 @@ class World:
         v_lead = sub.speed.gather(1, j_lead.unsqueeze(1)).squeeze(1)
         v_lim = routes.gather(routes.speed_limit, route_p, routes.point_index(s0_p))
         speed = torch.where(d_lead < 40.0, torch.minimum(v_lead, 0.7 * v_lim), 0.7 * v_lim)
-        full = torch.zeros_like(st.alive)
-        full[:, : mask.shape[1]] = mask
-
-        def scatter(vals: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-            out = torch.zeros_like(like)
-            out[w_idx, l_idx] = vals.to(like.dtype)
-            return out
-
         goal = routes.arrive_s[route_p] if sd.trip_length is None else s0_p + sd.trip_length
-        self._place(
-            full,
-            scatter(route_p, st.route),
-            scatter(s0_p, st.s),
-            scatter(speed, st.speed),
-            torch.ones_like(st.v0),
-            torch.full_like(st.time_wanted, TIME_WANTED),
-            scatter(goal, st.goal_s),
-            phases=phases,
+        ones = torch.ones_like(s0_p)
+        self._place_rows(
+            w_idx, l_idx, mask[w_idx, l_idx], route_p, s0_p, speed, ones, ones * TIME_WANTED, goal, phases=phases
         )
         return conflicts
 
