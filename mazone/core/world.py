@@ -842,14 +842,32 @@ class World:
         lane-change timers' random phases are left to the caller (:meth:`_lane_change_phases`
         after a compiled placement, whose graph draws nothing)."""
         st, routes = self.state, self.routes
-        mask = torch.zeros_like(st.alive).index_put((w, j), ok)
+        if torch.compiler.is_compiling():  # fixed shapes: every row, the others written back
+
+            def put(field: torch.Tensor, value: torch.Tensor | float | bool) -> None:
+                cur = field[w, j]
+                new = value.to(field.dtype) if isinstance(value, torch.Tensor) else torch.full_like(cur, value)
+                field.index_put_((w, j), torch.where(ok, new, cur))
+
+            mask = torch.zeros_like(st.alive).index_put((w, j), ok)
+        else:  # the rows placed only, through flat indices (fewer and cheaper ops than 2-D indexing)
+            sel = ok.nonzero().squeeze(1)
+            w, j, route, s0, speed, v0, time_wanted = (
+                t.index_select(0, sel) for t in (w, j, route, s0, speed, v0, time_wanted)
+            )
+            goal = None if goal is None else goal.index_select(0, sel)
+            flat = w * st.alive.shape[1] + j
+
+            def put(field: torch.Tensor, value: torch.Tensor | float | bool) -> None:
+                if isinstance(value, torch.Tensor):
+                    field.view(-1).index_copy_(0, flat, value.to(field.dtype))
+                else:
+                    field.view(-1).index_fill_(0, flat, value)
+
+            mask = torch.zeros_like(st.alive)
+            mask.view(-1).index_fill_(0, flat, True)
         new_ids = self.next_vid.unsqueeze(1) + torch.cumsum(mask.long(), 1) - 1
         self.next_vid.add_(mask.long().sum(1))
-
-        def put(field: torch.Tensor, value: torch.Tensor | float | bool) -> None:
-            cur = field[w, j]
-            new = value.to(field.dtype) if isinstance(value, torch.Tensor) else torch.full_like(cur, value)
-            field.index_put_((w, j), torch.where(ok, new, cur))
 
         pos, head = routes.sample(route, s0)
         put(st.x, pos[:, 0])
