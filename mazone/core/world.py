@@ -89,6 +89,13 @@ LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
 ``LC_BLOCK_BEFORE_M`` m plus ``LC_BLOCK_BEFORE_S`` s of driving at the car's speed before them to
 their end."""
 
+PROJECT_WINDOW = 3
+"""Segments (of ``ds`` = 0.5 m) searched on each side of a moved car's estimated arc length
+(:meth:`World._project`). The estimate is the step's displacement along the route's direction at
+the last projection; on a curve of radius ``R`` a car at lateral offset ``e`` (towards the centre)
+advances ``R / (R - e)`` times as fast along the centreline, which the window covers (1.5 m) for
+a step of 1.5 m up to ``e = R / 2``."""
+
 SPAWN_STOP_ROOM = 15.0
 """[m] of a scripted arrival's centre distance to the car ahead that its stop may not use (a car
 length and the IDM's minimum gap): the arrival's speed is at most
@@ -530,6 +537,10 @@ class World:
         accel = clip_acceleration(st.speed, accel)
         x, y, h, v = bicycle_step(st.x, st.y, st.heading, st.speed, accel, steer, st.length, dt)
         alive = st.alive
+        # The step's displacement along the route's direction at the last projection (heading -
+        # heading error): the arc length advances by about that much (see _project).
+        h_r = st.heading - st.heading_err
+        advance = (x - st.x) * torch.cos(h_r) + (y - st.y) * torch.sin(h_r)
         st.prev_accel.copy_(st.accel)
         st.odometer.add_(torch.where(alive, torch.hypot(x - st.x, y - st.y), 0.0))
         st.x.copy_(torch.where(alive, x, st.x))
@@ -542,18 +553,27 @@ class World:
         front = st.s + st.length / 2
         waiting = alive & (st.speed < 0.5) & (front < routes.stop_s[st.route] - 0.5)
         st.wait.copy_(torch.where(waiting, st.wait + dt, torch.where(front > routes.stop_s[st.route], 0.0, st.wait)))
-        self._project()
+        self._project(advance)
 
-    def _project(self) -> None:
+    def _project(self, advance: torch.Tensor | None = None) -> None:
+        """Arc length, lateral offset and heading error of every alive car on its route. After a
+        move, ``advance`` ``[W, V]`` is the estimated change of arc length: the segments from
+        :data:`PROJECT_WINDOW` before to as many after the estimate are searched (the same window
+        eager and compiled). Without it (a car that changed routes, in place), the segments
+        around the last arc length, up to the distance driven in one step ahead."""
         st, routes = self.state, self.routes
         pos = torch.stack([st.x, st.y], -1)
-        # The window only needs to cover the distance driven in one step (a compiled engine takes
-        # the widest window, a fixed shape, instead of reading the top speed back).
-        ahead = self.proj_ahead
-        if not torch.compiler.is_compiling():
-            v_max = float(st.speed.abs().max()) if st.speed.numel() else 0.0
-            ahead = min(ahead, int(math.ceil(v_max * self.dt / routes.ds)) + 2)
-        s, lat, rh = routes.project(st.route, pos, st.s, back=2, ahead=ahead)
+        if advance is not None:
+            hint = st.s + torch.where(st.alive, advance, 0.0)
+            s, lat, rh = routes.project(st.route, pos, hint, back=PROJECT_WINDOW, ahead=PROJECT_WINDOW)
+        else:
+            # The window only needs to cover the distance driven in one step (a compiled engine
+            # takes the widest window, a fixed shape, instead of reading the top speed back).
+            ahead = self.proj_ahead
+            if not torch.compiler.is_compiling():
+                v_max = float(st.speed.abs().max()) if st.speed.numel() else 0.0
+                ahead = min(ahead, int(math.ceil(v_max * self.dt / routes.ds)) + 2)
+            s, lat, rh = routes.project(st.route, pos, st.s, back=2, ahead=ahead)
         st.s.copy_(torch.where(st.alive, s, st.s))
         st.lateral.copy_(torch.where(st.alive, lat, st.lateral))
         st.heading_err.copy_(torch.where(st.alive, wrap_to_pi(st.heading - rh), st.heading_err))

@@ -49,3 +49,50 @@ def test_highway_routes_are_parallel_lanes():
     assert r.num_routes == 4
     assert torch.allclose(r.points[1, :, 1] - r.points[0, :, 1], torch.full((r.num_points,), 4.0))
     assert sd.lane_neighbors.tolist() == [[-1, 1], [0, 2], [1, 3], [2, -1]]
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "roundabout"])
+def test_projection_after_a_move_finds_the_nearest_point_of_the_wide_search(monkeypatch, scenario):
+    """After a move the engine searches :data:`PROJECT_WINDOW` segments on each side of the
+    estimated arc length. Cars driving at random (far off their lane on the curves, half of them
+    braking into reverse) are projected at least as near as by the search before it, from 2
+    segments behind the last arc length to as far as a car can drive in a step (within 1 cm:
+    towards the centre of a curve many points are about equally near). Cars going forward get the
+    same point; cars reversing faster than 1 m a step fell out of that search behind them (a
+    point more than 1 cm farther): the estimate follows them."""
+    import mazone
+    from mazone.core.world import World
+
+    seen = {"cars": 0, "same": 0, "nearer": 0, "reversing": 0, "far": 0}
+    project = World._project
+
+    def checked(self, advance=None):
+        st, routes = self.state, self.routes
+        if advance is None:
+            return project(self, advance)
+        pos = torch.stack([st.x, st.y], -1)
+        s_wide, _, _ = routes.project(st.route, pos, st.s, back=2, ahead=self.proj_ahead)
+        project(self, advance)
+        a = st.alive
+        route = st.route[a]
+        here = routes.sample(route, st.s[a])[0]
+        there = routes.sample(route, s_wide[a])[0]
+        d, d_wide = (pos[a] - here).norm(dim=-1), (pos[a] - there).norm(dim=-1)
+        assert bool((d <= d_wide + 0.01).all()), float((d - d_wide).max())
+        fwd = st.speed[a] >= 0
+        seen["cars"] += int(fwd.sum())
+        seen["same"] += int((((st.s[a] - s_wide[a]).abs() < 1e-4) & fwd).sum())
+        seen["nearer"] += int((d < d_wide - 0.01).sum())
+        seen["reversing"] += int((st.speed[a] < -0.5).sum())
+        seen["far"] += int((st.lateral[a].abs() > 2.0).sum())
+
+    monkeypatch.setattr(World, "_project", checked)
+    env = mazone.vector_env(scenario, num_worlds=16, num_learned=4, final_observation=False)
+    env.reset(seed=1)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(150):
+        act = torch.rand(env.num_envs, 2, generator=gen) * 2 - 1
+        act[::2, 0] = -1.0  # half the cars brake into reverse
+        env.step(act)
+    assert seen["cars"] > 10_000 and seen["reversing"] > 100 and seen["far"] > 100, seen
+    assert seen["same"] == seen["cars"] and seen["nearer"] > 50, seen
