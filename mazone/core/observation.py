@@ -204,9 +204,11 @@ class Observer:
         """
         n_l = self.num_learned
         sl = slice(0, n_l)
-        x, y, h, v = st.x[:, sl], st.y[:, sl], st.heading[:, sl], st.speed[:, sl]
+        x, y, v = st.x[:, sl], st.y[:, sl], st.speed[:, sl]
         route, s = st.route[:, sl], st.s[:, sl]
-        c, sn = realize(torch.cos(h)), realize(torch.sin(h))
+        # cos / sin of every slot's heading (the neighbours' are gathered from them below).
+        cos_all, sin_all = realize(torch.cos(st.heading)), realize(torch.sin(st.heading))
+        c, sn = cos_all[:, sl], sin_all[:, sl]
         routes = self.routes
         limit = routes.gather(routes.speed_limit, route, routes.point_index(s))
         # The raw vector is written block by block into one buffer (no concatenation copies);
@@ -261,17 +263,20 @@ class Observer:
         put([to_stop, in_inter.float(), must_yield[:, sl].float(), lane_l, lane_r], lay["road"])
         idx, valid = self.neighbors(st)
         gx, gy = st.x.gather(1, idx.flatten(1)).view_as(idx), st.y.gather(1, idx.flatten(1)).view_as(idx)
-        gh, gv = st.heading.gather(1, idx.flatten(1)).view_as(idx), st.speed.gather(1, idx.flatten(1)).view_as(idx)
+        gv = st.speed.gather(1, idx.flatten(1)).view_as(idx)
         ddx, ddy = gx - x.unsqueeze(-1), gy - y.unsqueeze(-1)
         ce, se = c.unsqueeze(-1), sn.unsqueeze(-1)
         nx, ny = ddx * ce + ddy * se, -ddx * se + ddy * ce
-        # cos / sin of every slot's heading, then gathered: fewer values than the K per car.
-        gc = realize(torch.cos(st.heading)).gather(1, idx.flatten(1)).view_as(idx)
-        gsn = realize(torch.sin(st.heading)).gather(1, idx.flatten(1)).view_as(idx)
+        # The neighbours' cos / sin gathered: fewer values than the K per car.
+        gc = cos_all.gather(1, idx.flatten(1)).view_as(idx)
+        gsn = sin_all.gather(1, idx.flatten(1)).view_as(idx)
         dvx_w = gv * gc - (v * c).unsqueeze(-1)
         dvy_w = gv * gsn - (v * sn).unsqueeze(-1)
         nvx, nvy = dvx_w * ce + dvy_w * se, -dvx_w * se + dvy_w * ce
-        rel_h = gh - h.unsqueeze(-1)
+        # cos / sin of the relative heading from the gathered ones (angle-difference identities:
+        # no trigonometric call per neighbour, the values to about 1e-7).
+        cos_rel = gc * ce + gsn * se
+        sin_rel = gsn * ce - gc * se
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
         # Realized: compiled, the flag is otherwise recomputed from the selection's packed keys at
         # every feature that reads it (0.8 of 6.6 ms for 1,024 worlds on 1 thread; the same values).
@@ -281,7 +286,7 @@ class Observer:
         # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the
         # whole raw vector is normalised at once (the same formula per feature).
         n0 = lay["neighbor_0"].start
-        feats = [valid_f, nx, ny, nvx, nvy, torch.cos(rel_h), torch.sin(rel_h), learned]
+        feats = [valid_f, nx, ny, nvx, nvy, cos_rel, sin_rel, learned]
         nb_shape = (self.k, len(NEIGHBOR_FEATURES))
         n_obs, n_extra = self.spec.size, 5 + 3 * self.k
         joint = None
