@@ -946,7 +946,7 @@ class World:
             u[0, flat] = self._rand(n_p, candidates)
             u[1, flat] = self._rand(n_p, candidates)
             conflicts = self._spawn_learned_all(mask, perm_u, u)
-            self._lane_change_phases(torch.nn.functional.pad(mask, (0, self.num_slots - n_l)))
+            self._lane_change_phases(mask)
         else:
             w_idx, l_idx = mask.nonzero(as_tuple=True)
             u_s0 = self._rand(len(w_idx), candidates)
@@ -976,7 +976,7 @@ class World:
         u[1, :n_p] = self._rand(n_p, cands)
         rows_fn = self._spawn_learned_dense if self.cfg.compile else self._spawn_learned_rows
         conflicts = rows_fn(mask, order // n_l, order % n_l, perm_u, u[0], u[1], False)
-        self._lane_change_phases(torch.nn.functional.pad(mask, (0, self.num_slots - n_l)))
+        self._lane_change_phases(mask)
         return conflicts
 
     def _dense_learned_spawns(self) -> bool:
@@ -985,12 +985,15 @@ class World:
         return self.cfg.compile and self.num_worlds * self.num_learned <= DENSE_SPAWN_ROWS
 
     def _lane_change_phases(self, mask: torch.Tensor) -> None:
-        """Random phases of the lane-change timers of the new cars in ``mask [W, V]`` (so that
+        """Random phases of the lane-change timers of the new cars in ``mask [W, V]`` (or the
+        learned slots' ``[W, L]``; so that
         neighbours do not decide in lockstep). None without lane changes (no lane neighbours, as at
         the intersection): the timers are never read there, and the draw of ``[W, V]`` numbers,
         eager in every step that places a car, is saved."""
         if self.scenario.lane_neighbors is None:
             return
+        if mask.shape[1] < self.num_slots:  # the learned slots' mask
+            mask = torch.nn.functional.pad(mask, (0, self.num_slots - mask.shape[1]))
         phase = self._rand(*mask.shape) * self.params.lane_change_delay
         self.state.lc_timer.copy_(torch.where(mask, phase, self.state.lc_timer))
 
