@@ -61,10 +61,12 @@ class KpiTracker:
         self.vid.fill_(-2)
         self.sync()
 
-    def sync(self) -> None:
+    def sync(self, dense: bool = False) -> None:
+        """Start the sums afresh in the slots whose car changed. ``dense``: without the
+        data-dependent early exit (inside the compiled core; the same result)."""
         vid = self.world.state.vid[:, : self.n_l]
         new = vid != self.vid
-        if bool(new.any()):
+        if dense or bool(new.any()):
             self.vid.copy_(vid)
             self.sums.masked_fill_(new.unsqueeze(0), 0.0)
 

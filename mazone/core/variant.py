@@ -17,7 +17,6 @@ from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation_sets import make_observation_set
-from mazone.core.world import compile_fn
 from mazone.scenarios.roundabout import RingYield
 
 
@@ -44,9 +43,7 @@ class Variant:
         self.term_names = reward_mod.BASE_TERMS + self.extra
         self._need_rss = "overtaking" in self.extra
         self.kpis = KpiTracker(world)
-        self._kpi_step = self.kpis.step
-        if world.cfg.compile:  # see World._compile
-            self._kpi_step = compile_fn(self.kpis.step)
+        """Stepped inside the world's step (the compiled core: no graph call of its own)."""
         self.obs_set = make_observation_set(cfg, world, self.actions)
         self.last_kpis: dict[str, torch.Tensor] = {}
         self.ring = RingYield(world) if world.scenario.name == "roundabout" else None
@@ -74,16 +71,15 @@ class Variant:
         and the reward recombined; :attr:`last_kpis` holds the KPIs of the cars of this step.
         """
         w = self.world
-        self.kpis.sync()
         accel, steer = self.actions.command(actions)
-        before = reward_terms.snapshot(w, self._need_rss)
-        res = w.step(accel, steer)
-        if self.extra:
+        before = reward_terms.snapshot(w, self._need_rss) if self.extra else None
+        res = w.step(accel, steer, kpi=self.kpis)
+        if before is not None:
             res.terms.update(reward_terms.extra_terms(w, before, self.extra, self.actions.changed))
             res.reward = reward_mod.combine(res.terms, self.weights)
         if self.ring is not None:
             self.ring.apply()
-        self.last_kpis = self._kpi_step(before.heading, before.alive)
+        self.last_kpis = res.kpis
         self.obs_set.after_step()
         return res
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -49,6 +49,9 @@ class StepResult:
     episode_length: torch.Tensor
     vid: torch.Tensor
     speed: torch.Tensor
+    kpis: dict[str, torch.Tensor] = field(default_factory=dict)
+    """The KPIs ``[W, L]`` of the cars of this step (:class:`mazone.core.kpi.KpiTracker`), when
+    :meth:`World.step` was given a tracker; else empty."""
 
 
 COMPILE_OPTIONS = {"cpp.simdlen": 1, "size_asserts": False}
@@ -489,19 +492,30 @@ class World:
         return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first, compaction)
 
     def _core(
-        self, accel: torch.Tensor, steer: torch.Tensor, s_before: torch.Tensor, tick: torch.Tensor | None
+        self,
+        accel: torch.Tensor,
+        steer: torch.Tensor,
+        s_before: torch.Tensor,
+        tick: torch.Tensor | None,
+        kpi: Any = None,
     ) -> tuple[dict[str, Any], torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
-        commands (with ``compile``, one compiled graph). Returns the :class:`StepResult` fields,
-        the step's counts (scripted collisions, exits, exits within 60 s[, lane changes]),
-        whether the commands' pair lists overflowed (see :meth:`_refresh_control`) and, where the
-        collision test ran on a list of pairs, ``(overflowed, alive before the outcome)`` for
-        :meth:`_redo_outcome`."""
+        commands and, with a ``kpi`` tracker, the learned cars' KPIs (with ``compile``, one
+        compiled graph). Returns the :class:`StepResult` fields, the step's counts (scripted
+        collisions, exits, exits within 60 s[, lane changes]), whether the commands' pair lists
+        overflowed (see :meth:`_refresh_control`) and, where the collision test ran on a list of
+        pairs, ``(overflowed, alive before the outcome)`` for :meth:`_redo_outcome`."""
+        n_l = self.num_learned
+        if kpi is not None:  # the KPIs read the learned slots only, which the spawns after it leave
+            kpi.sync(dense=True)
+            heading0, alive0 = self.state.heading[:, :n_l].clone(), self.state.alive[:, :n_l].clone()
         compaction = traffic.PairCompaction()
         hit, changes = self._advance((accel, steer), tick, compaction)
         hit_overflow = compaction.overflow()
         redo = None if hit_overflow is None else (hit_overflow, self.state.alive.clone())
         fields, counts = self._outcome(s_before, hit)
+        if kpi is not None:
+            fields["kpis"] = kpi.step(heading0, alive0)
         self._refresh_control()
         if changes is not None:
             counts = torch.cat([counts, changes.view(1).to(counts.dtype)])
@@ -646,12 +660,14 @@ class World:
         straddle = st.learned & (st.lateral.abs() > 1.0) & (other >= 0)
         st.prev_route.copy_(torch.where(straddle, other, torch.where(st.learned, st.route, st.prev_route)))
 
-    def step(self, accel: torch.Tensor, steer: torch.Tensor) -> StepResult:
+    def step(self, accel: torch.Tensor, steer: torch.Tensor, kpi: Any = None) -> StepResult:
         """Advance every world by ``dt`` with the learned slots' physical commands.
 
         Args:
             accel: ``[W, L]`` acceleration [m/s^2] of the learned slots.
             steer: ``[W, L]`` front-wheel angle [rad] of the learned slots.
+            kpi: a :class:`mazone.core.kpi.KpiTracker` of this world to step with the cars
+                (inside the compiled core: no graph of its own); its KPIs in ``result.kpis``.
 
         Learned slots that finish (collision, off road, arrival, timeout) are left dead; the caller
         decides whether to respawn them (:meth:`spawn_learned`).
@@ -661,9 +677,12 @@ class World:
         self._tick += 1
         tick = torch.tensor(self._tick, device=self.device) if self.cfg.compile else None
         nb_before = self.nb
-        fields, counts, overflow, redo = self._core(accel, steer, s_before, tick)
+        fields, counts, overflow, redo = self._core(accel, steer, s_before, tick, kpi)
         if redo is not None and bool(redo[0]):
+            kpis = fields.get("kpis")
             fields, counts = self._redo_outcome(s_before, redo[1], nb_before, counts)
+            if kpis is not None:
+                fields["kpis"] = kpis
             overflow = None  # (the refresh made its own commands again if needed)
         self._redo_dense_control(overflow)
         result = StepResult(**fields)

@@ -109,8 +109,9 @@ def test_compiled_engine_state_has_the_eager_layout():
 
 def _vector_rollouts(scenario, num_worlds, num_learned, steps):
     """The eager and the compiled ``vector_env`` from the same seed and random actions: per engine
-    ``(stats, [(obs, critic_obs, reward, terminated, truncated)] per step)``; checks that the
-    compiled one runs compiled regions and the eager one none."""
+    ``(stats, [(obs, critic_obs, reward, terminated, truncated, kpis)] per step)`` (``kpis``: the
+    step's ``info["kpis"]`` stacked, flags as 0 / 1); checks that the compiled one runs compiled
+    regions and the eager one none."""
     import torch
 
     import mazone
@@ -122,8 +123,9 @@ def _vector_rollouts(scenario, num_worlds, num_learned, steps):
         gen = torch.Generator().manual_seed(0)
         out = []
         for _ in range(steps):
-            obs, rew, term, trunc, _ = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
-            out.append((obs, env.critic_observation(), rew, term, trunc))
+            obs, rew, term, trunc, info = env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+            kpis = torch.stack([v.float() for v in info["kpis"].values()])
+            out.append((obs, env.critic_observation(), rew, term, trunc, kpis))
         runs.append((dict(env.world.stats), out))
         assert (_compiled_regions(lambda: env.step(torch.zeros(env.num_envs, 2))) > 0) == compile  # noqa: B023
     return runs
@@ -333,15 +335,17 @@ def test_realize_computes_a_buffer_only_under_compile():
 def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
     """32 worlds x 8 learned cars: large enough for the compiled engine's selection networks
     (control and observation neighbours) and the eager engine's compact pair lists. Same events,
-    scripted-traffic counts and observations over 50 steps."""
+    scripted-traffic counts, observations and KPIs (stepped inside the compiled core) over 50
+    steps."""
     import torch
 
     (stats_e, steps_e), (stats_c, steps_c) = _vector_rollouts("intersection", 32, 8, 50)
     assert stats_c == stats_e and stats_e["scripted_spawned"] > 50
-    for (o_e, c_e, r_e, te_e, tr_e), (o_c, c_c, r_c, te_c, tr_c) in zip(steps_e, steps_c, strict=True):
+    for (o_e, c_e, r_e, te_e, tr_e, k_e), (o_c, c_c, r_c, te_c, tr_c, k_c) in zip(steps_e, steps_c, strict=True):
         assert torch.equal(te_e, te_c) and torch.equal(tr_e, tr_c)
         torch.testing.assert_close(torch.cat([o_c, c_c], -1), torch.cat([o_e, c_e], -1), atol=1e-4, rtol=0)
         torch.testing.assert_close(r_c, r_e, atol=1e-4, rtol=0)
+        torch.testing.assert_close(k_c, k_e, atol=1e-4, rtol=1e-5)
     assert sum(bool(step[3].any()) for step in steps_e) > 5  # cars finished (and respawned)
 
 
