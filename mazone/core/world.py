@@ -840,25 +840,6 @@ class World:
         )
         return take.sum(), mask
 
-    def _place(
-        self,
-        mask: torch.Tensor,
-        route: torch.Tensor,
-        s0: torch.Tensor,
-        speed: torch.Tensor,
-        v0: torch.Tensor,
-        time_wanted: torch.Tensor,
-        goal: torch.Tensor | None,
-        phases: bool = True,
-    ) -> None:
-        """Write new cars into the slots ``mask [W, V]`` (other arguments ``[W, V]``): the
-        scene builder of tests and tools (eager; the spawns place rows, :meth:`_place_rows`)."""
-        w, j = mask.nonzero(as_tuple=True)
-        at = (w, j)
-        ok = torch.ones_like(w, dtype=torch.bool)
-        goal_rows = None if goal is None else goal[at]
-        self._place_rows(w, j, ok, route[at], s0[at], speed[at], v0[at], time_wanted[at], goal_rows, phases=phases)
-
     def _place_rows(
         self,
         w: torch.Tensor,

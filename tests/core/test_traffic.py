@@ -45,13 +45,15 @@ def _two_cars(routes, s, speed, v0, **cfg):
     """A one-world intersection with exactly two scripted cars placed on ``routes`` at ``s``."""
     w = World(make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, **cfg), 1, seed=0)
     w.reset(seed=0, warmup_s=0.0)
-    w._place(
-        torch.tensor([[True, True]]),
-        torch.tensor([routes]),
-        torch.tensor([s]),
-        torch.tensor([speed]),
-        torch.full((1, 2), v0),
-        torch.full((1, 2), 1.5),
+    w._place_rows(
+        torch.tensor([0, 0]),  # world 0, slots 0 and 1
+        torch.tensor([0, 1]),
+        torch.ones(2, dtype=torch.bool),
+        torch.tensor(routes),
+        torch.tensor(s),
+        torch.tensor(speed),
+        torch.full((2,), v0),
+        torch.full((2,), 1.5),
         None,
     )
     w._refresh_control()
@@ -149,13 +151,15 @@ def test_a_scripted_arrival_enters_slow_enough_to_stop_behind_a_standing_car():
     entries = w.scenario.entry_routes
     route = int(entries[1, 0])
     s0 = float(w.routes.spawn_s[route])
-    w._place(
-        torch.tensor([[True, False]]),
-        torch.tensor([[route, route]]),
-        torch.tensor([[s0 + 70.0, 0.0]]),
-        torch.zeros(1, 2),
-        torch.full((1, 2), 1.0),
-        torch.full((1, 2), 1.5),
+    w._place_rows(
+        torch.tensor([0]),  # world 0, slot 0
+        torch.tensor([0]),
+        torch.ones(1, dtype=torch.bool),
+        torch.tensor([route]),
+        torch.tensor([s0 + 70.0]),
+        torch.zeros(1),
+        torch.full((1,), 1.0),
+        torch.full((1,), 1.5),
         None,
     )
     arrive = torch.zeros(1, entries.shape[0], dtype=torch.bool)

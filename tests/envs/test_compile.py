@@ -381,7 +381,8 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction,
         run(lambda: w.reset(seed=0, warmup_s=0.0), dense)
         args = ([[6, 10]], [[104.4, 111.0]], [[0.0, 3.64]], [[10.0, 10.0]], [[1.5, 1.5]])
         args = tuple([a[0][::-1]] if swap else a for a in args)
-        w._place(torch.tensor([[True, True]]), *(torch.tensor(a) for a in args), None)
+        rows = (torch.tensor([0, 0]), torch.tensor([0, 1]), torch.ones(2, dtype=torch.bool))  # world 0, slots 0, 1
+        w._place_rows(*rows, *(torch.tensor(a[0]) for a in args), None)
         run(w._refresh_control, dense)
         return w
 
