@@ -985,11 +985,10 @@ class World:
         return self.cfg.compile and self.num_worlds * self.num_learned <= DENSE_SPAWN_ROWS
 
     def _lane_change_phases(self, mask: torch.Tensor) -> None:
-        """Random phases of the lane-change timers of the new cars in ``mask [W, V]`` (or the
-        learned slots' ``[W, L]``; so that
-        neighbours do not decide in lockstep). None without lane changes (no lane neighbours, as at
-        the intersection): the timers are never read there, and the draw of ``[W, V]`` numbers,
-        eager in every step that places a car, is saved."""
+        """Random phases of the lane-change timers of the new cars in ``mask`` (``[W, V]``, or the
+        learned slots' ``[W, L]``), so that neighbours do not decide in lockstep. None without lane
+        changes (no lane neighbours, as at the intersection): the timers are never read there, and
+        the draw of ``[W, V]`` numbers, eager in every step that places a car, is saved."""
         if self.scenario.lane_neighbors is None:
             return
         if mask.shape[1] < self.num_slots:  # the learned slots' mask
