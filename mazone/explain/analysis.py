@@ -38,6 +38,7 @@ from mazone.explain.checks import (
     misnormalized_inputs,
 )
 from mazone.explain.collect import Samples
+from mazone.explain.ig import DELTA_ATOL, DELTA_RTOL
 from mazone.explain.stats import (
     ALPHA,
     MU0,
@@ -162,6 +163,8 @@ def analyze(
             }
         )
     abs_delta = np.abs(samples.delta)
+    converged = abs_delta <= DELTA_RTOL * np.abs(samples.attributions).sum(-1) + DELTA_ATOL
+    ig_steps = samples.ig_steps if samples.ig_steps is not None else np.full(len(samples), samples.steps)
     return {
         "summary": {
             "samples": len(samples),
@@ -169,6 +172,10 @@ def analyze(
             "explained": samples.explained,
             "baseline": samples.baseline_name,
             "ig_steps": samples.steps,
+            "ig_max_steps": samples.max_steps if samples.max_steps is not None else samples.steps,
+            "ig_refined_fraction": float(np.mean(ig_steps > samples.steps)),
+            "ig_converged_fraction": float(np.mean(converged)),
+            "ig_tolerance": f"|delta| <= {DELTA_RTOL:g} * sum |attribution| + {DELTA_ATOL:g}",
             "ig_precision": samples.precision,
             "normalization": "share_f = |a_f| / sum_g |a_g| per sample (shares sum to 1)",
             "mu0": mu0,

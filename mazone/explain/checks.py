@@ -43,7 +43,7 @@ import numpy as np
 from scipy import stats
 
 from mazone.explain.attribution import VEHICLE_FAMILIES, neighbor_slots, slot_families
-from mazone.explain.stats import ALPHA
+from mazone.explain.stats import ALPHA, _num
 from mazone.tomlfile import read_toml
 
 __all__ = [
@@ -401,13 +401,15 @@ def evaluate_expectations(
             res = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
             row.update(
                 {
-                    "statistic": float(res.statistic),
-                    "p": float(res.pvalue),
+                    "statistic": _num(res.statistic),
+                    "p": _num(res.pvalue),
                     "mean_in_groups": float(a.mean()),
                     "mean_elsewhere": float(b.mean()),
                 }
             )
             ok = bool(np.isfinite(res.pvalue) and res.pvalue < alpha)
+            if not np.isfinite(res.pvalue):  # both sides constant: no variance to test against
+                row["reason"] = "the share is constant in both sets of samples (no t statistic)"
         elif e.kind == "correlation":
             candidates = (e.value,) if isinstance(e.value, str) else tuple(e.value)
             value = next((v for v in candidates if v in values), None)
@@ -424,8 +426,8 @@ def evaluate_expectations(
                 continue
             res = stats.spearmanr(x, y)
             rho, p = float(res.statistic), float(res.pvalue)
-            row.update({"statistic": rho, "p": p})
-            ok = bool(p < alpha and np.sign(rho) == np.sign(e.sign) and abs(rho) >= e.min_abs)
+            row.update({"statistic": _num(rho), "p": _num(p)})
+            ok = bool(np.isfinite(p) and p < alpha and np.sign(rho) == np.sign(e.sign) and abs(rho) >= e.min_abs)
         else:
             raise ValueError(f"expectation {e.name!r}: kind must be one of {_KINDS}, got {e.kind!r}")
         row.update({"status": "pass" if ok else "fail", "passed": ok})

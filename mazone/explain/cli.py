@@ -32,6 +32,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenarios")
     parser.add_argument("--steps", type=int, default=50, help="Integrated Gradients steps")
     parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="IG steps for the samples whose first pass did not converge (|delta| > 5 %% of the "
+        "summed |attributions| + 1e-3), refined 4x at a time (default 16 x --steps; = --steps: no refinement)",
+    )
+    parser.add_argument(
         "--baseline", default="empty_road", choices=BASELINES, help="IG baseline (default: the scenario's empty road)"
     )
     parser.add_argument("--num-worlds", type=int, default=64, help="parallel worlds to roll")
@@ -69,6 +76,8 @@ def _validate(args: argparse.Namespace) -> None:
         value = getattr(args, name)
         if value < low:
             raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
+    if args.max_steps is not None and args.max_steps < args.steps:
+        raise ValueError(f"--max-steps must be >= --steps ({args.steps}), got {args.max_steps}")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -135,6 +144,7 @@ def main(args: argparse.Namespace) -> int:
         action_dim=args.action_dim,
         precision=args.precision,
         progress=progress,
+        max_steps=args.max_steps,
     )
     timings["attribution_s"] = time.perf_counter() - t1
     samples.meta.update(
@@ -162,6 +172,7 @@ def main(args: argparse.Namespace) -> int:
         "misnormalized_inputs": [f"{m['feature']} ({m['kind']})" for m in stats["misnormalized_inputs"]],
         "expectations": {e["name"]: e["status"] for e in stats["expectations"]},
         "delta_abs_max": stats["summary"]["delta_abs_max"],
+        "ig_converged_fraction": stats["summary"]["ig_converged_fraction"],
         **{k: round(v, 3) for k, v in timings.items()},
     }
     if args.json:

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from mazone.explain.attribution import neighbor_slots, object_attributions, resolve_baseline
-from mazone.explain.ig import integrated_gradients, is_discrete_action_type, policy_output_fn
+from mazone.explain.ig import integrated_gradients_refined, is_discrete_action_type, policy_output_fn
 
 __all__ = [
     "CONTINUOUS_GROUPS",
@@ -72,7 +72,7 @@ class Samples:
         slot_attributions: [N, K] summed attribution of each neighbour slot.
         row: [N] env row of the sample; step: [N] env step it was taken at.
         baseline: [F] the IG baseline (normalized units); baseline_name: its name.
-        steps: IG quadrature points.
+        steps: IG quadrature points (the first pass).
         action_mask: [N, n] allowed actions (discrete with a mask) or None.
         precision: the IG arithmetic (``"float32"`` or ``"bfloat16"``).
 
@@ -107,6 +107,11 @@ class Samples:
     action_mask: np.ndarray | None = None
     precision: str = "float32"
     meta: dict[str, object] = field(default_factory=dict)
+    ig_steps: np.ndarray | None = None
+    """[N] quadrature points each sample's attributions used (``steps``, or more where the first
+    pass had not converged: :func:`mazone.explain.ig.integrated_gradients_refined`)."""
+    max_steps: int | None = None
+    """The most points a sample could get (``steps``: no refinement)."""
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
@@ -255,6 +260,7 @@ def attribute(
     batch_size: int | None = None,
     precision: str = "float32",
     progress: bool = True,
+    max_steps: int | None = None,
 ) -> Samples:
     """Integrated Gradients of the policy's decision for every collected sample.
 
@@ -266,6 +272,9 @@ def attribute(
             :func:`mazone.explain.attribution.resolve_baseline`).
         steps: IG quadrature points.
         action_dim: explained action dimension of a continuous policy.
+        max_steps: the samples whose IG has not converged with ``steps`` points (``|delta| >
+            5 % of the summed absolute attributions + 1e-3``) are integrated again with 4x the points, up to
+            this many (default ``16 * steps``; ``steps``: no refinement).
         group_threshold: |normalized acceleration| of the ``cruise`` band (continuous).
         batch_size: IG samples per network call (default: automatic).
         precision: IG arithmetic (``"float32"`` or ``"bfloat16"``).
@@ -316,11 +325,13 @@ def attribute(
         groups = continuous_groups(target_value.numpy(), group_threshold)
         group_names = band_names(output_names[action_dim], group_threshold)
         explained = f"mean of action dimension {action_dim} ({output_names[action_dim]})"
-    attr, delta = integrated_gradients(
+    max_steps = 16 * steps if max_steps is None else max_steps
+    attr, delta, used = integrated_gradients_refined(
         fn,
         x,
         base,
         steps=steps,
+        max_steps=max_steps,
         target=target,
         batch_size=batch_size,
         extra_args=extra,
@@ -367,6 +378,8 @@ def attribute(
         steps=steps,
         action_mask=None if mask_np is None else np.asarray(mask_np, dtype=bool),
         precision=precision,
+        ig_steps=used.numpy(),
+        max_steps=max_steps,
     )
 
 
@@ -382,6 +395,7 @@ def collect_samples(
     deterministic: bool = True,
     precision: str = "float32",
     progress: bool = True,
+    max_steps: int | None = None,
 ) -> Samples:
     """:func:`rollout` then :func:`attribute` (see both for the arguments)."""
     data = rollout(venv, policy, num_samples, every=every, seed=seed, deterministic=deterministic, progress=progress)
@@ -394,4 +408,5 @@ def collect_samples(
         action_dim=action_dim,
         precision=precision,
         progress=progress,
+        max_steps=max_steps,
     )

@@ -16,6 +16,9 @@ weights), so the cost is about two forward passes of ``N * steps`` rows.
 
 The *convergence delta* of a sample is ``sum_i IG_i - (f(x) - f(x'))``; completeness says it is 0
 for the exact integral, so ``|delta|`` measures the quadrature error.
+:func:`integrated_gradients_refined` integrates again, with more points, the samples whose delta
+is above a tolerance (a policy whose output swings along the path: the shipped intersection
+policy needs several hundred points for some samples, where 50 suffice for most highway ones).
 
 Policy outputs (:func:`policy_output_fn`): for a discrete policy the probability of each action
 (softmax of the logits, with an optional boolean action mask whose ``False`` entries get
@@ -24,6 +27,7 @@ probability 0); for a continuous policy the action mean per action dimension.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Literal
 
@@ -36,6 +40,7 @@ __all__ = [
     "PRECISIONS",
     "integration_points",
     "integrated_gradients",
+    "integrated_gradients_refined",
     "is_discrete_action_type",
     "policy_output_fn",
 ]
@@ -57,6 +62,19 @@ DEFAULT_ROWS_PER_CALL = 12800
 PRECISIONS: tuple[str, ...] = ("float32", "bfloat16")
 
 
+@functools.lru_cache(maxsize=16)
+def _legendre(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [-1, 1]: numpy's ``leggauss`` (captum's) up to 256
+    points; above, scipy's ``roots_legendre`` (the same to 1e-13; ``leggauss`` is cubic in the
+    points: 7 s for the 3,200 of a refined sample, against 0.3 s)."""
+    if steps <= 256:
+        return np.polynomial.legendre.leggauss(steps)
+    from scipy.special import roots_legendre
+
+    nodes, weights = roots_legendre(steps)
+    return np.asarray(nodes, dtype=np.float64), np.asarray(weights, dtype=np.float64)
+
+
 def integration_points(steps: int, method: str = "gausslegendre") -> tuple[Tensor, Tensor]:
     """Quadrature nodes ``alphas`` in [0, 1] and weights (summing to 1) as float64 tensors [steps].
 
@@ -68,7 +86,7 @@ def integration_points(steps: int, method: str = "gausslegendre") -> tuple[Tenso
     if not isinstance(steps, int) or steps < min_steps:
         raise ValueError(f"steps must be an int >= {min_steps} for {method}, got {steps!r}")
     if method == "gausslegendre":
-        nodes, weights = np.polynomial.legendre.leggauss(steps)
+        nodes, weights = _legendre(steps)
         return torch.from_numpy(0.5 * (1.0 + nodes)), torch.from_numpy(0.5 * weights)
     weights = torch.full((steps,), 1.0 / steps, dtype=torch.float64)
     if method == "riemann_trapezoid":
@@ -212,6 +230,84 @@ def integrated_gradients(
     if scalar_output:
         return attr_all[:, 0], delta_all[:, 0]
     return attr_all, delta_all
+
+
+DELTA_RTOL = 0.05
+"""A sample's IG has converged when ``|delta| <= DELTA_RTOL * sum_i |IG_i| + DELTA_ATOL``: the
+quadrature error is small against the attribution mass that the shares ``|IG_i| / sum |IG|``
+divide by. (Not against ``|f(x) - f(x')|``, which can be far smaller where the output rises and
+falls along the path: the shipped intersection policy's samples, whose attributions then cancel.)"""
+
+DELTA_ATOL = 1e-3
+"""See :data:`DELTA_RTOL` (units of the explained output: an action mean or a probability)."""
+
+REFINE_FACTOR = 4
+"""Each refinement round of :func:`integrated_gradients_refined` multiplies the points by this."""
+
+
+def integrated_gradients_refined(
+    f: Callable[..., Tensor],
+    x: Tensor,
+    baseline: Tensor,
+    steps: int = 50,
+    max_steps: int | None = None,
+    rtol: float = DELTA_RTOL,
+    atol: float = DELTA_ATOL,
+    target: int | Tensor | None = None,
+    extra_args: Sequence[Tensor] = (),
+    **kwargs: object,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`integrated_gradients` with ``steps`` points, then again with :data:`REFINE_FACTOR`
+    times as many (up to ``max_steps``) for the samples that have not converged
+    (``|delta| > rtol * sum_i |IG_i| + atol``; for vector outputs, in any output), each sample
+    keeping the result with the smallest ``|delta|``.
+
+    Args:
+        max_steps: the most points a sample gets (default ``16 * steps``; ``steps``: no refinement).
+        rtol, atol: the convergence tolerance.
+        kwargs: passed to :func:`integrated_gradients` (``method``, ``batch_size``, ``precision``,
+            ``progress``); ``batch_size`` is scaled down as the points grow.
+
+    Returns:
+        ``(attributions, delta, steps_used [N] long)``: the points each sample's result used.
+    """
+    max_steps = 16 * steps if max_steps is None else max_steps
+    if max_steps < steps:
+        raise ValueError(f"max_steps must be >= steps ({steps}), got {max_steps}")
+    if rtol < 0 or atol < 0:
+        raise ValueError(f"rtol and atol must be >= 0, got {rtol}, {atol}")
+    attr, delta = integrated_gradients(f, x, baseline, steps=steps, target=target, extra_args=extra_args, **kwargs)  # type: ignore[arg-type]
+    n = x.shape[0]
+    used = torch.full((n,), steps, dtype=torch.long)
+    batch = kwargs.pop("batch_size", None)
+    cur = steps
+    while cur < max_steps:
+        bad = (delta.abs() > rtol * attr.abs().sum(-1) + atol).reshape(n, -1).any(1).cpu()
+        if not bool(bad.any()):
+            break
+        cur = min(cur * REFINE_FACTOR, max_steps)
+        rows = bad.nonzero().squeeze(1)
+        rows_x = rows.to(x.device)
+        base_r = baseline if baseline.dim() == 1 else baseline[rows_x]
+        tgt = target[rows_x] if isinstance(target, Tensor) else target
+        b = None if batch is None else max(1, int(batch) * steps // cur)  # type: ignore[call-overload]
+        extra_r = [e[rows_x] for e in extra_args]
+        a_r, d_r = integrated_gradients(
+            f,
+            x[rows_x],
+            base_r,
+            steps=cur,
+            target=tgt,
+            extra_args=extra_r,
+            batch_size=b,
+            **kwargs,  # type: ignore[arg-type]
+        )
+        better = d_r.abs().reshape(len(rows), -1).amax(1) < delta[rows_x].abs().reshape(len(rows), -1).amax(1)
+        keep = rows_x[better.to(rows_x.device)]
+        attr[keep] = a_r[better.to(a_r.device)]
+        delta[keep] = d_r[better.to(d_r.device)]
+        used[keep.cpu()] = cur
+    return attr, delta, used
 
 
 def is_discrete_action_type(action_type: str) -> bool:

@@ -270,8 +270,24 @@ def _corr_listing(block: dict, group_names: Sequence[str]) -> str:
     return _table(["group", "share of", "value of", "coefficient", "p"], rows, "corr")
 
 
+def _convergence_html(summary: dict) -> str:
+    """A line on the IG quadrature: converged everywhere, or how many samples are not (their
+    attributions do not sum to the output change: read them with care)."""
+    frac = summary.get("ig_converged_fraction")
+    if frac is None:
+        return ""
+    text = (
+        f"Integrated Gradients: {100 * frac:.1f} % of the samples converged ({_e(summary['ig_tolerance'])}) "
+        f"with {summary['ig_steps']} points, or up to {summary['ig_max_steps']} for the "
+        f"{100 * summary['ig_refined_fraction']:.1f} % refined; largest |delta| {_fmt(summary['delta_abs_max'])}."
+    )
+    if frac < 1.0:
+        return f'<p class="bad">{text} Raise --max-steps for the rest.</p>'
+    return f'<p class="good">{text}</p>'
+
+
 def _checks_html(stats: dict) -> str:
-    parts = ["<h2>Model checks</h2>"]
+    parts = ["<h2>Model checks</h2>", _convergence_html(stats["summary"])]
     dead = stats["dead_inputs"]
     if dead:
         parts.append(
@@ -413,6 +429,19 @@ def _html(samples: Samples, stats: dict, figs: dict[str, bytes]) -> str:
 """
 
 
+def json_safe(obj: object) -> object:
+    """``obj`` with every non-finite float (a statistic that is undefined on the data, e.g. a
+    t statistic of two constant samples) as ``None``: strict JSON (``NaN`` is not JSON), and a
+    report is written even where one statistic could not be computed."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    return obj
+
+
 def write_report(samples: Samples, stats: dict, out_dir: str | os.PathLike) -> dict[str, Path]:
     """Write ``report.html``, ``stats.json``, ``samples.csv`` and the PNG figures to ``out_dir``.
 
@@ -427,7 +456,7 @@ def write_report(samples: Samples, stats: dict, out_dir: str | os.PathLike) -> d
     for name, data in figs.items():
         atomic_write(out / name, data)
         paths[name] = out / name
-    atomic_write(out / "stats.json", json.dumps(stats, indent=1, allow_nan=False))
+    atomic_write(out / "stats.json", json.dumps(json_safe(stats), indent=1, allow_nan=False))
     paths["stats.json"] = out / "stats.json"
     write_samples_csv(samples, out / "samples.csv")
     paths["samples.csv"] = out / "samples.csv"

@@ -144,7 +144,10 @@ def welch_anova(
 
     Returns:
         ``{feature: {F, p, significant, groups}}`` (``F = p = None`` when fewer than 2 groups
-        can be tested or every group is constant).
+        can be tested or every group is constant). A constant group among varying ones (a
+        share that is exactly 0 in one action group, say) has an infinite Welch weight: its
+        variance is taken as ``1e-12`` of the largest group variance (the limit, in which any
+        difference of its mean is significant), see :func:`_welch_f`.
 
     """
     _check_columns(shares, feature_names, "shares")
@@ -156,9 +159,7 @@ def welch_anova(
         usable = _testable_groups(rows)
         stat = p = float("nan")
         if len(usable) >= 2:
-            with np.errstate(invalid="ignore", divide="ignore"):
-                res = stats.f_oneway(*[col[rows[g]] for g in usable], equal_var=False)
-            stat, p = float(res.statistic), float(res.pvalue)
+            stat, p = _welch_f([col[rows[g]] for g in usable])
         out[f] = {
             "F": _num(stat),
             "p": _num(p),
@@ -166,6 +167,36 @@ def welch_anova(
             "groups": [group_names[g] for g in usable],
         }
     return out
+
+
+WELCH_VARIANCE_FLOOR = 1e-12
+"""A constant group's variance in Welch's ANOVA, relative to the largest group variance."""
+
+
+def _welch_f(samples: list[np.ndarray]) -> tuple[float, float]:
+    """Welch's ANOVA ``(F, p)`` of ``samples`` (each with >= 2 values): scipy's
+    ``f_oneway(equal_var=False)`` when every group varies; otherwise Welch's formula with the
+    constant groups' variances at :data:`WELCH_VARIANCE_FLOOR` of the largest (NaN, NaN when
+    every group is constant)."""
+    # a group of equal values is constant (its float variance can come out ~1e-34, not 0)
+    var = np.array([np.var(x, ddof=1) if np.ptp(x) > 0 else 0.0 for x in samples])
+    if not np.any(var > 0):
+        return float("nan"), float("nan")
+    if np.all(var > 0):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            res = stats.f_oneway(*samples, equal_var=False)
+        return float(res.statistic), float(res.pvalue)
+    k = len(samples)
+    n = np.array([len(x) for x in samples], dtype=np.float64)
+    mean = np.array([np.mean(x) for x in samples])
+    var = np.maximum(var, WELCH_VARIANCE_FLOOR * var.max())
+    w = n / var
+    grand = np.sum(w * mean) / np.sum(w)
+    a = np.sum(w * (mean - grand) ** 2) / (k - 1)
+    tmp = np.sum((1 - w / np.sum(w)) ** 2 / (n - 1))
+    f_stat = a / (1 + 2 * (k - 2) / (k * k - 1) * tmp)
+    df2 = (k * k - 1) / (3 * tmp)
+    return float(f_stat), float(stats.f.sf(f_stat, k - 1, df2))
 
 
 def games_howell(

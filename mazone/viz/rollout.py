@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from mazone.explain.attribution import neighbor_slots, resolve_baseline
-from mazone.explain.ig import integrated_gradients, policy_output_fn
+from mazone.explain.ig import integrated_gradients_refined, policy_output_fn
 from mazone.viz.frame import RoadDrawing, VehicleEvent, VehicleFrame
 from mazone.viz.rerun_logger import RerunLogger
 
@@ -121,7 +121,9 @@ class _Explainer:
             target: int | torch.Tensor = torch.as_tensor(np.asarray(actions, dtype=np.int64))
         else:
             target = self.explain_output
-        attr, delta = integrated_gradients(
+        # (refined up to 16x the points where the first pass has not converged, as in
+        # ``mazone explain``: the overlays are the decisions' shares of the attribution mass)
+        attr, delta, _ = integrated_gradients_refined(
             self.fn, xt, self.baseline, steps=self.ig_steps, target=target, extra_args=extra
         )
         # a slot's share sums |attribution| over its features: signed sums would let a car's

@@ -1,9 +1,15 @@
+import numpy as np
 import pytest
 import torch
 from captum.attr import IntegratedGradients
 from torch import nn
 
-from mazone.explain.ig import integrated_gradients, integration_points, policy_output_fn
+from mazone.explain.ig import (
+    integrated_gradients,
+    integrated_gradients_refined,
+    integration_points,
+    policy_output_fn,
+)
 
 torch.set_num_threads(1)
 
@@ -154,3 +160,41 @@ def test_discreteness_of_action_types():
     torch.testing.assert_close(policy_output_fn(net, discrete=False)(x), net(x))
     with pytest.raises(ValueError, match="action_type or discrete"):
         policy_output_fn(net)
+
+
+def _steep(points):
+    """A sum of steep sigmoids: 50 Gauss-Legendre points miss the transitions of some samples."""
+    return torch.tanh(40.0 * (points[:, 0] - 0.5)) + torch.tanh(25.0 * (points[:, 1] + 0.2)) + 0.1 * points[:, 2]
+
+
+def test_refined_converges_where_the_first_pass_does_not():
+    torch.manual_seed(0)
+    x = torch.rand(40, 3, dtype=torch.float64) * 2 - 1
+    base = torch.zeros(3, dtype=torch.float64)
+    attr0, delta0 = integrated_gradients(_steep, x, base, steps=10)
+    attr, delta, used = integrated_gradients_refined(_steep, x, base, steps=10, max_steps=640)
+    tol = 0.05 * attr0.abs().sum(-1) + 1e-3
+    first_ok = delta0.abs() <= tol
+    assert 0 < int(first_ok.sum()) < len(x)  # the test needs both kinds of samples
+    # converged samples keep the first pass bit for bit; the others got more points and converged
+    assert torch.equal(attr[first_ok], attr0[first_ok]) and (used[first_ok] == 10).all()
+    assert (used[~first_ok] > 10).all() and set(used.tolist()) <= {10, 40, 160, 640}
+    assert (delta.abs() <= 0.05 * attr.abs().sum(-1) + 1e-3).all()
+    # and they match a fine quadrature of the same integral within that tolerance (each
+    # feature's own error: the tanh terms depend on one feature each, so nothing cancels)
+    fine, _ = integrated_gradients(_steep, x, base, steps=4000)
+    assert ((attr - fine).abs().sum(-1) <= 0.05 * fine.abs().sum(-1) + 1e-3).all()
+    assert not ((attr0 - fine).abs().sum(-1) <= 0.05 * fine.abs().sum(-1) + 1e-3).all()
+    # no refinement when max_steps == steps
+    a1, d1, u1 = integrated_gradients_refined(_steep, x, base, steps=10, max_steps=10)
+    assert torch.equal(a1, attr0) and torch.equal(d1, delta0) and (u1 == 10).all()
+    with pytest.raises(ValueError, match="max_steps"):
+        integrated_gradients_refined(_steep, x, base, steps=10, max_steps=5)
+
+
+def test_many_gauss_legendre_points_match_numpy():
+    nodes, weights = integration_points(600)
+    ref_nodes, ref_weights = np.polynomial.legendre.leggauss(600)
+    np.testing.assert_allclose(nodes.numpy(), 0.5 * (1 + ref_nodes), atol=1e-13)
+    np.testing.assert_allclose(weights.numpy(), 0.5 * ref_weights, atol=1e-13)
+    assert weights.sum().item() == pytest.approx(1.0, abs=1e-12)

@@ -210,3 +210,33 @@ def test_dispatcher_knows_explain():
 
     args = build_parser().parse_args(["explain", "--checkpoint", "pretrained", "--out", "r"])
     assert args.samples == 5000 and args.baseline == "empty_road" and args.steps == 50
+
+
+def test_report_with_a_dead_neighbour_slot_writes_strict_json(tmp_path):
+    """A dead neighbour slot makes the braking expectation compare two all-zero share sets (a
+    NaN t statistic): the report is still written, as strict JSON (the statistic null)."""
+    blocked = tuple(i for i, n in enumerate(NAMES) if n.startswith("neighbor_0_"))
+    samples = collect_samples(FakeVectorEnv(), ToyPolicy(blocked=blocked), 240, steps=12, seed=0, progress=False)
+    stats = analyze(samples)
+    assert {d["feature"] for d in stats["dead_inputs"]} >= {NAMES[i] for i in blocked}
+    write_report(samples, stats, tmp_path / "rep")
+
+    def refuse(token):
+        raise AssertionError(f"non-strict JSON token {token}")
+
+    data = json.loads((tmp_path / "rep" / "stats.json").read_text(), parse_constant=refuse)
+    assert any(e["statistic"] is None and e["status"] == "fail" for e in data["expectations"])
+
+
+def test_json_safe_maps_non_finite_floats_to_null():
+    from mazone.explain.report import json_safe
+
+    out = json_safe({"a": [1.0, float("nan"), np.float32("inf")], "b": (np.float64(2.5), "x", None, 3)})
+    assert out == {"a": [1.0, None, None], "b": [2.5, "x", None, 3]}
+
+
+def test_summary_reports_ig_convergence(blocked_samples):
+    s = analyze(blocked_samples)["summary"]
+    assert s["ig_steps"] == 12 and s["ig_max_steps"] == 16 * 12
+    assert 0.0 <= s["ig_refined_fraction"] <= 1.0 and s["ig_converged_fraction"] == 1.0
+    assert blocked_samples.ig_steps.shape == (len(blocked_samples),)

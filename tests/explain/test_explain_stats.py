@@ -90,6 +90,27 @@ def test_welch_anova_skips_groups_with_one_sample():
     assert res["f"]["p"] == pytest.approx(ref.pvalue)
 
 
+def test_welch_anova_with_a_constant_group():
+    """A share exactly 0 in one group and varying in the others: Welch's weight of the constant
+    group is infinite (scipy answers NaN); the floored variance gives the limit, significant,
+    as Games-Howell says; three groups match Welch's formula with that variance."""
+    rng = _rng(5)
+    groups = np.repeat(np.arange(3), [20, 30, 25])
+    col = np.concatenate([np.zeros(20), rng.uniform(0.1, 0.3, 30), rng.uniform(0.05, 0.4, 25)])
+    names = ["f"]
+    anova = welch_anova(col[:, None], groups, ["a", "b", "c"], names, names)["f"]
+    assert anova["significant"] and anova["p"] < 1e-6
+    gh = games_howell(col[:, None], groups, ["a", "b", "c"], names, names)["f"]
+    assert all(d["significant"] for d in gh if d["a"] == "a")
+    # two groups: Welch's ANOVA is Welch's t-test squared (the constant group's variance -> 0)
+    two = welch_anova(col[:50, None], groups[:50], ["a", "b"], names, names)["f"]
+    ref = stats.ttest_ind(col[:20] + rng.normal(0, 1e-9, 20), col[20:50], equal_var=False)
+    assert two["F"] == pytest.approx(ref.statistic**2, rel=1e-3)
+    # every group constant: no test
+    const = welch_anova(np.repeat([0.0, 0.2, 0.1], [20, 30, 25])[:, None], groups, ["a", "b", "c"], names, names)
+    assert const["f"]["F"] is None and const["f"]["p"] is None and not const["f"]["significant"]
+
+
 @pytest.mark.parametrize("method", ["pearson", "spearman"])
 def test_correlations_match_scipy(method):
     rng = _rng(3)
