@@ -9,6 +9,7 @@ returned observation of a done row is the new car's, and the finished car's last
 from __future__ import annotations
 
 import json
+import os
 from typing import Any
 
 import gymnasium
@@ -20,13 +21,18 @@ from mazone.core.world import EVENT_NAMES, World
 from mazone.scenarios.config import ScenarioConfig, load_toml, make_config
 
 
-def resolve_config(scenario: str | ScenarioConfig, **config: Any) -> ScenarioConfig:
-    """A scenario name (plus keyword config), a TOML path, or a config object -> validated config."""
+def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) -> ScenarioConfig:
+    """A scenario name (plus keyword config), a TOML path (a ``str`` ending in ``.toml``, any
+    case, or a path object), or a config object -> validated config."""
     if isinstance(scenario, ScenarioConfig):
         return scenario.replace(**config) if config else scenario
-    if isinstance(scenario, str) and scenario.endswith(".toml"):
-        _, cfg = load_toml(scenario)
+    if isinstance(scenario, os.PathLike) or (isinstance(scenario, str) and scenario.lower().endswith(".toml")):
+        _, cfg = load_toml(os.fspath(scenario))
         return cfg.replace(**config) if config else cfg
+    if not isinstance(scenario, str):
+        raise ValueError(
+            f"scenario must be a scenario name, a TOML file path or a ScenarioConfig, got {type(scenario).__name__}"
+        )
     return make_config(scenario, **config)
 
 
@@ -310,6 +316,10 @@ class VectorEnv:
                 "engine state comes from an environment with another config: "
                 + ", ".join(f"{k} = {theirs.get(k)!r} there, {mine.get(k)!r} here" for k in diff)
             )
+        if self._critic is not None:
+            # The observations step() and reset() returned are views of this buffer: the load
+            # writes into a fresh one, so that the caller's tensors keep their values.
+            self._critic = self._critic.clone()
         load_state_dict(self, state)
 
     def event_names(self) -> tuple[str, ...]:

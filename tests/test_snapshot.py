@@ -94,3 +94,15 @@ def test_state_of_the_same_shape_but_another_config_is_refused(other):
         dst.load_state_dict(src.state_dict())
     with pytest.raises(ValueError, match="needs the dict of state_dict"):
         dst.load_state_dict(None)
+
+
+def test_loading_a_state_leaves_the_tensors_step_returned():
+    """The returned observations are views of the env's buffer: a load must not write into them."""
+    env = mazone.vector_env("intersection", num_worlds=2, num_learned=2)
+    env.reset(seed=0)
+    state = env.state_dict()
+    obs, _, _, _, info = env.step(torch.full((env.num_envs, 2), 0.3))
+    obs_copy, critic_copy = obs.clone(), info["critic_obs"].clone()
+    env.load_state_dict(state)
+    assert torch.equal(obs, obs_copy) and torch.equal(info["critic_obs"], critic_copy)
+    assert not torch.equal(env.observation(), obs_copy)  # the env itself is back at the reset state

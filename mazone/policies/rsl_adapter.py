@@ -41,6 +41,10 @@ OUTCOME_KEYS = {
     "off_road": "Episode/off_road_rate",
     "timeout": "Episode/timeout_rate",
 }
+SCRIPTED_ACTION_TYPES: tuple[str, ...] = ("continuous", "meta")
+"""Action types whose opponent rows can run the scripted controller before :meth:`MazoneVecEnv.set_opponent`
+(``mazone.VectorEnv.scripted_actions``); the others need an opponent policy first."""
+
 
 OpponentPolicy = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
 """``(obs [M, F], action_mask [M, n] | None) -> engine actions`` for the ``M`` opponent rows
@@ -63,7 +67,8 @@ class MazoneVecEnv(VecEnv):
             venv: A :class:`mazone.vector.VectorEnv` (or anything with its interface).
             opponent_fraction: Fraction of the engine rows reserved for opponents, in ``[0, 1)``;
                 the rows are chosen by a permutation seeded with ``seed``. Until
-                :meth:`set_opponent` is called they run the scripted controller.
+                :meth:`set_opponent` is called they run the scripted controller (action types
+                :data:`SCRIPTED_ACTION_TYPES`; the others raise ``ValueError`` at the first step).
             seed: Engine reset seed and opponent-row selection seed.
 
         """
@@ -144,9 +149,15 @@ class MazoneVecEnv(VecEnv):
         return int(self.opponent_rows.numel())
 
     def set_opponent(self, policy: OpponentPolicy | None) -> None:
-        """Drive the opponent rows with ``policy`` (``None``: the scripted controller)."""
+        """Drive the opponent rows with ``policy`` (``None``: the scripted controller, for the
+        action types in :data:`SCRIPTED_ACTION_TYPES`)."""
         if policy is not None and self.num_opponents == 0:
             raise ValueError("this environment has no opponent rows (opponent_fraction = 0)")
+        if policy is None and self.num_opponents and self.venv.action_type not in SCRIPTED_ACTION_TYPES:
+            raise ValueError(
+                f"set_opponent(None) means the scripted controller, which has no actions for action_type "
+                f"{self.venv.action_type!r} (only {list(SCRIPTED_ACTION_TYPES)}): give an opponent policy"
+            )
         self.opponent = policy
 
     @property
@@ -191,6 +202,11 @@ class MazoneVecEnv(VecEnv):
 
     def _opponent_actions(self) -> torch.Tensor:
         if self.opponent is None:
+            if self.venv.action_type not in SCRIPTED_ACTION_TYPES:
+                raise ValueError(
+                    f"the opponent rows have no policy and action_type {self.venv.action_type!r} has no scripted "
+                    f"actions (only {list(SCRIPTED_ACTION_TYPES)}): call set_opponent(policy) before step()"
+                )
             return self.venv.scripted_actions()[self.opponent_rows]
         obs = self._obs[self.opponent_rows]
         mask = None if self._mask is None else self._mask[self.opponent_rows]

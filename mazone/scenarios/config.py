@@ -94,6 +94,14 @@ def plain_number(value: Any, integer: bool = False) -> Any:
     return value
 
 
+def _is_choice(value: Any, choices: Any) -> bool:
+    """``value in choices``, False where the comparison itself fails (a numpy array's truth value)."""
+    try:
+        return bool(value in choices)
+    except (TypeError, ValueError):
+        return False
+
+
 def coerce_number_field(obj: Any, fld: Any) -> Any:
     """The value of the frozen dataclass ``obj``'s field ``fld`` through :func:`plain_number`
     (``integer`` where the field's default is an ``int``), stored back; returns it."""
@@ -173,13 +181,6 @@ class ScenarioConfig:
                 f"list of distinct names from {list(CARINTERSECT_FEATURES)}"
             )
         object.__setattr__(self, "carintersect_features", feats)
-        radar = max((int(f[-1]) for f in feats if f.startswith("car_radar_")), default=0)
-        if self.observation == "carintersect" and radar > self.num_neighbors:
-            raise ValueError(
-                f"config key 'num_neighbors' = {self.num_neighbors} is out of range for carintersect_features "
-                f"with 'car_radar_{radar}': it needs num_neighbors >= {radar} (the radar's cars are the nearest "
-                "neighbours)"
-            )
         object.__setattr__(self, "meta_target_speeds", _check_target_speeds(self.meta_target_speeds))
         _check_traffic_params(self.traffic_params)
         for fld in fields(self):
@@ -187,6 +188,9 @@ class ScenarioConfig:
             rng = fld.metadata.get("range")
             choices = fld.metadata.get("choices")
             if fld.name == "reward":
+                if isinstance(value, dict):  # numpy weights as Python numbers, as for the other keys
+                    value = {k: plain_number(w) for k, w in value.items()}
+                    object.__setattr__(self, "reward", value)
                 _check_reward(value)
                 continue
             if isinstance(fld.default, bool):
@@ -204,8 +208,16 @@ class ScenarioConfig:
                 raise ValueError(
                     f"config key '{fld.name}' = {value!r} is out of range; valid range is [{rng[0]}, {rng[1]}]"
                 )
-            if choices is not None and value not in choices:
+            if choices is not None and not _is_choice(value, choices):
                 raise ValueError(f"config key '{fld.name}' = {value!r} is not valid; choose one of {list(choices)}")
+        # (after the per-key checks: num_neighbors is a checked number here)
+        radar = max((int(f[-1]) for f in feats if f.startswith("car_radar_")), default=0)
+        if self.observation == "carintersect" and radar > self.num_neighbors:
+            raise ValueError(
+                f"config key 'num_neighbors' = {self.num_neighbors} is out of range for carintersect_features "
+                f"with 'car_radar_{radar}': it needs num_neighbors >= {radar} (the radar's cars are the nearest "
+                "neighbours)"
+            )
 
     @classmethod
     def keys(cls) -> tuple[str, ...]:

@@ -133,3 +133,31 @@ def test_ragged_and_meta_actions_name_the_agent():
         act[env.agents[0]] = bad
         with pytest.raises(ValueError, match=f"action of {env.agents[0]}"):
             env.step(act)
+
+
+@pytest.mark.parametrize("value", ["8", None, [8]])
+def test_num_neighbors_of_a_wrong_type_with_the_carintersect_radar(value):
+    """The radar's bound on num_neighbors is checked after the key's own type check (it compared
+    an int with the string and raised TypeError)."""
+    with pytest.raises(ValueError, match="config key 'num_neighbors' must be a number"):
+        intersection_v0.parallel_env(observation="carintersect", num_neighbors=value)
+
+
+def test_numpy_reward_weights_and_array_choices():
+    env = intersection_v0.parallel_env(reward={"progress": np.float32(1.0), "collision": np.int64(-5)})
+    assert env.config.reward == {"progress": 1.0, "collision": -5}
+    assert all(type(w) in (int, float) for w in env.config.reward.values())
+    with pytest.raises(ValueError, match="config key 'action_type' = .* is not valid; choose one of"):
+        intersection_v0.parallel_env(action_type=np.array(["continuous", "meta"]))
+
+
+def test_vector_env_takes_path_objects_and_any_case_of_toml(tmp_path):
+    from pathlib import Path
+
+    path = tmp_path / "upper.TOML"
+    path.write_text('scenario = "intersection"\nnum_learned = 2\n')
+    for arg in (path, str(path), Path(str(path))):
+        venv = mazone.vector_env(arg, num_worlds=2)
+        assert venv.num_envs == 4
+    with pytest.raises(ValueError, match="scenario must be a scenario name, a TOML file path or a ScenarioConfig"):
+        mazone.vector_env(["intersection"])

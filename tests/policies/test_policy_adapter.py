@@ -126,3 +126,17 @@ def test_bad_arguments():
         env.step(torch.zeros(3, 2))
     with pytest.raises(ValueError, match="no opponent rows"):
         env.set_opponent(lambda obs, mask: obs)
+
+
+def test_scripted_opponents_need_an_action_type_with_scripted_actions():
+    import mazone
+
+    venv = mazone.vector_env("highway", num_worlds=3, num_learned=2, max_steps=10, action_type="maneuver")
+    env = MazoneVecEnv(venv, opponent_fraction=0.34, seed=0)
+    one_hot = torch.nn.functional.one_hot(torch.zeros(env.num_envs, dtype=torch.long), env.num_actions).float()
+    with pytest.raises(ValueError, match="call set_opponent\\(policy\\) before step"):
+        env.step(one_hot)
+    with pytest.raises(ValueError, match="set_opponent\\(None\\) means the scripted controller"):
+        env.set_opponent(None)
+    env.set_opponent(lambda obs, mask: torch.zeros(obs.shape[0], dtype=torch.long))
+    env.step(one_hot)  # with a policy the opponent rows drive
