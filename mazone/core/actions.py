@@ -23,6 +23,7 @@ speed, current maneuver) is reset whenever a new car enters a slot.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import replace
 from typing import Any
 
@@ -91,6 +92,33 @@ class ActionAdapter:
         """``[W, L]`` the previous action of each car (discrete index, or its first component)."""
         self.changed = torch.zeros(world.num_worlds, world.num_learned, dtype=torch.bool, device=self.device)
         """``[W, L]`` the last action differs from the one before (maneuver-change reward term)."""
+        self._cache: dict[str, Any] = {}
+        """Transient (not engine state): whether the clipping warning was given, the Box bounds."""
+
+    def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Box's ``(low, high)`` as tensors on the engine's device (cached)."""
+        if "bounds" not in self._cache:
+            space = self.space
+            self._cache["bounds"] = (
+                torch.as_tensor(space.low, device=self.device),  # type: ignore[attr-defined]
+                torch.as_tensor(space.high, device=self.device),  # type: ignore[attr-defined]
+            )
+        return self._cache["bounds"]
+
+    def _warn_clipped(self, where: str, stacklevel: int = 4) -> None:
+        """Values outside the Box are clipped, as highway-env's ``ContinuousAction`` does; the
+        first time an env sees one it says so (a policy whose raw outputs are meant to be in range
+        would otherwise drive clipped without a sign)."""
+        if self._cache.get("clip_warned"):
+            return
+        self._cache["clip_warned"] = True
+        low, high = self.space.low.tolist(), self.space.high.tolist()  # type: ignore[attr-defined]
+        warnings.warn(
+            f"{where} outside the action space's bounds {low} .. {high}: clipped to them, as highway-env "
+            "does (shown once per env; clip the actions yourself to silence it)",
+            UserWarning,
+            stacklevel=stacklevel,
+        )
 
     def _make_space(self) -> gymnasium.Space:
         raise NotImplementedError
@@ -145,9 +173,17 @@ class ActionAdapter:
         if actions.dtype == torch.bool or actions.is_complex():
             raise ValueError(f"{self.name} actions must be a real-valued tensor (got {actions.dtype})")
         a = actions.to(self.device, torch.float32)
-        if not bool(torch.isfinite(a).all()):  # after the cast: 1e300 in float64 is inf in float32
+        low, high = self._bounds()
+        if self._cache.get("clip_warned"):
+            finite, outside = bool(torch.isfinite(a).all()), False
+        else:  # one host sync for both
+            finite, outside = torch.stack([torch.isfinite(a).all(), ((a < low) | (a > high)).any()]).tolist()
+        if not finite:  # after the cast: 1e300 in float64 is inf in float32
             bad = (~torch.isfinite(a)).any(-1).nonzero().flatten()[:5].tolist()
             raise ValueError(f"actions contain NaN or inf (or values beyond float32) in rows {bad}")
+        if outside:
+            rows_out = ((a < low) | (a > high)).any(-1).nonzero().flatten()[:5].tolist()
+            self._warn_clipped(f"actions of rows {rows_out} are")
         return a
 
     def check_single(self, action: Any, agent: str) -> np.ndarray:
@@ -182,6 +218,8 @@ class ActionAdapter:
             f = a.astype(np.float32)
         if not np.isfinite(f).all():  # after the cast: 1e300 is inf in float32
             raise ValueError(f"action of {agent} contains NaN or inf (or values beyond float32): {a.tolist()}")
+        if not self._cache.get("clip_warned") and ((f < self.space.low) | (f > self.space.high)).any():  # type: ignore[attr-defined]
+            self._warn_clipped(f"action of {agent} = {a.tolist()} is", stacklevel=5)
         return f
 
     # ------------------------------------------------------------------ state

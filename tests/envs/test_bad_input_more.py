@@ -161,3 +161,26 @@ def test_vector_env_takes_path_objects_and_any_case_of_toml(tmp_path):
         assert venv.num_envs == 4
     with pytest.raises(ValueError, match="scenario must be a scenario name, a TOML file path or a ScenarioConfig"):
         mazone.vector_env(["intersection"])
+
+
+def test_out_of_box_actions_are_clipped_with_one_warning():
+    import warnings
+
+    env = intersection_v0.parallel_env(num_learned=2)
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match=r"action of learned_0 = \[5.0, 0.0\] is outside .* clipped"):
+        env.step({a: np.array([5.0, 0.0], np.float32) for a in env.agents})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per env
+        env.step({a: np.array([5.0, 0.0], np.float32) for a in env.agents})
+    clipped = intersection_v0.parallel_env(num_learned=2)
+    clipped.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # in range: no warning
+        clipped.step({a: np.array([1.0, 0.0], np.float32) for a in clipped.agents})
+    venv = mazone.vector_env("intersection", num_worlds=2, num_learned=2)
+    venv.reset(seed=0)
+    acts = torch.zeros(venv.num_envs, 2)
+    acts[3, 1] = -1.5
+    with pytest.warns(UserWarning, match=r"actions of rows \[3\] are outside"):
+        venv.step(acts)
