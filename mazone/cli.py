@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("mazone.policies.train_cli", "train a shared policy with PPO (rsl-rl)"),
@@ -42,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate_as_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -49,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         parser.error(missing)
     mod = importlib.import_module(args._module)
+    if threading.current_thread() is threading.main_thread():
+        # A kill (a job scheduler's, `timeout`'s) ends a command as Ctrl-C does: the subcommands'
+        # interrupt handling runs (a recording's temporary files removed, a training's resume hint)
+        signal.signal(signal.SIGTERM, _terminate_as_interrupt)
     try:
         return int(mod.main(args) or 0)
     except (OSError, ValueError) as exc:

@@ -51,3 +51,26 @@ def test_threads_zero_is_a_usage_error_of_each_command(command, capsys, tmp_path
     extra = {"eval": ["--checkpoint", "scripted"], "train": ["--out", str(tmp_path / "run")]}.get(command, [])
     assert cli.main([command, "--threads", "0", *extra]) == 2
     assert f"mazone {command}: error: --threads must be >= 1" in capsys.readouterr().err
+
+
+def test_sigterm_ends_a_recording_like_ctrl_c(tmp_path):
+    """A kill (a scheduler's, `timeout`'s) runs the interrupt handling: --out untouched, no
+    temporary files left beside it, exit status 130."""
+    import signal
+    import time
+
+    out = tmp_path / "run.rrd"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mazone", "record", "--checkpoint", "scripted", "--scenario", "intersection",
+         "--steps", "100000", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".*.tmp")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)  # the recording has started once its temporary file exists
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and not out.exists()
+    assert not list(tmp_path.glob(".*.tmp"))

@@ -129,8 +129,9 @@ def analyze(
         }
 
     action = groups if samples.discrete else samples.target_value
-    mi_values = mutual_information(action, samples.raw, discrete=samples.discrete, seed=seed)
-    mi_attr = mutual_information(action, shares, discrete=samples.discrete, seed=seed + 1)
+    k_mi = min(3, len(samples) - 1)  # scikit-learn's 3 neighbours; fewer for a handful of samples
+    mi_values = mutual_information(action, samples.raw, discrete=samples.discrete, k=k_mi, seed=seed)
+    mi_attr = mutual_information(action, shares, discrete=samples.discrete, k=k_mi, seed=seed + 1)
     mi_rows = [
         {"name": n, "kind": "feature", "mi": float(v)} for n, v in zip(samples.feature_names, mi_values, strict=True)
     ] + [{"name": f"attr_{n}", "kind": "attribution", "mi": float(v)} for n, v in zip(names, mi_attr, strict=True)]

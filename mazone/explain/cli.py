@@ -80,6 +80,22 @@ def _validate(args: argparse.Namespace) -> None:
         raise ValueError(f"--max-steps must be >= --steps ({args.steps}), got {args.max_steps}")
 
 
+def _check_out(out: str) -> None:
+    """``--out`` is (or can be made) a writable folder: checked before the minutes of work."""
+    import tempfile
+    from pathlib import Path
+
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {out!r} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".mazone-write-check-"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"--out {out!r} is not a writable folder ({exc.strerror or exc})") from None
+
+
 def main(args: argparse.Namespace) -> int:
     """Run the analysis and write the report; returns the process exit code."""
     import torch
@@ -111,6 +127,7 @@ def main(args: argparse.Namespace) -> int:
         n_act = (getattr(policy, "checkpoint", None) or {}).get("spaces", {}).get("num_actions")
         if not discrete and n_act is not None and not 0 <= args.action_dim < int(n_act):
             raise ValueError(f"--action-dim must be in [0, {int(n_act)}) for this policy, got {args.action_dim}")
+        _check_out(args.out)  # (after the checks above: a refused command creates no folder)
         venv = mazone.vector_env(
             args.scenario,
             num_worlds=args.num_worlds,

@@ -29,6 +29,12 @@ NETWORKS = ("residual_set", "mlp")
 OPPONENTS = ("self", "pool")
 
 
+ACTIVATIONS: tuple[str, ...] = (
+    "elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "softplus", "gelu", "swish", "mish", "identity",
+)  # fmt: skip
+"""rsl-rl 5.5's ``resolve_nn_activation`` names."""
+
+
 def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None = None) -> Any:  # noqa: A002
     meta: dict[str, Any] = {"doc": doc}
     if range is not None:
@@ -131,7 +137,7 @@ class TrainConfig:
     hidden_dim: int = _f(32, "residual_set: width of the residual trunk", range=(1, 4096))
     num_residual_blocks: int = _f(3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64))
     mlp_hidden_dims: tuple = _f((128, 128), "mlp: hidden layer widths")
-    activation: str = _f("elu", "activation function (rsl-rl names)")
+    activation: str = _f("elu", "activation function (rsl-rl names)", choices=ACTIVATIONS)
     obs_normalization: bool = _f(False, "normalize inputs with running statistics")
     # self-play
     opponents: str = _f(

@@ -95,12 +95,15 @@ class Dagger:
             obs, record = self._iteration(obs)
             self.iteration += 1
             self.records.append(record)
-            rate = {e: record.get(key, math.nan) for e, key in OUTCOME_KEYS.items()}
+            rate = {
+                e: format(v, "6.1%") if math.isfinite(v := record.get(key, math.nan)) else "-".rjust(6)
+                for e, key in OUTCOME_KEYS.items()
+            }  # "-" where no episode finished (nan), as the PPO lines
             log(
                 f"imitation {self.iteration:>3}/{self.cfg.imitation_iterations} | "
                 f"{'expert' if record['expert_drives'] else 'policy'} drives | "
-                f"bc {record['bc_loss']:.4f} | value {record['value_loss']:.3f} | success {rate['arrived']:6.1%} | "
-                f"collision {rate['collision']:6.1%} | off-road {rate['off_road']:6.1%} | "
+                f"bc {record['bc_loss']:.4f} | value {record['value_loss']:.3f} | success {rate['arrived']} | "
+                f"collision {rate['collision']} | off-road {rate['off_road']} | "
                 f"episodes {int(record['episodes']):>6}"
             )
             if after_iteration is not None:

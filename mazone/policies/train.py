@@ -24,6 +24,7 @@ import copy
 import io
 import json
 import math
+import numbers
 import tempfile
 import time
 from collections.abc import Callable
@@ -399,7 +400,7 @@ class SelfPlayRunner(OnPolicyRunner):
         if records:
             records[-1].update({k: v for k, v in figures.items() if k != "iteration"})
         if self.out_dir is not None and self.history:
-            _write_text_atomic(self.out_dir / "history.json", json.dumps(self.history, indent=1))
+            _write_text_atomic(self.out_dir / "history.json", _history_json(self.history))
         if self.writer is not None:
             for key, value in figures.items():
                 if key != "iteration":
@@ -574,7 +575,18 @@ class SelfPlayRunner(OnPolicyRunner):
                     tag = key if "/" in key else f"Train/{key}"
                     self.writer.add_scalar(tag, value, self.iteration)
         if self.out_dir is not None:
-            _write_text_atomic(self.out_dir / "history.json", json.dumps(self.history, indent=1))
+            _write_text_atomic(self.out_dir / "history.json", _history_json(self.history))
+
+
+def _history_json(history: list[dict[str, float]]) -> str:
+    """``history.json``: strict JSON, a figure with nothing to average (no episode ended in the
+    iteration: NaN in memory) as ``null``."""
+
+    def finite(v: object) -> object:
+        return None if isinstance(v, numbers.Real) and not math.isfinite(float(v)) else v
+
+    clean = [{k: finite(v) for k, v in h.items()} for h in history]
+    return json.dumps(clean, indent=1, allow_nan=False)
 
 
 def train(
@@ -615,7 +627,10 @@ def train(
     elif cfg is None:
         raise ValueError("cfg is required unless resume is set")
     elif out_dir is not None and (Path(out_dir) / LAST).exists():
-        raise ValueError(f"{str(out_dir)!r} already holds a run ({LAST}); pass resume or another out dir")
+        raise ValueError(
+            f"{str(out_dir)!r} already holds a run ({LAST}); pass resume=True (--resume on the command line) "
+            "or another out dir"
+        )
     if iterations is not None:
         if resume and iterations < int(data["iteration"]):
             raise ValueError(

@@ -336,9 +336,9 @@ def _agent_values(info: Mapping[str, Any], reward: float | None) -> dict[str, An
         v["vehicle_id"] = int(info["vehicle_id"])
     if "speed" in info:
         v["speed"] = float(info["speed"])
-    if info.get("reward_terms"):
-        v["reward_terms"] = {k: float(x) for k, x in info["reward_terms"].items()}
-    if reward is not None:
+    if reward is not None:  # (a reset's infos hold zero terms and no reward: nothing was earned)
+        if info.get("reward_terms"):
+            v["reward_terms"] = {k: float(x) for k, x in info["reward_terms"].items()}
         v["reward"] = reward
     return v
 

@@ -184,6 +184,14 @@ def test_cli_rejects_bad_arguments(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(loader, "load_policy", lambda spec, scenario: ToyPolicy())
     assert cli.main(_args(tmp_path, samples=1)) == 2
     assert "--samples must be >= 3" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("")  # --out is checked before the rollout
+    assert cli.main(_args(tmp_path, out=str(tmp_path / "afile"))) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    policy = ToyPolicy()
+    policy.checkpoint = {}
+    monkeypatch.setattr(loader, "load_policy", lambda spec, scenario: policy)
+    monkeypatch.setattr(mazone, "vector_env", lambda scenario, **kw: FakeVectorEnv())
+    assert cli.main(_args(tmp_path, samples=3)) == 0, capsys.readouterr().err  # the minimum works (MI: k = 2)
 
 
 def test_cli_refuses_scripted_and_missing_checkpoints(tmp_path, capsys):

@@ -59,6 +59,8 @@ def test_bad_values_name_the_key(tmp_path):
         TrainConfig(num_worlds=0)
     with pytest.raises(ValueError, match="'schedule'.*choose one of"):
         TrainConfig(schedule="cosine")
+    with pytest.raises(ValueError, match="'activation'.*choose one of"):  # rsl-rl's error named no key
+        TrainConfig(activation="bogus")
     with pytest.raises(ValueError, match=r"unknown training config key\(s\) \['learning_rat'\]"):
         TrainConfig.from_dict({"learning_rat": 1e-3}, source="f.toml")
     with pytest.raises(ValueError, match=r"scenario config keys: put them in the file's \[env\] table"):

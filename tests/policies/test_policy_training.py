@@ -210,3 +210,18 @@ def test_every_training_optimizer_is_the_fused_adam_over_its_parameters(tmp_path
     assert fuse_rsl_optimizer(torch.optim.Adam(params, lr=0.1)).param_groups[0]["fused"] is True
     complex_params = [torch.nn.Parameter(torch.zeros(2, dtype=torch.complex64))]
     assert not fuse_rsl_optimizer(torch.optim.Adam(complex_params, lr=0.1)).param_groups[0]["fused"]
+
+
+def test_history_json_is_strict_json():
+    """An iteration in which no episode ended has NaN figures in memory: null in the file."""
+    import json
+    import math
+
+    from mazone.policies.train import _history_json
+
+    text = _history_json([{"iteration": 1, "mean_return": math.nan, "loss": 0.5, "n": 3}])
+
+    def refuse(token):
+        raise AssertionError(token)
+
+    assert json.loads(text, parse_constant=refuse) == [{"iteration": 1, "mean_return": None, "loss": 0.5, "n": 3}]

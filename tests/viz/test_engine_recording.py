@@ -42,6 +42,9 @@ def test_scripted_recording_on_the_engine(tmp_path):
     assert len(speeds) >= 10 and all(r["Scalars:scalars"][0] >= 0 for _, r in speeds)
     terms = {p.rsplit("/", 1)[1] for p in rows if p.startswith("/agents/learned_0/reward/")}
     assert {"total", "progress"} <= terms
+    # every term has a row where the total has one: from the first step on (a reset earns nothing)
+    steps = {t: [s for s, _ in rows[f"/agents/learned_0/reward/{t}"]] for t in terms}
+    assert steps["total"][0] >= 1 and all(v == steps["total"] for v in steps.values())
     assert summary.agents >= 2
 
 
