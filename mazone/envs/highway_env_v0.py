@@ -399,6 +399,7 @@ class HighwayEnvParallel(ParallelEnv):
 
         self.possible_agents = [f"learned_{i}" for i in range(int(num_learned))]
         self.agents: list[str] = []
+        self._was_reset = False
         self._observation_space = self.highway.observation_space[0]
         self._action_space = self.highway.action_space[0]
         self._neutral = _neutral_action(self.highway.action_type.agents_action_types[0])
@@ -443,6 +444,7 @@ class HighwayEnvParallel(ParallelEnv):
             self._action_space.seed(seed)
             self._observation_space.seed(seed)
         self.agents = list(self.possible_agents)
+        self._was_reset = True
         vehicles = self.highway.controlled_vehicles
         infos = {agent: self._info(vehicles[i], i, terms={}, event=None) for i, agent in enumerate(self.agents)}
         return {agent: obs[i] for i, agent in enumerate(self.agents)}, infos
@@ -455,6 +457,10 @@ class HighwayEnvParallel(ParallelEnv):
         ``actions`` must hold an action for every live agent; actions of agents that already
         finished are ignored (their cars get the neutral action).
         """
+        if not self._was_reset:
+            raise RuntimeError("call reset() before step()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict of agent name -> action, got {type(actions).__name__}")
         unknown = set(actions) - set(self.possible_agents)
         if unknown:
             raise ValueError(f"actions for unknown agents {sorted(unknown)}")
@@ -462,7 +468,8 @@ class HighwayEnvParallel(ParallelEnv):
         if missing:
             raise ValueError(f"actions missing for live agents {missing}")
         live = list(self.agents)
-        joint = tuple(actions[agent] if agent in live else self._neutral for agent in self.possible_agents)
+        checked = {agent: self._check_action(agent, actions[agent]) for agent in live}
+        joint = tuple(checked[agent] if agent in live else self._neutral for agent in self.possible_agents)
         with self._shield.active():
             obs, _, _, _, _ = self.highway.step(joint)
             truncated = bool(self.highway._is_truncated())
@@ -486,6 +493,33 @@ class HighwayEnvParallel(ParallelEnv):
                 )
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
+
+    def _check_action(self, agent: str, action: Any) -> Any:
+        """A live agent's action as highway-env takes it; ``ValueError`` naming the agent for a
+        wrong shape or type, NaN / inf, or a discrete index out of range or not whole (values
+        outside a Box are clipped by highway-env, as in mazone's envs)."""
+        space = self._action_space
+        if action is None:
+            raise ValueError(f"action of {agent} is None")
+        try:
+            a = np.asarray(action)
+        except ValueError as exc:  # a ragged nested list
+            raise ValueError(f"action of {agent} is not an array: {exc}") from None
+        if isinstance(space, spaces.Discrete):
+            v = a.reshape(()).item() if a.size == 1 and a.ndim <= 1 else None
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and a.dtype.kind in "iuf"
+            if not ok or (isinstance(v, float) and (not np.isfinite(v) or not float(v).is_integer())):
+                raise ValueError(f"action of {agent} must be one integer in [0, {space.n - 1}], got {action!r}")
+            if not 0 <= int(v) < int(space.n):  # type: ignore[arg-type]
+                raise ValueError(f"action of {agent} = {int(v)} is out of range [0, {space.n - 1}]")  # type: ignore[arg-type]
+            return int(v)  # type: ignore[arg-type]
+        if a.dtype.kind not in "iuf":
+            raise ValueError(f"action of {agent} must be real numbers, got {action!r} (dtype {a.dtype})")
+        if a.shape != space.shape:
+            raise ValueError(f"action of {agent} must have shape {space.shape}, got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action of {agent} contains NaN or inf: {a.tolist()}")
+        return a.astype(space.dtype)
 
     def _event(self, vehicle: Vehicle, obs: Any, terminated: bool, truncated: bool) -> str | None:
         if not terminated:

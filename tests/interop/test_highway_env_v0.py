@@ -230,3 +230,30 @@ def test_step_rejects_missing_and_unknown_agents():
         env.step({"learned_0": np.zeros(2, np.float32)})
     with pytest.raises(ValueError, match="unknown agents"):
         env.step({a: np.zeros(2, np.float32) for a in [*env.agents, "learned_9"]})
+
+
+@pytest.mark.parametrize(
+    ("env_id", "bad", "match"),
+    [
+        ("intersection-v1", np.zeros(3, np.float32), "must have shape"),
+        ("intersection-v1", np.array([np.nan, 0.0], np.float32), "NaN or inf"),
+        ("intersection-v1", "x", "must be real numbers"),
+        ("intersection-v1", None, "is None"),
+        ("highway-fast-v0", 7, "out of range"),
+        ("highway-fast-v0", 2.5, "must be one integer"),
+        ("highway-fast-v0", np.array([1, 2]), "must be one integer"),
+    ],
+)
+def test_bad_actions_are_value_errors(env_id, bad, match):
+    """Checked before highway-env sees them (it took a wrong shape, turned 2.5 into 2, and gave
+    KeyError / TypeError for the rest)."""
+    env = highway_env_v0.parallel_env(env_id, **(CONFIGS | OTHER_IDS)[env_id])
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    quiet(env.reset, seed=0)
+    good = env.action_space(env.agents[0]).sample()
+    actions = {a: good for a in env.agents}
+    actions[env.agents[0]] = bad
+    with pytest.raises(ValueError, match=f"action of learned_0 .*{match}|action of learned_0 {match}"):
+        env.step(actions)
+    quiet(env.step, {a: good for a in env.agents})  # a refused step leaves the env usable
