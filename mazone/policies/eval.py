@@ -107,7 +107,6 @@ def evaluate(
     dt = float(raw_env.config.dt)
     rng = np.random.default_rng(seed)
     records: list[dict[str, Any]] = []
-    speed_sum, speed_steps = 0.0, 0
     cap = max_env_episodes if max_env_episodes is not None else 10 * episodes
     env_episode = 0
     while len(records) < episodes:
@@ -140,9 +139,6 @@ def evaluate(
                 trip["speed_sum"] += speed
                 for name, value in (info.get("reward_terms") or {}).items():
                     trip["reward_terms"][name] = trip["reward_terms"].get(name, 0.0) + float(value)
-                if role[agent] is policy:
-                    speed_sum += speed
-                    speed_steps += 1
                 if terminations.get(agent) or truncations.get(agent):
                     trip["event"] = info.get("event") or ("timeout" if truncations.get(agent) else "none")
                     if "kpis" in info:
@@ -152,7 +148,11 @@ def evaluate(
         env_episode += 1
     env.close()
     records = records[:episodes]
-    return summarize(records, env_episode, speed_sum / max(speed_steps, 1))
+    # The mean speed of the kept trips' car-steps (trips finished beyond ``episodes`` are dropped
+    # from every figure, as the vector backend does)
+    kept_steps = sum(r["steps"] for r in records)
+    kept_speed = sum(r["mean_speed_mps"] * r["steps"] for r in records)
+    return summarize(records, env_episode, kept_speed / max(kept_steps, 1))
 
 
 MAX_EVAL_WORLDS = 65536

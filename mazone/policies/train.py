@@ -188,7 +188,11 @@ class OpponentPool:
         if entry not in self._cache:
             path = Path(entry) if entry in self.fixed else self.run_dir / entry
             self._cache = {k: v for k, v in self._cache.items() if k in self.fixed + self.recent}
-            self._cache[entry] = load_policy(str(path), self.scenario)
+            # Building the network draws initial weights from torch's global generator, which the
+            # run's own sampling uses: a resumed run loads its snapshots at other times than an
+            # unbroken one, so the load must not move that generator.
+            with torch.random.fork_rng(devices=[]):
+                self._cache[entry] = load_policy(str(path), self.scenario)
         return self._cache[entry]
 
     def state_dict(self) -> dict[str, Any]:
@@ -268,11 +272,14 @@ class SelfPlayRunner(OnPolicyRunner):
         if init_at_random_ep_len:
             raise ValueError("init_at_random_ep_len is not supported: the engine owns episode lengths")
         cfg = self.train_config
-        if self.pool is not None and not self.pool.fixed + self.pool.recent:
-            self._save_snapshot()  # the initial policy is the first opponent
         self.alg.train_mode()
         if self.iteration == 0 and len(self.imitation_history) < cfg.imitation_iterations:
             self._imitate()
+        if self.pool is not None and not self.pool.fixed + self.pool.recent:
+            # The policy PPO starts from (after the DAgger phase, if any) is the first opponent:
+            # snapshotted before the phase, the opponents were the untrained network until the
+            # first save_interval.
+            self._save_snapshot()
         anchor = self.anchor
         obs = self.env.get_observations().to(self.device)
         end = self.iteration + num_learning_iterations
@@ -306,8 +313,10 @@ class SelfPlayRunner(OnPolicyRunner):
             if cfg.validation_episodes and self.iteration % cfg.validation_interval == 0:
                 self.validate()
             if self.out_dir is not None:
-                if self.iteration % cfg.save_interval == 0 or self.iteration == end:
+                if self.iteration % cfg.save_interval == 0:
                     self._save_snapshot()
+                elif self.iteration == end:  # the run's last weights, outside the opponent pool: a run
+                    self._save_snapshot(pool=False)  # extended by --resume draws what an unbroken one would
                 self.save(self.out_dir / LAST)
                 if cfg.record_every and self.iteration % cfg.record_every == 0:
                     self.record_episode(self.out_dir / "recordings" / f"iter_{self.iteration}.rrd")
@@ -535,9 +544,11 @@ class SelfPlayRunner(OnPolicyRunner):
             )
         return payload
 
-    def _save_snapshot(self) -> None:
+    def _save_snapshot(self, pool: bool = True) -> None:
+        """``model_<iteration>.pt``; with an opponent pool and ``pool``, added to it (the
+        snapshots every ``save_interval`` and the first one)."""
         name = f"model_{self.iteration:06d}.pt"
-        if self.pool is not None:
+        if self.pool is not None and pool:
             self.pool.add(name)  # before saving: the checkpoint's pool state includes itself
         self.save(self.out_dir / name)
 

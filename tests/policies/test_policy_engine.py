@@ -247,3 +247,13 @@ def test_loading_another_scenarios_training_checkpoint_is_refused(tmp_path):
     runner = SelfPlayRunner(make_env(cfg), cfg, out_dir=None)
     with pytest.raises(CheckpointError, match="trained on scenario 'intersection', not 'highway'"):
         runner.load(tmp_path / "last.pt")
+
+
+def test_pettingzoo_eval_mean_speed_is_over_the_kept_trips():
+    """Trips that finish beyond ``episodes`` are dropped from every figure, the speed included."""
+    policy = load_policy("scripted", "intersection")
+    result = evaluate(policy, "intersection", episodes=3, seed=0, num_learned=2)
+    trips = result["per_episode"]
+    assert len(trips) == 3
+    expected = sum(t["mean_speed_mps"] * t["steps"] for t in trips) / sum(t["steps"] for t in trips)
+    assert result["mean_speed_mps"] == pytest.approx(expected, rel=1e-12)

@@ -106,7 +106,9 @@ def test_opponent_pool_rows_are_not_trained_on(tmp_path):
     assert runner.env.num_envs == 12 and runner.alg.storage.num_envs == 12
     runner.learn(3)
     assert runner.pool.current in {"model_000000.pt", "model_000002.pt"}
-    assert runner.pool.recent == ["model_000000.pt", "model_000002.pt", "model_000003.pt"]
+    # the run's last weights are written, but not put into the pool (off the save_interval)
+    assert runner.pool.recent == ["model_000000.pt", "model_000002.pt"]
+    assert (tmp_path / "model_000003.pt").exists()
     assert runner.env.opponent is not None
     resumed, _ = _runner(tmp_path / "r", opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1)
     resumed.pool.run_dir = tmp_path
@@ -225,3 +227,38 @@ def test_history_json_is_strict_json():
         raise AssertionError(token)
 
     assert json.loads(text, parse_constant=refuse) == [{"iteration": 1, "mean_return": None, "loss": 0.5, "n": 3}]
+
+
+def test_pool_run_extended_by_resume_draws_what_an_unbroken_run_draws(tmp_path):
+    """A run that ends at iteration 3 (off the save_interval 2) and is continued to 5 has the
+    unbroken run's pool and weights (its end-of-run snapshot once entered the pool)."""
+    kw = dict(opponents="pool", opponent_fraction=0.25, opponent_resample_interval=1)
+    full, _ = _runner(tmp_path / "a", **kw)
+    full.learn(5)
+    split, _ = _runner(tmp_path / "b", **kw)
+    split.learn(3)
+    resumed, _ = _runner(tmp_path / "b", **kw)
+    resumed.load(tmp_path / "b" / LAST)
+    resumed.learn(2)
+    assert resumed.pool.recent == full.pool.recent and resumed.pool.current == full.pool.current
+    for key, value in full.alg.get_policy().state_dict().items():
+        assert torch.equal(value, resumed.alg.get_policy().state_dict()[key]), key
+
+
+def test_first_opponent_is_the_policy_after_the_imitation_phase(tmp_path, monkeypatch):
+    """The pool's first snapshot is taken after DAgger (before, the opponents were the untrained
+    network until the first save_interval)."""
+    runner, _ = _runner(tmp_path, opponents="pool", opponent_fraction=0.25, save_interval=25, imitation_iterations=1)
+    after = {}
+
+    def imitate():  # stands in for DAgger: moves the weights
+        with torch.no_grad():
+            for p in runner.alg.get_policy().parameters():
+                p.add_(0.5)
+        after.update({k: v.clone() for k, v in runner.alg.get_policy().state_dict().items()})
+
+    monkeypatch.setattr(runner, "_imitate", imitate)
+    runner.learn(1)
+    first = read_checkpoint(tmp_path / "model_000000.pt")["actor_state_dict"]
+    assert after and set(first) == set(after)
+    assert all(torch.equal(first[k], v) for k, v in after.items())
