@@ -74,6 +74,24 @@ def learned_view(st: VehicleState, num_learned: int) -> VehicleState:
     return VehicleState(**{k: v[:, :num_learned] for k, v in vars(st).items()})
 
 
+def action_array(action: Any, agent: str) -> np.ndarray:
+    """One PettingZoo agent's action (a number, list, numpy array or torch tensor) as a numpy
+    array; ``ValueError`` naming the agent for ``None``, a meta tensor or a ragged list."""
+    if isinstance(action, torch.Tensor):
+        if action.is_meta:
+            raise ValueError(f"action of {agent} is a meta tensor (it holds no values)")
+        action = action.detach().cpu()
+        if action.dtype.is_floating_point and action.dtype not in (torch.float32, torch.float64):
+            action = action.float()  # numpy has no bfloat16 / float8 (float16 is exact in float32)
+        action = action.numpy()
+    if action is None:
+        raise ValueError(f"action of {agent} is None")
+    try:
+        return np.asarray(action)
+    except ValueError as exc:  # a ragged nested list
+        raise ValueError(f"action of {agent} is not an array: {exc}") from None
+
+
 class ActionAdapter:
     """Base class: a continuous ``Box`` action of ``dim`` entries in ``[low, high]``."""
 
@@ -188,19 +206,7 @@ class ActionAdapter:
 
     def check_single(self, action: Any, agent: str) -> np.ndarray:
         """Validate one PettingZoo agent's action; returns a float array ``[dim]`` or an int64 ``[1]``."""
-        if isinstance(action, torch.Tensor):
-            if action.is_meta:
-                raise ValueError(f"action of {agent} is a meta tensor (it holds no values)")
-            action = action.detach().cpu()
-            if action.dtype.is_floating_point and action.dtype not in (torch.float32, torch.float64):
-                action = action.float()  # numpy has no bfloat16 / float8 (float16 is exact in float32)
-            action = action.numpy()
-        if action is None:
-            raise ValueError(f"action of {agent} is None")
-        try:
-            a = np.asarray(action)
-        except ValueError as exc:  # a ragged nested list
-            raise ValueError(f"action of {agent} is not an array: {exc}") from None
+        a = action_array(action, agent)
         if self.discrete:
             if a.size != 1 or a.ndim > 1:
                 raise ValueError(f"action of {agent} must be one integer in [0, {self.num_actions - 1}], got {a!r}")

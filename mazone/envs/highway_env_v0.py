@@ -498,13 +498,10 @@ class HighwayEnvParallel(ParallelEnv):
         """A live agent's action as highway-env takes it; ``ValueError`` naming the agent for a
         wrong shape or type, NaN / inf, or a discrete index out of range or not whole (values
         outside a Box are clipped by highway-env, as in mazone's envs)."""
+        from mazone.core.actions import action_array
+
         space = self._action_space
-        if action is None:
-            raise ValueError(f"action of {agent} is None")
-        try:
-            a = np.asarray(action)
-        except ValueError as exc:  # a ragged nested list
-            raise ValueError(f"action of {agent} is not an array: {exc}") from None
+        a = action_array(action, agent)
         if isinstance(space, spaces.Discrete):
             v = a.reshape(()).item() if a.size == 1 and a.ndim <= 1 else None
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and a.dtype.kind in "iuf"
