@@ -601,6 +601,7 @@ def right_of_way(
     d_front: torch.Tensor,
     prev_yield: torch.Tensor,
     follow: bool = False,
+    native: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor] | tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
     """Which cars must hold at their stop line, and where every car must hold.
 
@@ -619,6 +620,8 @@ def right_of_way(
     Args:
         nb: the neighbour lists; d_front: ``[W, V]`` distance to the path leader [m];
         prev_yield: the previous step's decision.
+        native: run the pair tests in :mod:`mazone.core.native`'s kernel (the same decisions; the
+            caller checks that it is loaded and the tensors are on the CPU; not with ``follow``).
 
         follow: also return, for the cars whose route has no stop line (a merge: the through lane),
             the car they yield to as a leader to follow: ``(d_lead [W, V], j_lead [W, V])``, its
@@ -648,6 +651,24 @@ def right_of_way(
     can_stop = (stop - p.stop_margin - front) > st.speed**2 / (2 * 6.0) - 0.5
     deciding = ~committed & can_stop & st.alive
     waiting = deciding & (st.speed < 0.5) & (stop - front < 6.0)
+    if native and not follow and nb.k_first:
+        k_n = nb.idx.shape[0]
+        any_yield, zone = torch.ops.mazone_native.row_pairs(
+            nb.idx.reshape(k_n, -1).contiguous(),
+            nb.valid.reshape(k_n, -1).contiguous(),
+            *(t.reshape(-1).contiguous() for t in (st.route, st.s, half, v_go, v_fast, v_slow, d_front, st.wait)),
+            *(t.reshape(-1).contiguous() for t in (st.vid, waiting, committed, can_stop)),
+            conf.exists,
+            conf.s_in,
+            conf.s_out,
+            conf.tie,
+            conf.b_has_priority,
+            v_n,
+            float(p.gap_margin),
+            float(p.yield_horizon),
+        )
+        must_yield = any_yield.view(w_n, v_n) & deciding
+        return must_yield, torch.where(must_yield, stop, zone.view(w_n, v_n))
     # Only the pairs whose routes conflict (about a quarter of the neighbour pairs) can make a car
     # yield or hold: on large batches the pair logic runs on that compact list (the same
     # elementwise arithmetic, and any / min over a car's pairs do not depend on their order);
@@ -734,6 +755,7 @@ def emergency_brake(
     conflicts: ConflictTable | None = None,
     yielding: torch.Tensor | None = None,
     compaction: PairCompaction | None = None,
+    native: bool = False,
 ) -> torch.Tensor:
     """``[W, V]`` bool: a neighbour ahead will come closer than the bodies' half-widths plus a margin
     within :attr:`IDMParams.emergency_horizon` at constant velocities. With ``conflicts`` (the
@@ -742,8 +764,11 @@ def emergency_brake(
     the time of closest approach (the half-widths alone miss a long car passing in front), unless
     that neighbour is ``yielding`` (``[W, V]``: it holds at its stop line, before the zone).
     Compiled with a ``compaction``, the crossing test runs on a list of :data:`CROSSING_ROWS` of
-    the pairs."""
+    the pairs. ``native``: the pair tests in :mod:`mazone.core.native`'s kernel (the same
+    decisions; the caller checks that it is loaded and the tensors are on the CPU)."""
     c, s = realize(torch.cos(st.heading)), realize(torch.sin(st.heading))
+    if native and nb.k_first:
+        return _native_brake(st, p, nb, conflicts, yielding, c, s)
     vx, vy = st.speed * c, st.speed * s
     # The car itself is predicted at a crawl at least, so that a stopped car does not pull away
     # into a car standing in its path.
@@ -809,6 +834,51 @@ def emergency_brake(
         flat[sel[hit]] = True
         threat = flat.view(threat.shape)
     return any_along(threat, nb.dim)
+
+
+def _native_brake(
+    st: VehicleState,
+    p: IDMParams,
+    nb: Neighbors,
+    conflicts: ConflictTable | None,
+    yielding: torch.Tensor | None,
+    c: torch.Tensor,
+    s: torch.Tensor,
+) -> torch.Tensor:
+    """:func:`emergency_brake` through ``torch.ops.mazone_native.brake_pairs`` (the same decisions)."""
+    w_n, v_n = st.x.shape
+    k_n = nb.idx.shape[0]
+    m = p.emergency_margin
+    radius = 0.5 * torch.sqrt(st.length * st.length + st.width * st.width)
+    if yielding is None:
+        yielding = torch.zeros_like(st.alive)
+    crossing = conflicts is not None
+    exists = conflicts.exists if conflicts is not None else torch.zeros((1, 1), dtype=torch.bool, device=st.x.device)
+    flat = (
+        st.x,
+        st.y,
+        c,
+        s,
+        st.speed,
+        st.speed.clamp(min=p.emergency_min_speed),
+        st.width,
+        radius,
+        st.length / 2,
+        st.width / 2,
+        st.route,
+        yielding,
+    )
+    out = torch.ops.mazone_native.brake_pairs(
+        nb.idx.reshape(k_n, -1).contiguous(),
+        nb.valid.reshape(k_n, -1).contiguous(),
+        *(t.reshape(-1).contiguous() for t in flat),
+        exists,
+        v_n,
+        float(m),
+        float(p.emergency_horizon),
+        crossing,
+    )
+    return out.view(w_n, v_n)
 
 
 def longitudinal(

@@ -15,8 +15,8 @@ from typing import Any
 
 import torch
 
+from mazone.core import native, traffic
 from mazone.core import reward as reward_mod
-from mazone.core import traffic
 from mazone.core.collision import neighbor_collisions
 from mazone.core.dynamics import bicycle_step, clip_acceleration
 from mazone.core.observation import Observer, make_spec
@@ -302,6 +302,10 @@ class World:
         # Routes without a stop line in a world with conflict zones (a merge's through lane): a car
         # there that must yield follows the car it yields to (see traffic.right_of_way).
         self._follow_yields = self.scenario.conflicts is not None and bool(torch.isinf(self.routes.stop_s).any())
+        self.native = native.usable(self.state.x)
+        """The scripted controller's right-of-way and emergency-brake pair tests run in
+        :mod:`mazone.core.native`'s kernel (CPU, the library built; else the torch code: the same
+        decisions)."""
         # No MOBIL lane change into a route from 30 m plus 3 s of driving before to the end of its
         # conflict zones (a merge section: MOBIL does not see the merging cars, whose lane is not
         # on the route; a car changing lanes 30 m before it at 24 m/s met a ramp car already merging).
@@ -405,18 +409,20 @@ class World:
             if self._follow_yields:
                 self.must_yield, hold, (d_lead, j_lead) = traffic.right_of_way(
                     st, routes, conf, p, nb, d_front, self.must_yield, follow=True
-                )
+                )  # (the torch code: the native kernel has no follow-the-yielded-to output)
                 # A car without a stop line that yields follows the car it yields to.
                 nearer = d_lead < d_front
                 d_front = torch.where(nearer, d_lead, d_front)
                 j_front = torch.where(nearer, j_lead, j_front)
             else:
-                self.must_yield, hold = traffic.right_of_way(st, routes, conf, p, nb, d_front, self.must_yield)
+                self.must_yield, hold = traffic.right_of_way(
+                    st, routes, conf, p, nb, d_front, self.must_yield, native=self.native
+                )
         accel = traffic.longitudinal(st, routes, p, d_front, j_front, hold)
         # Crossing cars that must yield are trusted to hold at their line, learned ones too: for a
         # learned car entering out of turn the scripted cars keep only the centre check, as before
         # the crossing check existed (braking harder for it would make barging in pay in training).
-        emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield, compaction=compaction)
+        emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield, compaction=compaction, native=self.native)
         self._cache["pair_overflow"] = None if compaction is None else compaction.overflow()
         accel = torch.where(emergency, -p.brake_max, accel)
         accel = accel.clamp(-p.brake_max, p.acc_max)

@@ -136,7 +136,9 @@ def test_a_car_stopped_in_the_junction_waits_for_a_crossing_car(s_b):
     assert run() == (0, 2)  # no crash, both cars leave
     orig = traffic.emergency_brake
     try:  # without the crossing check (no conflict table) the same scene ends in a crash
-        traffic.emergency_brake = lambda st, p, nb, conflicts=None, yielding=None, compaction=None: orig(st, p, nb)
+        traffic.emergency_brake = lambda st, p, nb, conflicts=None, yielding=None, compaction=None, native=False: orig(
+            st, p, nb, native=native
+        )
         assert run()[0] > 0
     finally:
         traffic.emergency_brake = orig

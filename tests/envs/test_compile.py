@@ -362,10 +362,11 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction,
     overwrite its decision)."""
     import torch
 
-    from mazone.core import traffic
+    from mazone.core import native, traffic
     from mazone.core.world import World
     from mazone.scenarios.config import make_config
 
+    monkeypatch.setattr(native, "usable", lambda x: False)  # the torch code's lists (the kernel has none)
     monkeypatch.setattr(traffic, "CROSSING_ROWS", fraction)
     cfg = make_config(
         "intersection", num_learned=0, num_scripted=2, traffic_density=0.0, right_of_way="right_hand", compile=True
