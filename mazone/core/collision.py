@@ -140,6 +140,7 @@ def neighbor_collisions(
     valid: torch.Tensor,
     k_first: bool = False,
     compaction: PairCompaction | None = None,
+    native: bool = False,
 ) -> torch.Tensor:
     """Like :func:`pairwise_collisions` but only over candidate pairs ``(i, idx[w, i, k])``.
 
@@ -151,6 +152,8 @@ def neighbor_collisions(
         compaction: compiled, the exact test runs on a list of :data:`COLLISION_ROWS` of the pairs
             (the pairs whose bounding circles overlap, the first ones; ``compaction`` records
             whether there were more, and then the caller tests every pair again).
+        native: test the pairs in :mod:`mazone.core.native`'s kernel (the caller checks that it is
+            loaded and the tensors are on the CPU; the headings' cos / sin per car, as compiled).
 
     Returns:
         ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
@@ -158,6 +161,16 @@ def neighbor_collisions(
     if not k_first:
         # The same pairs in the [K, W, V] layout (views): a slot's flag does not depend on their order.
         idx, valid = idx.permute(2, 0, 1), valid.permute(2, 0, 1)
+    if native:
+        k, w_n, v_n = idx.shape
+        c, s = realize(torch.cos(heading)), realize(torch.sin(heading))
+        hit = torch.ops.mazone_native.collide_pairs(
+            idx.reshape(k, -1).contiguous(),
+            valid.reshape(k, -1).contiguous(),
+            *(t.reshape(-1).contiguous() for t in (x, y, c, s, length, width)),
+            v_n,
+        )
+        return hit.view(w_n, v_n)
     return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid, compaction)
 
 

@@ -495,7 +495,9 @@ class World:
         st, nb = self.state, self.nb
         alive_j = nb.gather(st.alive)  # fresh: spawns happened since
         valid = nb.valid & nb.row(st.alive) & alive_j
-        return self._collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first, compaction)
+        return self._collisions(
+            st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first, compaction, native=self.native
+        )
 
     def _core(
         self,

@@ -1,6 +1,6 @@
-"""The native pair kernels (``mazone.core.native``): the torch code's decisions bit for bit, in the
-kernels' own calls and in whole rollouts (eager and compiled), clear errors for bad inputs, and
-the torch fallback when the library cannot be built."""
+"""The native pair kernels (``mazone.core.native``): the torch code's decisions and collisions bit
+for bit, in the kernels' own calls and in whole rollouts (eager and compiled), clear errors for bad
+inputs, and the torch fallback when the library cannot be built."""
 
 import shutil
 import subprocess
@@ -100,6 +100,58 @@ def test_kernels_make_the_torch_decisions_on_engine_states(monkeypatch, scenario
         assert seen_cross > 0  # the crossing test decided some brakes
 
 
+@pytest.mark.skipif(not HAS_CXX, reason="no C++ compiler")
+def test_collision_kernel_finds_the_torch_hits():
+    """Random scenes with many overlaps (both layouts of the pairs, one-sided pairs included) and
+    the states of a crashing rollout: the kernel's hits are the torch code's."""
+    import numpy as np
+
+    from mazone.core.collision import neighbor_collisions
+
+    rng = np.random.default_rng(4)
+    hits = 0
+    for trial in range(20):
+        w, v, k = 16, 12, 5
+        x = torch.tensor(rng.uniform(0, 15, (w, v)), dtype=torch.float32)
+        y = torch.tensor(rng.uniform(0, 15, (w, v)), dtype=torch.float32)
+        h = torch.tensor(rng.uniform(-3.2, 3.2, (w, v)), dtype=torch.float32)
+        length = torch.tensor(rng.uniform(3, 12, (w, v)), dtype=torch.float32)
+        width = torch.tensor(rng.uniform(1.5, 2.6, (w, v)), dtype=torch.float32)
+        idx = torch.tensor(rng.integers(0, v, (w, v, k)))
+        valid = (idx != torch.arange(v).view(1, v, 1)) & torch.tensor(rng.random((w, v, k)) < 0.9)
+        want = neighbor_collisions(x, y, h, length, width, idx, valid)
+        got = neighbor_collisions(x, y, h, length, width, idx, valid, native=True)
+        assert torch.equal(got, want), trial
+        kf = (idx.permute(2, 0, 1).contiguous(), valid.permute(2, 0, 1).contiguous())
+        assert torch.equal(neighbor_collisions(x, y, h, length, width, *kf, k_first=True, native=True), want)
+        hits += int(want.sum())
+    assert hits > 500
+
+
+@pytest.mark.skipif(not HAS_CXX, reason="no C++ compiler")
+def test_collision_kernel_on_a_crashing_rollout(monkeypatch):
+    """Inside the steps of an eager engine whose learned cars drive at random (they crash): every
+    collision test of the step, with the kernel and with the torch code, gives the same hits."""
+    from mazone.core.collision import neighbor_collisions
+
+    env = _world(monkeypatch, "intersection", 64, True, 0, False)
+    calls, hits = [], []
+
+    def both(*args, native=False, **kw):
+        want = neighbor_collisions(*args, **kw)
+        got = neighbor_collisions(*args, **kw, native=True)
+        calls.append(torch.equal(got, want))
+        hits.append(int(want.sum()))
+        return want
+
+    env.world._collisions = both
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(80):
+        env.step(torch.rand(env.num_envs, 2, generator=gen) * 2 - 1)
+    assert len(calls) == 80 and all(calls)
+    assert sum(hits) > 20
+
+
 def _rollout_hash(env, steps, scripted):
     import hashlib
 
@@ -137,7 +189,7 @@ def test_compiled_engine_calls_the_kernels_and_matches_the_compiled_torch_engine
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         a.step(torch.zeros(a.num_envs, 2))
     names = {e.name for e in prof.events()}
-    assert "mazone_native::row_pairs" in names and "mazone_native::brake_pairs" in names
+    assert {f"mazone_native::{op}" for op in ("row_pairs", "brake_pairs", "collide_pairs")} <= names
     b.step(torch.zeros(b.num_envs, 2))
     assert _rollout_hash(a, 60, False) == _rollout_hash(b, 60, False)
 

@@ -411,8 +411,10 @@ def test_compiled_collision_list_finds_the_dense_hits(monkeypatch):
     import torch
 
     import mazone
-    from mazone.core import collision, traffic
+    from mazone.core import collision, native, traffic
     from mazone.core.world import EVENT_COLLISION
+
+    monkeypatch.setattr(native, "usable", lambda x: False)  # the torch code's lists (the kernel has none)
 
     def run(fn, dense, fraction=1.0):
         with monkeypatch.context() as m:  # the lists from 1 pair on, or never

@@ -126,6 +126,10 @@ def _register_fakes() -> None:
     def _brake_fake(idx, valid, x, *args):  # noqa: ANN001, ANN202
         return x.new_empty(idx.shape[1], dtype=torch.bool)
 
+    @torch.library.register_fake("mazone_native::collide_pairs")
+    def _collide_fake(idx, valid, x, *args):  # noqa: ANN001, ANN202
+        return x.new_empty(idx.shape[1], dtype=torch.bool)
+
 
 def available() -> bool:
     """Whether the native kernels are loaded (built on the first call; False, with the reason in

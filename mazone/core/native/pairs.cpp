@@ -18,6 +18,8 @@
 #include <c10/util/Exception.h>
 #include <torch/library.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <tuple>
 #include <type_traits>
@@ -346,6 +348,73 @@ Tensor brake_pairs(const Tensor& idx, const Tensor& valid, const Tensor& x, cons
   return out;
 }
 
+// neighbor_collisions: the cars whose box overlaps one of their (valid) neighbours' boxes, and
+// the neighbours overlapped. Broad phase (bounding circles) on every pair, vectorized; the exact
+// separating-axis test on the candidates (a fraction of a percent of the pairs) one by one.
+// Worlds are never split between threads: a hit marks both cars of a pair, in one world.
+Tensor collide_pairs(const Tensor& idx, const Tensor& valid, const Tensor& x, const Tensor& y, const Tensor& c,
+                     const Tensor& sn, const Tensor& length, const Tensor& width, int64_t v_n) {
+  check_pairs(idx, valid, v_n);
+  const int64_t k_n = idx.size(0), n_n = idx.size(1), w_n = n_n / v_n;
+  const Tensor* floats[] = {&x, &y, &c, &sn, &length, &width};
+  const char* names[] = {"x", "y", "cos", "sin", "length", "width"};
+  for (int i = 0; i < 6; ++i) check_cars(*floats[i], n_n, at::kFloat, names[i]);
+  TORCH_CHECK(v_n <= kChunk, "mazone pair kernel: at most ", kChunk, " slots a world (got ", v_n, ")");
+  const float *x_p = x.data_ptr<float>(), *y_p = y.data_ptr<float>(), *c_p = c.data_ptr<float>(),
+              *s_p = sn.data_ptr<float>(), *l_p = length.data_ptr<float>(), *w_p = width.data_ptr<float>();
+  std::vector<float> radius(n_n);
+  for (int64_t n = 0; n < n_n; ++n) radius[n] = 0.5f * std::sqrt(l_p[n] * l_p[n] + w_p[n] * w_p[n]);
+  const float* r_p = radius.data();
+  Tensor out = at::empty({n_n}, x.options().dtype(at::kBool));
+  const int64_t* idx_p = idx.data_ptr<int64_t>();
+  const bool* valid_p = valid.data_ptr<bool>();
+  bool* o_p = out.data_ptr<bool>();
+  const int64_t per = std::max<int64_t>(1, kChunk / v_n);  // worlds a block
+  at::parallel_for(0, w_n, per, [&](int64_t w_begin, int64_t w_end) {
+    int32_t jb[kChunk], vb[kChunk], cand[kChunk], hit[kChunk];
+    for (int64_t w0 = w_begin; w0 < w_end; w0 += per) {
+      const int64_t b0 = w0 * v_n, len = (std::min(w_end, w0 + per) - w0) * v_n;
+      for (int64_t q = 0; q < len; ++q) hit[q] = 0;
+      for (int64_t k = 0; k < k_n; ++k) {
+        pair_block(idx_p + k * n_n + b0, valid_p + k * n_n + b0, b0, len, v_n, jb, vb);
+#pragma omp simd
+        for (int64_t q = 0; q < len; ++q) {
+          const int64_t i = b0 + q;
+          const int32_t j = jb[q];
+          const float dx = x_p[j] - x_p[i], dy = y_p[j] - y_p[i];
+          const float reach = r_p[j] + r_p[i];
+          cand[q] = vb[q] & static_cast<int32_t>(dx * dx + dy * dy < reach * reach);
+        }
+        for (int64_t q = 0; q < len; ++q) {
+          if (!cand[q]) continue;
+          const int64_t i = b0 + q;
+          const int32_t j = jb[q];
+          const float dx = x_p[j] - x_p[i], dy = y_p[j] - y_p[i];
+          const float c_i = c_p[i], s_i = s_p[i], c_j = c_p[j], s_j = s_p[j];
+          const float hla = l_p[i] / 2.0f, hwa = w_p[i] / 2.0f, hlb = l_p[j] / 2.0f, hwb = w_p[j] / 2.0f;
+          float p = c_i * c_j + s_i * s_j;
+          p = p < 0.0f ? -p : p;
+          float qq = s_i * c_j - c_i * s_j;
+          qq = qq < 0.0f ? -qq : qq;
+          float e1 = dx * c_i + dy * s_i, e2 = dy * c_i - dx * s_i, e3 = dx * c_j + dy * s_j, e4 = dy * c_j - dx * s_j;
+          e1 = e1 < 0.0f ? -e1 : e1;
+          e2 = e2 < 0.0f ? -e2 : e2;
+          e3 = e3 < 0.0f ? -e3 : e3;
+          e4 = e4 < 0.0f ? -e4 : e4;
+          const bool apart = (e1 >= hla + hlb * p + hwb * qq) || (e2 >= hwa + hlb * qq + hwb * p) ||
+                             (e3 >= hlb + hla * p + hwa * qq) || (e4 >= hwb + hla * qq + hwa * p);
+          if (!apart) {
+            hit[q] = 1;
+            hit[j - b0] = 1;
+          }
+        }
+      }
+      for (int64_t q = 0; q < len; ++q) o_p[b0 + q] = hit[q] != 0;
+    }
+  });
+  return out;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(mazone_native, m) {
@@ -358,9 +427,13 @@ TORCH_LIBRARY(mazone_native, m) {
       "brake_pairs(Tensor idx, Tensor valid, Tensor x, Tensor y, Tensor c, Tensor s, Tensor speed, Tensor v_self, "
       "Tensor width, Tensor radius, Tensor half_l, Tensor half_w, Tensor route, Tensor yielding, Tensor c_exists, "
       "int v_n, float margin, float horizon, bool crossing) -> Tensor");
+  m.def(
+      "collide_pairs(Tensor idx, Tensor valid, Tensor x, Tensor y, Tensor c, Tensor s, Tensor length, "
+      "Tensor width, int v_n) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(mazone_native, CPU, m) {
   m.impl("row_pairs", &row_pairs);
   m.impl("brake_pairs", &brake_pairs);
+  m.impl("collide_pairs", &collide_pairs);
 }
