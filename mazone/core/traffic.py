@@ -515,6 +515,30 @@ def _leaders(valid: torch.Tensor, s_q: torch.Tensor, s_i: torch.Tensor, dim: int
     return d_front, k_front, d_rear, k_rear
 
 
+def path_leader(
+    st: VehicleState, routes: RouteSet, nb: Neighbors, native: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(d_front, k_front)``: :func:`leader` of the neighbours' :func:`path_positions` along each
+    car's own route. ``native``: in :mod:`mazone.core.native`'s kernel (the same values; the
+    caller checks that it is loaded and the tensors are on the CPU)."""
+    if not (native and nb.k_first):
+        s_q = path_positions(st, routes, st.route, nb)
+        return leader(nb.valid_f, s_q, st.s, nb.dim)
+    w_n, v_n = st.s.shape
+    k_n = nb.idx.shape[0]
+    lane, local, lane_p, local_p = lane_coordinates(st, routes)
+    per_car = (lane, local, lane_p, local_p, st.prev_route != st.route, st.route, st.route, st.s, st.length)
+    d_front, k_front = torch.ops.mazone_native.path_leader(
+        nb.idx.reshape(k_n, -1).contiguous(),
+        nb.valid.reshape(k_n, -1).contiguous(),
+        *(t.reshape(-1).contiguous() for t in per_car),
+        routes.lane_offset,
+        routes.shared_until,
+        v_n,
+    )
+    return d_front.view(w_n, v_n), k_front.view(w_n, v_n)
+
+
 def pick(nb: Neighbors, k: torch.Tensor) -> torch.Tensor:
     """Slot index ``[W, V]`` of candidate ``k [W, V]``."""
     if nb.k_first:

@@ -398,8 +398,7 @@ class World:
         compaction = None if dense else traffic.PairCompaction()
         nb = traffic.find_neighbors(st, self.scenario.control_neighbors, k_first=True)
         self.nb = nb
-        s_q = traffic.path_positions(st, routes, st.route, nb)
-        d_front, k_front = traffic.leader(nb.valid_f, s_q, st.s, nb.dim)
+        d_front, k_front = traffic.path_leader(st, routes, nb, native=self.native)
         j_front = traffic.pick(nb, k_front)
         conf = self.scenario.conflicts
         if conf is None:

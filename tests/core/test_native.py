@@ -57,16 +57,22 @@ def _pair_inputs(env):
 @pytest.mark.parametrize("scenario", ["intersection", "roundabout", "highway"])
 @pytest.mark.parametrize("scripted", [False, True])
 def test_kernels_make_the_torch_decisions_on_engine_states(monkeypatch, scenario, scripted):
-    """Right of way (yield flags and hold points) and the emergency brake (with and without the
-    crossing test) on the states of a rollout, step by step: exactly the torch code's values,
-    in both of its forms (the compact pair lists of large batches and the dense pair tensors)."""
+    """The path leader (distance and rank), right of way (yield flags and hold points) and the
+    emergency brake (with and without the crossing test) on the states of a rollout, step by
+    step: exactly the torch code's values (the compiled torch code's forms: the test of compiled
+    engines below)."""
     env = _world(monkeypatch, scenario, 64, True, 0, scripted)
     conf = env.world.scenario.conflicts
-    seen_yield = seen_brake = seen_cross = 0
+    seen_yield = seen_brake = seen_cross = seen_lead = seen_changing = 0
     gen = torch.Generator().manual_seed(0)
     for step in range(100):
         st, routes, p, nb, d_front = _pair_inputs(env)
         prev = env.world.must_yield
+        got = traffic.path_leader(st, routes, nb, native=True)
+        want = traffic.path_leader(st, routes, nb)
+        assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1]), step
+        seen_lead += int((want[0] < traffic.INF).sum())
+        seen_changing += int((st.prev_route != st.route).sum())
         if conf is not None:
             want = traffic.right_of_way(st, routes, conf, p, nb, d_front, prev)
             got = traffic.right_of_way(st, routes, conf, p, nb, d_front, prev, native=True)
@@ -92,6 +98,9 @@ def test_kernels_make_the_torch_decisions_on_engine_states(monkeypatch, scenario
         else:
             act = torch.rand(env.num_envs, 2, generator=gen) * 2 - 1
         env.step(act)
+    assert seen_lead > 1000
+    if scenario == "highway" and scripted:
+        assert seen_changing > 10  # cars changing lanes (their positions from the lane they left)
     if conf is not None:
         assert seen_yield > 50
     if scenario != "roundabout":  # (its slow traffic rarely brakes hard)
@@ -189,7 +198,7 @@ def test_compiled_engine_calls_the_kernels_and_matches_the_compiled_torch_engine
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         a.step(torch.zeros(a.num_envs, 2))
     names = {e.name for e in prof.events()}
-    assert {f"mazone_native::{op}" for op in ("row_pairs", "brake_pairs", "collide_pairs")} <= names
+    assert {f"mazone_native::{op}" for op in ("row_pairs", "brake_pairs", "collide_pairs", "path_leader")} <= names
     b.step(torch.zeros(b.num_envs, 2))
     assert _rollout_hash(a, 60, False) == _rollout_hash(b, 60, False)
 

@@ -126,6 +126,11 @@ def _register_fakes() -> None:
     def _brake_fake(idx, valid, x, *args):  # noqa: ANN001, ANN202
         return x.new_empty(idx.shape[1], dtype=torch.bool)
 
+    @torch.library.register_fake("mazone_native::path_leader")
+    def _leader_fake(idx, valid, lane, local, *args):  # noqa: ANN001, ANN202
+        n = idx.shape[1]
+        return local.new_empty(n), lane.new_empty(n)
+
     @torch.library.register_fake("mazone_native::collide_pairs")
     def _collide_fake(idx, valid, x, *args):  # noqa: ANN001, ANN202
         return x.new_empty(idx.shape[1], dtype=torch.bool)

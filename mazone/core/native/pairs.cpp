@@ -21,6 +21,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <tuple>
 #include <type_traits>
 #include <vector>
@@ -348,6 +349,107 @@ Tensor brake_pairs(const Tensor& idx, const Tensor& valid, const Tensor& x, cons
   return out;
 }
 
+// path_leader's pair arithmetic for cars [b0, b0 + len) and neighbour rank k.
+void leader_block(int64_t b0, int64_t len, int32_t k, const int32_t* __restrict jb, const int32_t* __restrict vb,
+                  const int32_t* __restrict rq_p, const int32_t* __restrict ln_p, const int32_t* __restrict lnp_p,
+                  const int32_t* __restrict rt_p, const float* __restrict loc_p, const float* __restrict locp_p,
+                  const float* __restrict rear_p, const float* __restrict s_a, const float* __restrict off,
+                  const float* __restrict until, int32_t ln_n, int32_t rn, float* __restrict best,
+                  int32_t* __restrict kbest) {
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+#pragma omp simd
+  for (int64_t q = 0; q < len; ++q) {
+    const int64_t i = b0 + q;
+    const int32_t j = jb[q];
+    const int32_t r = rq_p[i];
+    const float a = off[r * ln_n + ln_p[j]] + loc_p[j];
+    const float b = off[r * ln_n + lnp_p[j]] + locp_p[j];
+    const float c = rear_p[j] < until[r * rn + rt_p[j]] ? s_a[j] : nan;
+    const float sq = a != a ? (b != b ? c : b) : a;
+    const float d = sq - s_a[i];
+    const int32_t ok = vb[q] & static_cast<int32_t>(d == d) & static_cast<int32_t>(d > 0.0f);
+    const float cand = ok ? d : kInf;
+    const int32_t better = cand < best[q];
+    best[q] = better ? cand : best[q];
+    kbest[q] = better ? k : kbest[q];
+  }
+}
+
+// path_positions + leader: every neighbour's arc length along the car's route ``route_q`` (its
+// lane's offset on that route plus its distance along the lane; else the same for the lane a
+// lane change comes from; else, while the two routes still share their first lane, its own arc
+// length; else none) and the nearest neighbour ahead: ``(d_front [N], k_front [N])``, the centre
+// distance (INF: none) and the neighbour rank (the first of equal ones; 0 when none).
+std::tuple<Tensor, Tensor> path_leader(const Tensor& idx, const Tensor& valid, const Tensor& lane,
+                                       const Tensor& local, const Tensor& lane_p, const Tensor& local_p,
+                                       const Tensor& changing, const Tensor& route, const Tensor& route_q,
+                                       const Tensor& s, const Tensor& length, const Tensor& lane_offset,
+                                       const Tensor& shared_until, int64_t v_n) {
+  check_pairs(idx, valid, v_n);
+  const int64_t k_n = idx.size(0), n_n = idx.size(1);
+  check_cars(lane, n_n, at::kLong, "lane");
+  check_cars(lane_p, n_n, at::kLong, "lane_p");
+  check_cars(route, n_n, at::kLong, "route");
+  check_cars(route_q, n_n, at::kLong, "route_q");
+  check_cars(changing, n_n, at::kBool, "changing");
+  const Tensor* floats[] = {&local, &local_p, &s, &length};
+  const char* names[] = {"local", "local_p", "s", "length"};
+  for (int i = 0; i < 4; ++i) check_cars(*floats[i], n_n, at::kFloat, names[i]);
+  TORCH_CHECK(lane_offset.dim() == 2 && shared_until.dim() == 2, "mazone pair kernel: lane_offset and shared_until must be 2-D");
+  const int64_t r_n = lane_offset.size(0), l_n = lane_offset.size(1);
+  check_cars(lane_offset, r_n * l_n, at::kFloat, "lane_offset");
+  check_cars(shared_until, r_n * r_n, at::kFloat, "shared_until");
+  const std::vector<int32_t> rt = routes32(route, r_n), rq = routes32(route_q, r_n);
+  // Per car: its lanes (clamped to 0, as the torch code's lookups), its distances along them
+  // (nan off the route's lanes / when not changing lanes) and its rear.
+  std::vector<int32_t> ln(n_n), lnp(n_n);
+  std::vector<float> loc(n_n), locp(n_n), rear(n_n);
+  const int64_t *lane_a = lane.data_ptr<int64_t>(), *lane_pa = lane_p.data_ptr<int64_t>();
+  const float *local_a = local.data_ptr<float>(), *local_pa = local_p.data_ptr<float>(), *s_a = s.data_ptr<float>(),
+              *len_a = length.data_ptr<float>();
+  const bool* ch = changing.data_ptr<bool>();
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (int64_t n = 0; n < n_n; ++n) {
+    TORCH_CHECK(lane_a[n] < l_n && lane_pa[n] < l_n, "mazone pair kernel: lane out of range");
+    ln[n] = static_cast<int32_t>(lane_a[n] < 0 ? 0 : lane_a[n]);
+    lnp[n] = static_cast<int32_t>(lane_pa[n] < 0 ? 0 : lane_pa[n]);
+    loc[n] = lane_a[n] >= 0 ? local_a[n] : nan;
+    locp[n] = (ch[n] && lane_pa[n] >= 0) ? local_pa[n] : nan;
+    rear[n] = s_a[n] - len_a[n] / 2.0f;
+  }
+  Tensor d_out = at::empty({n_n}, s.options());
+  Tensor k_out = at::empty({n_n}, route.options());
+  const int64_t* idx_p = idx.data_ptr<int64_t>();
+  const bool* valid_p = valid.data_ptr<bool>();
+  const float *off = lane_offset.data_ptr<float>(), *until = shared_until.data_ptr<float>();
+  float* d_p = d_out.data_ptr<float>();
+  int64_t* k_p = k_out.data_ptr<int64_t>();
+  const int32_t *ln_p = ln.data(), *lnp_p = lnp.data(), *rt_p = rt.data(), *rq_p = rq.data();
+  const float *loc_p = loc.data(), *locp_p = locp.data(), *rear_p = rear.data();
+  const int32_t ln_n = static_cast<int32_t>(l_n), rn = static_cast<int32_t>(r_n);
+  at::parallel_for(0, n_n, kChunk, [&](int64_t begin, int64_t end) {
+    int32_t jb[kChunk], vb[kChunk], kbest[kChunk];
+    float best[kChunk];
+    for (int64_t b0 = begin; b0 < end; b0 += kChunk) {
+      const int64_t len = std::min(end, b0 + kChunk) - b0;
+      for (int64_t q = 0; q < len; ++q) {
+        best[q] = kInf;
+        kbest[q] = 0;
+      }
+      for (int64_t k = 0; k < k_n; ++k) {
+        pair_block(idx_p + k * n_n + b0, valid_p + k * n_n + b0, b0, len, v_n, jb, vb);
+        leader_block(b0, len, static_cast<int32_t>(k), jb, vb, rq_p, ln_p, lnp_p, rt_p, loc_p, locp_p, rear_p, s_a, off,
+                     until, ln_n, rn, best, kbest);
+      }
+      for (int64_t q = 0; q < len; ++q) {
+        d_p[b0 + q] = best[q];
+        k_p[b0 + q] = kbest[q];
+      }
+    }
+  });
+  return {d_out, k_out};
+}
+
 // neighbor_collisions: the cars whose box overlaps one of their (valid) neighbours' boxes, and
 // the neighbours overlapped. Broad phase (bounding circles) on every pair, vectorized; the exact
 // separating-axis test on the candidates (a fraction of a percent of the pairs) one by one.
@@ -428,6 +530,10 @@ TORCH_LIBRARY(mazone_native, m) {
       "Tensor width, Tensor radius, Tensor half_l, Tensor half_w, Tensor route, Tensor yielding, Tensor c_exists, "
       "int v_n, float margin, float horizon, bool crossing) -> Tensor");
   m.def(
+      "path_leader(Tensor idx, Tensor valid, Tensor lane, Tensor local, Tensor lane_p, Tensor local_p, "
+      "Tensor changing, Tensor route, Tensor route_q, Tensor s, Tensor length, Tensor lane_offset, "
+      "Tensor shared_until, int v_n) -> (Tensor, Tensor)");
+  m.def(
       "collide_pairs(Tensor idx, Tensor valid, Tensor x, Tensor y, Tensor c, Tensor s, Tensor length, "
       "Tensor width, int v_n) -> Tensor");
 }
@@ -436,4 +542,5 @@ TORCH_LIBRARY_IMPL(mazone_native, CPU, m) {
   m.impl("row_pairs", &row_pairs);
   m.impl("brake_pairs", &brake_pairs);
   m.impl("collide_pairs", &collide_pairs);
+  m.impl("path_leader", &path_leader);
 }
