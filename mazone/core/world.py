@@ -303,9 +303,9 @@ class World:
         # there that must yield follows the car it yields to (see traffic.right_of_way).
         self._follow_yields = self.scenario.conflicts is not None and bool(torch.isinf(self.routes.stop_s).any())
         self.native = native.usable(self.state.x)
-        """The scripted controller's right-of-way and emergency-brake pair tests run in
-        :mod:`mazone.core.native`'s kernel (CPU, the library built; else the torch code: the same
-        decisions)."""
+        """The scripted controller's pair loops (path leader, right of way, emergency brake) and the
+        collision test run in :mod:`mazone.core.native`'s kernels (CPU, the library built; else the
+        torch code: the same decisions)."""
         # No MOBIL lane change into a route from 30 m plus 3 s of driving before to the end of its
         # conflict zones (a merge section: MOBIL does not see the merging cars, whose lane is not
         # on the route; a car changing lanes 30 m before it at 24 m/s met a ramp car already merging).

@@ -1,13 +1,15 @@
-"""Native pair kernels of the scripted controller (``pairs.cpp``), built on first use.
+"""Native pair kernels of the scripted controller and the collision test (``pairs.cpp``), built
+on first use.
 
-The right-of-way and emergency-brake tests look at every car's ``K`` control neighbours: at 1,024
-worlds that is 204,800 pairs and about 150 operations each, a quarter of a step in torch (one
-``[K, W, V]`` tensor per intermediate) and still about a fifth compiled (inductor's fused loop over
-the pairs is scalar and its indirect loads do not vectorize). ``pairs.cpp`` computes the same
-decisions, with the same float32 operations in the same order (bit for bit: the tests compare them
-with the torch code on engine states), in one vectorized pass over the pairs, as two torch
-operators (``torch.ops.mazone_native.row_pairs`` / ``brake_pairs``) that eager and compiled engines
-both call (inductor calls them as external kernels).
+The path leader, the right of way, the emergency brake and the collision test look at every car's
+``K`` control neighbours: at 1,024 worlds that is 204,800 pairs, up to about 150 operations each;
+the right of way and the brake alone were a quarter of a step in torch (one ``[K, W, V]`` tensor per
+intermediate) and a fifth compiled (inductor's fused loop over the pairs is scalar and its
+indirect loads do not vectorize). ``pairs.cpp`` computes the same values, with the same float32
+operations in the same order (bit for bit: the tests compare them with the torch code on engine
+states and whole rollouts), in one vectorized pass over the pairs, as four torch operators
+(``torch.ops.mazone_native.path_leader`` / ``row_pairs`` / ``brake_pairs`` / ``collide_pairs``)
+that eager and compiled engines both call (inductor calls them as external kernels).
 
 The library is compiled with the C++ compiler inductor uses too (``$CXX``, else ``g++``), against
 the installed torch, for this machine's CPU (``-march=native``), once: it is cached under
