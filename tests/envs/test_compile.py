@@ -61,9 +61,11 @@ def test_compiled_engine_matches_eager_and_is_deterministic(mod):
 def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
     """With every per-car tensor of the pair code realized (``REALIZE_MIN_NUMEL`` 0: what large
     batches do), the compiled engine's graphs store them into buffers (inductor's
-    ``force_stride_order`` prim) and it still follows the eager one over an episode."""
-    from mazone.core import road, world
+    ``force_stride_order`` prim) and it still follows the eager one over an episode. (The torch
+    pair code: the native kernels take the per-car tensors as they are.)"""
+    from mazone.core import native, road, world
 
+    monkeypatch.setattr(native, "usable", lambda x: False)
     monkeypatch.setattr(road, "REALIZE_MIN_NUMEL", 0)
     traced: list[int] = []
     inductor = world._inductor_backend
