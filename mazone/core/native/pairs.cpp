@@ -81,6 +81,25 @@ void pair_block(const int64_t* __restrict ik, const bool* __restrict vk, int64_t
   }
 }
 
+// collision.overlap_parts negated: boxes a and b (centre offset (dx, dy) of b from a, half
+// lengths and widths, the headings' cos / sin) are apart along one of the four box axes, in closed
+// form (|d . u| >= r_a(u) + r_b(u); touching boxes are apart). Branch-free (vectorizes in omp simd
+// loops), the torch code's operations in its order.
+inline int32_t boxes_apart(float dx, float dy, float hla, float hwa, float hlb, float hwb, float ca, float sa,
+                           float cb, float sb) {
+  float p = ca * cb + sa * sb;
+  p = p < 0.0f ? -p : p;
+  float q = sa * cb - ca * sb;
+  q = q < 0.0f ? -q : q;
+  float e1 = dx * ca + dy * sa, e2 = dy * ca - dx * sa, e3 = dx * cb + dy * sb, e4 = dy * cb - dx * sb;
+  e1 = e1 < 0.0f ? -e1 : e1;
+  e2 = e2 < 0.0f ? -e2 : e2;
+  e3 = e3 < 0.0f ? -e3 : e3;
+  e4 = e4 < 0.0f ? -e4 : e4;
+  return static_cast<int32_t>(e1 >= hla + hlb * p + hwb * q) | static_cast<int32_t>(e2 >= hwa + hlb * q + hwb * p) |
+         static_cast<int32_t>(e3 >= hlb + hla * p + hwa * q) | static_cast<int32_t>(e4 >= hwb + hla * q + hwa * p);
+}
+
 struct RowArgs {
   const int32_t* route;
   const float *s, *half, *go, *fast, *slow, *front, *wait;
@@ -208,19 +227,7 @@ void brake_block(const BrakeArgs& a, int64_t b0, int64_t len, const int32_t* __r
       const float cross = s_j * c_i - c_j * s_i;
       const int32_t ok = ext[rt[i] * rn + rt[j]] & static_cast<int32_t>((cross < 0.0f ? -cross : cross) > 0.5f) &
                          static_cast<int32_t>(v_j > 0.5f) & (yl[j] ^ 1);
-      const float hla = hl_p[i] + m, hwa = hw_p[i] + m, hlb = hl_p[j], hwb = hw_p[j];
-      float p = c_i * c_j + s_i * s_j;
-      p = p < 0.0f ? -p : p;
-      float qq = s_i * c_j - c_i * s_j;
-      qq = qq < 0.0f ? -qq : qq;
-      float e1 = dx * c_i + dy * s_i, e2 = dy * c_i - dx * s_i, e3 = dx * c_j + dy * s_j, e4 = dy * c_j - dx * s_j;
-      e1 = e1 < 0.0f ? -e1 : e1;
-      e2 = e2 < 0.0f ? -e2 : e2;
-      e3 = e3 < 0.0f ? -e3 : e3;
-      e4 = e4 < 0.0f ? -e4 : e4;
-      const int32_t apart =
-          static_cast<int32_t>(e1 >= hla + hlb * p + hwb * qq) | static_cast<int32_t>(e2 >= hwa + hlb * qq + hwb * p) |
-          static_cast<int32_t>(e3 >= hlb + hla * p + hwa * qq) | static_cast<int32_t>(e4 >= hwb + hla * qq + hwa * p);
+      const int32_t apart = boxes_apart(dx, dy, hl_p[i] + m, hw_p[i] + m, hl_p[j], hw_p[j], c_i, s_i, c_j, s_j);
       threat |= cand & ok & (apart ^ 1);
     }
     hit[q] |= threat;
@@ -493,19 +500,7 @@ Tensor collide_pairs(const Tensor& idx, const Tensor& valid, const Tensor& x, co
           const int32_t j = jb[q];
           const float dx = x_p[j] - x_p[i], dy = y_p[j] - y_p[i];
           const float c_i = c_p[i], s_i = s_p[i], c_j = c_p[j], s_j = s_p[j];
-          const float hla = l_p[i] / 2.0f, hwa = w_p[i] / 2.0f, hlb = l_p[j] / 2.0f, hwb = w_p[j] / 2.0f;
-          float p = c_i * c_j + s_i * s_j;
-          p = p < 0.0f ? -p : p;
-          float qq = s_i * c_j - c_i * s_j;
-          qq = qq < 0.0f ? -qq : qq;
-          float e1 = dx * c_i + dy * s_i, e2 = dy * c_i - dx * s_i, e3 = dx * c_j + dy * s_j, e4 = dy * c_j - dx * s_j;
-          e1 = e1 < 0.0f ? -e1 : e1;
-          e2 = e2 < 0.0f ? -e2 : e2;
-          e3 = e3 < 0.0f ? -e3 : e3;
-          e4 = e4 < 0.0f ? -e4 : e4;
-          const bool apart = (e1 >= hla + hlb * p + hwb * qq) || (e2 >= hwa + hlb * qq + hwb * p) ||
-                             (e3 >= hlb + hla * p + hwa * qq) || (e4 >= hwb + hla * qq + hwa * p);
-          if (!apart) {
+          if (!boxes_apart(dx, dy, l_p[i] / 2.0f, w_p[i] / 2.0f, l_p[j] / 2.0f, w_p[j] / 2.0f, c_i, s_i, c_j, s_j)) {
             hit[q] = 1;
             hit[j - b0] = 1;
           }
