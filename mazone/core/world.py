@@ -22,8 +22,8 @@ from mazone.core.dynamics import bicycle_step, clip_acceleration
 from mazone.core.observation import Observer, make_spec
 from mazone.core.road import wrap_to_pi
 from mazone.core.state import VehicleState
-from mazone.scenarios.base import ScenarioDef
 from mazone.scenarios.config import ScenarioConfig
+from mazone.scenarios.registry import build_scenario
 
 EVENT_NONE, EVENT_COLLISION, EVENT_OFF_ROAD, EVENT_ARRIVED, EVENT_TIMEOUT = range(5)
 EVENT_NAMES = ("none", "collision", "off_road", "arrived", "timeout")
@@ -213,19 +213,6 @@ def compile_fn(fn: Any) -> Any:
     are applied while compiling only: passed as ``options=``, dynamo patches inductor's config
     around every call of the compiled function (about 16 us each, 3-4 calls per step)."""
     return torch.compile(fn, dynamic=False, backend=_inductor_backend)
-
-
-def build_scenario(cfg: ScenarioConfig) -> ScenarioDef:
-    """Compile the road and routes of ``cfg``'s scenario."""
-    from mazone.scenarios import highway, intersection, merge, roundabout
-
-    builders = {
-        "intersection": intersection.build,
-        "highway": highway.build,
-        "roundabout": roundabout.build,
-        "merge": merge.build,
-    }
-    return builders[cfg.scenario](cfg)  # type: ignore[arg-type]
 
 
 class World:
