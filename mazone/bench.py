@@ -264,7 +264,15 @@ _DEFAULT_THREADS = torch.get_num_threads()
 ``mazone train`` runs with unless told otherwise."""
 
 
-def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
+BENCH_SCENARIOS = ("intersection", "highway")
+"""Scenarios ``mazone bench`` measures unless ``--scenario`` names others: the two whose figures
+the benchmark history reports."""
+
+
+def run(quick: bool = False, threads: int = 1, scenarios: tuple[str, ...] = BENCH_SCENARIOS) -> dict[str, Any]:
+    """Every figure of ``mazone bench`` for ``scenarios`` (the speed-up over highway-env and the
+    compiled engine's figure with ``"intersection"`` among them: highway-env's reference is its
+    intersection)."""
     torch.set_num_threads(threads)
     worlds = [64, 256, 1024] if not quick else [16, 64]
     steps = 30 if not quick else 10
@@ -274,39 +282,40 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
     out["pettingzoo"] = [
         bench_pettingzoo_fresh(s, 200 if not quick else 20, c, 3 if not quick else 1, threads)
         for c in modes
-        for s in ("intersection", "highway")
+        for s in scenarios
     ]
     out["vector_env"] = []
-    for scenario in ("intersection", "highway"):
+    for scenario in scenarios:
         for w in worlds:
             out["vector_env"].append(bench_vector(scenario, w, 8, steps, repeats=3 if not quick else 1))
             print(
                 f"# vector_env {scenario} W={w}: {out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
                 file=sys.stderr,
             )
-    if not quick:  # the compiled engine at the largest batch (a one-off compilation first)
+    if not quick and "intersection" in scenarios:  # the compiled engine at the largest batch (a one-off compile)
         out["vector_env"].append(bench_vector("intersection", worlds[-1], 8, steps, compile=True))
         print(
             f"# vector_env intersection W={worlds[-1]} compiled: "
             f"{out['vector_env'][-1]['agent_steps_per_s']:.0f} agent-steps/s",
             file=sys.stderr,
         )
-    from mazone.bench_reference import measure_highway_env
+    if "intersection" in scenarios:
+        from mazone.bench_reference import measure_highway_env
 
-    ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
-    out["reference_highway_env"] = {k: v for k, v in ref.items() if k != "config"}
-    out["reference_highway_env"]["env_id"] = ref["config"]["env_id"]
-    best = max(
-        (r for r in out["vector_env"] if r["scenario"] == "intersection"),
-        key=lambda r: r["sim_agent_seconds_per_wall_s"],
-    )
-    out["speedup_sim_agent_seconds_vs_highway_env"] = (
-        best["sim_agent_seconds_per_wall_s"] / ref["sim_agent_seconds_per_wall_s"]
-    )
-    out["speedup_config"] = {
-        "mazone": {k: best[k] for k in ("num_worlds", "num_learned", "compile")},
-        "highway_env": "intersection-v1, 4 controlled",
-    }
+        ref = measure_highway_env(num_agents=4, steps=20 if not quick else 3)
+        out["reference_highway_env"] = {k: v for k, v in ref.items() if k != "config"}
+        out["reference_highway_env"]["env_id"] = ref["config"]["env_id"]
+        best = max(
+            (r for r in out["vector_env"] if r["scenario"] == "intersection"),
+            key=lambda r: r["sim_agent_seconds_per_wall_s"],
+        )
+        out["speedup_sim_agent_seconds_vs_highway_env"] = (
+            best["sim_agent_seconds_per_wall_s"] / ref["sim_agent_seconds_per_wall_s"]
+        )
+        out["speedup_config"] = {
+            "mazone": {k: best[k] for k in ("num_worlds", "num_learned", "compile")},
+            "highway_env": "intersection-v1, 4 controlled",
+        }
     if not quick:
         out["memory"] = bench_memory_fresh(threads=threads)
     small = {"num_worlds": 16, "num_steps_per_env": 4, "compile": False} if quick else {}
@@ -316,7 +325,17 @@ def run(quick: bool = False, threads: int = 1) -> dict[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from mazone.scenarios.registry import scenario_names
+
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--scenario",
+        dest="scenarios",
+        nargs="+",
+        choices=scenario_names(),
+        default=list(BENCH_SCENARIOS),
+        help=f"scenarios of the engine figures (default: {' '.join(BENCH_SCENARIOS)})",
+    )
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run, not for reporting)")
     parser.add_argument(
         "--threads",
@@ -331,7 +350,7 @@ def main(args: argparse.Namespace) -> int:
     if args.threads < 1:
         print(f"mazone bench: error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
         return 2
-    res = run(quick=args.quick, threads=args.threads)
+    res = run(quick=args.quick, threads=args.threads, scenarios=tuple(args.scenarios))
     if args.json:
         print(json.dumps(res))  # one line, as `mazone eval --json`
     else:
@@ -345,11 +364,14 @@ def main(args: argparse.Namespace) -> int:
         for r in res["pettingzoo"]:
             mode = "compile" if r["compile"] else "eager"
             print(f"pettingzoo {r['scenario']:12s} {mode:7s}: {r['env_steps_per_s']:.0f} env steps/s")
-        ref = res["reference_highway_env"]
-        print(
-            f"highway-env intersection-v1 (4 agents): {ref['sim_agent_seconds_per_wall_s']:.1f} sim agent-s per wall s"
-        )
-        print(f"speed-up (sim agent-seconds per wall second): {res['speedup_sim_agent_seconds_vs_highway_env']:.0f}x")
+        if "reference_highway_env" in res:
+            ref = res["reference_highway_env"]
+            print(
+                f"highway-env intersection-v1 (4 agents): {ref['sim_agent_seconds_per_wall_s']:.1f} sim agent-s "
+                "per wall s"
+            )
+            speedup = res["speedup_sim_agent_seconds_vs_highway_env"]
+            print(f"speed-up (sim agent-seconds per wall second): {speedup:.0f}x")
         if "memory" in res:
             print(f"memory, 4096 worlds: +{res['memory']['peak_rss_growth_mib']:.0f} MiB peak RSS")
         tr = res["training"]

@@ -2,6 +2,8 @@
 
 Runs ``mazone eval --checkpoint pretrained`` on a few fixed-seed episodes, then
 ``mazone record --checkpoint pretrained --attributions`` into ``--out`` (open it with ``rerun FILE``).
+A scenario without a shipped policy runs the ``scripted`` baseline instead (no attributions: it has
+no network to explain).
 """
 
 from __future__ import annotations
@@ -10,7 +12,9 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="intersection", choices=("intersection", "highway"))
+    from mazone.scenarios.registry import scenario_names
+
+    parser.add_argument("--scenario", default="intersection", choices=scenario_names())
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes (>= 1)")
     parser.add_argument("--steps", type=int, default=300, help="recorded env steps (>= 1)")
     parser.add_argument("--out", default="mazone_demo.rrd", help="Rerun recording to write")
@@ -35,13 +39,19 @@ def main(args: argparse.Namespace) -> int:
     if problem:
         print(f"mazone demo: error: {problem}", file=sys.stderr)
         return 2
-    common = ["--checkpoint", "pretrained", "--scenario", args.scenario, "--seed", str(args.seed)]
-    print(f"== mazone eval: pretrained {args.scenario} policy, {args.episodes} episodes ==", flush=True)
+    from mazone.policies.loader import pretrained_path
+
+    shipped = pretrained_path(args.scenario).is_file()
+    checkpoint = "pretrained" if shipped else "scripted"
+    common = ["--checkpoint", checkpoint, "--scenario", args.scenario, "--seed", str(args.seed)]
+    print(f"== mazone eval: {checkpoint} {args.scenario} policy, {args.episodes} episodes ==", flush=True)
     rc = cli_main(["eval", *common, "--episodes", str(args.episodes)])
     if rc:
         return rc
-    print(f"== mazone record: {args.steps} steps with attribution overlays -> {args.out} ==", flush=True)
-    rc = cli_main(["record", *common, "--steps", str(args.steps), "--attributions", "--out", args.out])
+    overlays = " with attribution overlays" if shipped else ""
+    print(f"== mazone record: {args.steps} steps{overlays} -> {args.out} ==", flush=True)
+    record = ["record", *common, "--steps", str(args.steps), "--out", args.out]
+    rc = cli_main(record + (["--attributions"] if shipped else []))
     if rc == 0:
         print(f"open the recording with: rerun {args.out}")
     return rc

@@ -18,7 +18,8 @@ import torch
 
 from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World
-from mazone.scenarios.config import ScenarioConfig, load_toml, make_config
+from mazone.scenarios.config import ScenarioConfig, load_toml
+from mazone.scenarios.registry import get
 
 
 def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) -> ScenarioConfig:
@@ -33,7 +34,7 @@ def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) 
         raise ValueError(
             f"scenario must be a scenario name, a TOML file path or a ScenarioConfig, got {type(scenario).__name__}"
         )
-    return make_config(scenario, **config)
+    return get(scenario).config.from_dict(config)
 
 
 def _clone(x: Any) -> Any:
@@ -92,7 +93,8 @@ class VectorEnv:
     """``num_worlds`` worlds stepped as one batch; see the module docstring.
 
     Args:
-        scenario: ``"intersection"``, ``"highway"``, a ``.toml`` scenario file or a config object.
+        scenario: a registered scenario name (:func:`mazone.scenarios.registry.scenario_names`), a
+            ``.toml`` scenario file or a config object.
         num_worlds: number of worlds ``W``.
         device: torch device (``"cpu"``, ``"cuda"``).
         seed: seed of the first :meth:`reset` when it is given none.

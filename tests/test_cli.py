@@ -5,6 +5,8 @@ import sys
 
 import pytest
 
+from mazone.scenarios.registry import scenario_names
+
 
 def test_python_dash_m_mazone_is_the_mazone_command():
     """``python -m mazone`` runs the same command line as the ``mazone`` script (exit codes too)."""
@@ -74,3 +76,46 @@ def test_sigterm_ends_a_recording_like_ctrl_c(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and not out.exists()
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+TINY_TRAINING = [
+    "--iterations", "1", "--num-worlds", "2", "--num-learned", "2", "--num-steps-per-env", "4",
+    "--num-mini-batches", "1", "--imitation-iterations", "0", "--imitation-anchor-updates", "0",
+    "--validation-episodes", "0", "--no-compile", "--threads", "1",
+]  # fmt: skip
+"""``mazone train`` flags of a one-iteration run of a few samples."""
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_every_registered_scenario_in_every_command(scenario, tmp_path, capsys):
+    """The registry's scenarios are the ``--scenario`` choices of every command, and one short call
+    of each works: train (one iteration), eval and record (``scripted`` and the trained policy),
+    explain, bench (its engine figures) and demo."""
+    import json
+
+    from mazone import bench, cli
+
+    run = tmp_path / "run"
+    assert cli.main(["train", "--scenario", scenario, "--out", str(run), *TINY_TRAINING]) == 0
+    policy = str(run / "policy.pt")
+    for checkpoint in ("scripted", policy):
+        args = ["--checkpoint", checkpoint, "--scenario", scenario, "--num-learned", "2", "--json"]
+        assert cli.main(["eval", *args, "--episodes", "2", "--backend", "vector"]) == 0
+        assert json.loads(capsys.readouterr().out.splitlines()[-1])["episodes"] == 2
+    record = ["record", "--checkpoint", policy, "--scenario", scenario, "--steps", "3", "--num-learned", "2"]
+    assert cli.main([*record, "--attributions", "--ig-steps", "2", "--out", str(tmp_path / "r.rrd")]) == 0
+    explain = ["explain", "--checkpoint", policy, "--scenario", scenario, "--out", str(tmp_path / "report")]
+    assert (
+        cli.main([*explain, "--samples", "6", "--num-worlds", "2", "--every", "1", "--steps", "2", "--no-progress"])
+        == 0
+    )
+    assert (tmp_path / "report" / "stats.json").is_file()
+    demo = ["demo", "--scenario", scenario, "--episodes", "1", "--steps", "2", "--out", str(tmp_path / "d.rrd")]
+    assert cli.main(demo) == 0
+    assert bench.bench_vector(scenario, num_worlds=2, num_learned=2, steps=2)["agent_steps_per_s"] > 0
+    assert bench.bench_pettingzoo(scenario, steps=2)["env_steps_per_s"] > 0
+    parser = cli.build_parser()
+    for command in ("train", "eval", "record", "explain", "bench", "demo"):
+        sub = parser._subparsers._group_actions[0].choices[command]
+        choices = next(a.choices for a in sub._actions if "--scenario" in a.option_strings)
+        assert scenario in choices, command

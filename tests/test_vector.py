@@ -4,9 +4,10 @@ import pytest
 import torch
 
 import mazone
+from mazone.scenarios.registry import scenario_names
 
 
-@pytest.mark.parametrize("scenario", ["intersection", "highway"])
+@pytest.mark.parametrize("scenario", scenario_names())
 def test_shapes_and_respawn(scenario):
     env = mazone.vector_env(scenario, num_worlds=4, num_learned=3, max_steps=40)
     obs = env.reset(seed=0)

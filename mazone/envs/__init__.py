@@ -1,25 +1,34 @@
-"""PettingZoo environments: ``intersection_v0``, ``highway_v0``, ``roundabout_v0``, ``merge_v0`` (the
-batched engine), ``highway_env_v0`` (highway-env's own envs), :func:`single_agent` (a Gymnasium env)
-and :func:`from_config` (any scenario from a TOML file)."""
+"""PettingZoo environments: one versioned module ``mazone.envs.<name>_v0`` per registered scenario
+(``intersection_v0``, ``highway_v0``, ``roundabout_v0``, ``merge_v0``: the batched engine, see
+:mod:`mazone.scenarios.registry`), each with ``parallel_env``, ``env`` (AEC) and ``raw_env`` (AEC,
+unwrapped); ``highway_env_v0`` (highway-env's own envs), :func:`single_agent` (a Gymnasium env) and
+:func:`from_config` (any scenario from a TOML file)."""
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
-from typing import Any
+from types import ModuleType
 
+from mazone.envs.driving import DrivingParallelEnv
 from mazone.envs.single_agent import single_agent
+from mazone.scenarios.registry import get
 
 
-def from_config(path: str | Path, render_mode: str | None = None, **overrides: Any) -> Any:
+def scenario_module(scenario: str) -> ModuleType:
+    """The versioned env module of the registered ``scenario`` (``ValueError`` naming the choices
+    for an unknown name)."""
+    return importlib.import_module(get(scenario).env_module)
+
+
+def from_config(path: str | Path, render_mode: str | None = None, **overrides: object) -> DrivingParallelEnv:
     """The PettingZoo ParallelEnv described by the TOML scenario file ``path``.
 
-    The file has a ``scenario = "intersection" | "highway" | "roundabout" | "merge"`` key and config
-    keys at the top level or grouped in ``[config]``, ``[traffic]`` (``[traffic.params]``: IDM /
-    MOBIL constants), ``[agents]`` and ``[variant]`` tables (see
-    :func:`mazone.scenarios.config.load_toml`). ``overrides`` replace keys of the file. Errors name
-    the file, the key and the valid values.
+    The file has a ``scenario = "<registered name>"`` key and config keys at the top level or
+    grouped in ``[config]``, ``[traffic]`` (``[traffic.params]``: IDM / MOBIL constants),
+    ``[agents]`` and ``[variant]`` tables (see :func:`mazone.scenarios.config.load_toml`).
+    ``overrides`` replace keys of the file. Errors name the file, the key and the valid values.
     """
-    from mazone.envs.driving import DrivingParallelEnv
     from mazone.scenarios.config import load_toml
 
     _, cfg = load_toml(path)
@@ -31,4 +40,4 @@ def from_config(path: str | Path, render_mode: str | None = None, **overrides: A
     return DrivingParallelEnv(cfg, num_learned=cfg.num_learned, render_mode=render_mode)
 
 
-__all__ = ["from_config", "single_agent"]
+__all__ = ["from_config", "scenario_module", "single_agent"]

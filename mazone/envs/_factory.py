@@ -1,66 +1,42 @@
-"""Builds the versioned env modules' ``parallel_env`` / ``env`` / ``raw_env`` functions."""
+"""The ``raw_env`` / ``env`` / ``parallel_env`` functions of a versioned env module, as PettingZoo's
+own environments define them: ``raw_env`` the AEC env, ``env`` it with PettingZoo's standard
+wrappers, ``parallel_env`` the parallel env."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
+from mazone.envs.aec import DrivingAECEnv
 from mazone.envs.driving import DrivingParallelEnv
+from mazone.scenarios.registry import get
 
-AEC_ATTRIBUTES = (
-    "feature_names",
-    "observation_layout",
-    "feature_low",
-    "feature_high",
-    "action_names",
-    "state_feature_names",
-    "world",
-)
-"""Attributes of the parallel env that the AEC env (``env()``) exposes too."""
+ParallelFn = Callable[..., DrivingParallelEnv]
+"""``parallel_env(num_learned=4, render_mode=None, **config)``."""
+RawFn = Callable[..., DrivingAECEnv]
+"""``raw_env(num_learned=4, render_mode=None, **config)``."""
+EnvFn = Callable[..., OrderEnforcingWrapper]
+"""``env(num_learned=4, render_mode=None, **config)``."""
 
 
-def make_functions(scenario: str) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
-    """``(raw_env, parallel_env, env)`` for ``scenario``."""
+def make_functions(scenario: str) -> tuple[RawFn, EnvFn, ParallelFn]:
+    """``(raw_env, env, parallel_env)`` of the registered ``scenario``."""
+    summary = get(scenario).summary
 
-    def raw_env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> DrivingParallelEnv:
+    def parallel_env(num_learned: int = 4, render_mode: str | None = None, **config: object) -> DrivingParallelEnv:
         return DrivingParallelEnv(scenario, num_learned=num_learned, render_mode=render_mode, **config)
 
-    def parallel_env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> DrivingParallelEnv:
-        return raw_env(num_learned=num_learned, render_mode=render_mode, **config)
+    def raw_env(num_learned: int = 4, render_mode: str | None = None, **config: object) -> DrivingAECEnv:
+        return DrivingAECEnv(parallel_env(num_learned=num_learned, render_mode=render_mode, **config))
 
-    def env(num_learned: int = 4, render_mode: str | None = None, **config: Any) -> Any:
-        raw = raw_env(num_learned=num_learned, render_mode=render_mode, **config)
-        aec = parallel_to_aec(raw)
-        # PettingZoo's parallel_to_aec wrapper does not forward attributes to the parallel env:
-        # expose the observation metadata on it (the outer wrappers forward to it).
-        inner = aec.env if hasattr(aec, "env") else aec
-        for name in AEC_ATTRIBUTES:
-            setattr(inner, name, getattr(raw, name))
-        # The conversion wrapper collects the actions until every agent has acted; check each one
-        # when it is given (else a bad action raises at a later agent's step, naming the wrong
-        # call, and stays in the buffer, so every following step raises too).
-        buffered_step = inner.step
+    def env(num_learned: int = 4, render_mode: str | None = None, **config: object) -> OrderEnforcingWrapper:
+        # mazone's own per-action check (DrivingAECEnv.step) takes the place of PettingZoo's
+        # AssertOutOfBounds / ClipOutOfBounds wrappers: it names the agent and the valid range,
+        # and an out-of-range continuous action is clipped by the engine with one warning.
+        return OrderEnforcingWrapper(raw_env(num_learned=num_learned, render_mode=render_mode, **config))
 
-        def step(action: Any) -> None:
-            agent = inner.agent_selection
-            done = bool(inner.terminations.get(agent) or inner.truncations.get(agent))
-            if done and action is not None:
-                raise ValueError(
-                    f"{agent} is {'terminated' if inner.terminations.get(agent) else 'truncated'}: "
-                    "its step takes the action None (which removes it), got an action"
-                )
-            if not done:
-                if action is None:
-                    raise ValueError(f"action of {agent} is None; None is only for a terminated or truncated agent")
-                raw.variant.actions.check_single(action, agent)
-            buffered_step(action)
-
-        inner.step = step
-        return aec
-
-    raw_env.__doc__ = f"The raw ParallelEnv of the {scenario} scenario (see :class:`DrivingParallelEnv`)."
-    parallel_env.__doc__ = f"PettingZoo ParallelEnv of the {scenario} scenario."
-    env.__doc__ = f"PettingZoo AEC env of the {scenario} scenario (``parallel_to_aec``)."
-    return raw_env, parallel_env, env
+    parallel_env.__doc__ = f"PettingZoo ParallelEnv of the {scenario} scenario ({summary})."
+    raw_env.__doc__ = f"PettingZoo AEC env of the {scenario} scenario, unwrapped (:class:`DrivingAECEnv`)."
+    env.__doc__ = f"PettingZoo AEC env of the {scenario} scenario with PettingZoo's standard wrappers."
+    return raw_env, env, parallel_env

@@ -28,6 +28,11 @@ heading as cosine and sine, speed normalised over the observation's ``ego_speed`
 flag (1 learned, -1 scripted). An empty slot is all zeros but ``present`` -1."""
 
 
+FOLLOW_ASPECT = 4.0
+"""A road this many times longer than wide (highway, merge) is rendered around the learned cars,
+at a larger scale; a shorter one (intersection, roundabout) whole."""
+
+
 NO_DISPLAY_DRIVERS = ("offscreen", "dummy")
 """SDL video drivers that show nothing (SDL falls back to them without a display)."""
 
@@ -39,7 +44,8 @@ class DrivingParallelEnv(ParallelEnv):
     """One world of ``num_learned`` learned cars among scripted traffic.
 
     Args:
-        scenario: ``"intersection"``, ``"highway"``, a ``.toml`` file or a config object.
+        scenario: a registered scenario name (:func:`mazone.scenarios.registry.scenario_names`), a
+            ``.toml`` file or a config object.
         num_learned: number of learned cars (agents) on the road at once.
         render_mode: ``None``, ``"rgb_array"`` (``render()`` returns a top-down image) or
             ``"human"`` (the image in a pygame window, refreshed by every reset and step at
@@ -376,7 +382,8 @@ class DrivingParallelEnv(ParallelEnv):
         from mazone.viz.render import render_top_down
 
         frame = self.vehicle_frame()
-        if self.config.scenario == "highway":
+        xmin, xmax, ymin, ymax = self.world.observer.extent
+        if xmax - xmin > FOLLOW_ASPECT * (ymax - ymin):
             from mazone.viz.render import follow_center
 
             image = render_top_down(self.road_drawing(), frame, center=follow_center(frame), pixels_per_meter=5.0)

@@ -15,11 +15,23 @@ The road is highway-env's ``MergeEnv`` network plus a merge lane from the ramp's
 lane (:mod:`mazone.scenarios.merge`). Ramp cars yield to right-lane traffic at the start of the merge
 section; highway cars change lanes by MOBIL. A learned car arrives 20 m before the road's end.
 
-Version history: v0 — first release.
+Usage::
+
+    from mazone.envs import merge_v0
+
+    env = merge_v0.parallel_env(num_learned=4)   # ParallelEnv: dicts of every live agent at once
+    aec = merge_v0.env(num_learned=4)            # AEC env (one agent a turn), PettingZoo's wrappers on
+    raw = merge_v0.raw_env(num_learned=4)        # the same AEC env, unwrapped
+
+All three expose ``feature_names``, ``observation_layout``, ``feature_low`` / ``feature_high``,
+``action_names`` and ``state()``; ``infos[agent]`` holds ``reward_terms``, ``event``, ``speed``,
+``vehicle_id`` and ``neighbor_ids``.
+
+Version history: v0 — first release; ``raw_env`` is the unwrapped AEC env (it was the parallel env).
 """
 
 from mazone.envs._factory import make_functions
 
-raw_env, parallel_env, env = make_functions("merge")
+raw_env, env, parallel_env = make_functions("merge")
 
 __all__ = ["env", "parallel_env", "raw_env"]

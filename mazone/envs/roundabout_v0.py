@@ -15,11 +15,23 @@ The road is highway-env's ``RoundaboutEnv`` network (ring radius 24 m, 170 m acc
 short connector at each entry and exit (:mod:`mazone.scenarios.roundabout`). Cars entering the ring
 yield to circulating ones; a learned car arrives 25 m into its exit road.
 
-Version history: v0 — first release.
+Usage::
+
+    from mazone.envs import roundabout_v0
+
+    env = roundabout_v0.parallel_env(num_learned=4)   # ParallelEnv: dicts of every live agent at once
+    aec = roundabout_v0.env(num_learned=4)            # AEC env (one agent a turn), PettingZoo's wrappers on
+    raw = roundabout_v0.raw_env(num_learned=4)        # the same AEC env, unwrapped
+
+All three expose ``feature_names``, ``observation_layout``, ``feature_low`` / ``feature_high``,
+``action_names`` and ``state()``; ``infos[agent]`` holds ``reward_terms``, ``event``, ``speed``,
+``vehicle_id`` and ``neighbor_ids``.
+
+Version history: v0 — first release; ``raw_env`` is the unwrapped AEC env (it was the parallel env).
 """
 
 from mazone.envs._factory import make_functions
 
-raw_env, parallel_env, env = make_functions("roundabout")
+raw_env, env, parallel_env = make_functions("roundabout")
 
 __all__ = ["env", "parallel_env", "raw_env"]

@@ -14,8 +14,8 @@ which; ``info["reward_terms"]`` holds the named reward terms). Observation and a
 the PettingZoo env's per-agent spaces.
 
 Scenarios:
-    ``"intersection"``, ``"highway"``: mazone's engine (``mazone.envs.intersection_v0`` /
-    ``highway_v0``); ``"highway_env:<id>"``: highway-env's own env ``<id>`` (for example
+    a registered scenario name (``"intersection"``, ``"highway"``, ``"roundabout"``, ``"merge"``):
+    mazone's engine (``mazone.envs.<name>_v0``); ``"highway_env:<id>"``: highway-env's own env ``<id>`` (for example
     ``"highway_env:intersection-v1"``) through :mod:`mazone.envs.highway_env_v0`.
 """
 
@@ -27,11 +27,10 @@ from typing import Any
 import gymnasium
 from pettingzoo import ParallelEnv
 
-from mazone.scenarios.config import CONFIGS
+from mazone.scenarios.registry import get, scenario_names
 
 __all__ = ["SingleAgentEnv", "single_agent"]
 
-MAZONE_SCENARIOS = tuple(CONFIGS)
 HIGHWAY_ENV_PREFIX = "highway_env:"
 
 
@@ -90,7 +89,7 @@ def single_agent(scenario: str, render_mode: str | None = None, **config: Any) -
     """One learned car in ``scenario`` among scripted traffic, as a ``gymnasium.Env``.
 
     Args:
-        scenario: ``"intersection"``, ``"highway"`` or ``"highway_env:<highway-env id>"``.
+        scenario: a registered scenario name or ``"highway_env:<highway-env id>"``.
         render_mode: None, ``"rgb_array"`` or ``"human"`` (see :class:`~mazone.envs.driving.DrivingParallelEnv`).
         **config: scenario config keys (``traffic_density``, ``max_steps``, ``reward``, ...), or
             highway-env config keys for ``"highway_env:<id>"``. ``num_learned`` is fixed to 1.
@@ -106,11 +105,11 @@ def single_agent(scenario: str, render_mode: str | None = None, **config: Any) -
         parallel = highway_env_v0.parallel_env(
             scenario[len(HIGHWAY_ENV_PREFIX) :], num_learned=1, render_mode=render_mode, **config
         )
-    elif scenario in MAZONE_SCENARIOS:
+    elif scenario in scenario_names():
         if config.pop("respawn", False):
             raise ValueError("single_agent ends the episode with its car: respawn must be False")
-        module = importlib.import_module(f"mazone.envs.{scenario}_v0")
+        module = importlib.import_module(get(scenario).env_module)
         parallel = module.parallel_env(num_learned=1, render_mode=render_mode, respawn=False, **config)
     else:
-        raise ValueError(f"scenario must be one of {MAZONE_SCENARIOS} or '{HIGHWAY_ENV_PREFIX}<id>', got {scenario!r}")
+        raise ValueError(f"scenario must be one of {scenario_names()} or '{HIGHWAY_ENV_PREFIX}<id>', got {scenario!r}")
     return SingleAgentEnv(parallel)

@@ -19,6 +19,7 @@ import time
 from mazone.core.world import CompileError
 from mazone.explain.attribution import BASELINES
 from mazone.explain.ig import PRECISIONS
+from mazone.scenarios.registry import scenario_names
 
 __all__ = ["add_arguments", "main"]
 
@@ -26,7 +27,7 @@ __all__ = ["add_arguments", "main"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the ``mazone explain`` options on ``parser``."""
     parser.add_argument("--checkpoint", required=True, help="checkpoint written by 'mazone train', or 'pretrained'")
-    parser.add_argument("--scenario", default="highway", help="scenario name (default highway)")
+    parser.add_argument("--scenario", default="highway", choices=scenario_names(), help="scenario (default highway)")
     parser.add_argument("--samples", type=int, default=5000, help="decision samples to analyze")
     parser.add_argument("--out", required=True, help="output folder of the report")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenarios")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from mazone.scenarios.config import coerce_number_field, plain_number
+from mazone.scenarios.registry import scenario_names
 from mazone.tomlfile import read_toml
 
 if sys.version_info >= (3, 11):
@@ -24,7 +25,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-SCENARIOS = ("intersection", "highway")
+SCENARIOS = scenario_names()
+"""Scenarios a run can train on: every registered one."""
 NETWORKS = ("residual_set", "mlp")
 OPPONENTS = ("self", "pool")
 
@@ -269,7 +271,8 @@ steps, ``VectorEnv.scripted_actions()`` driving)."""
 
 
 def default_config(scenario: str) -> TrainConfig:
-    """Per-scenario PPO defaults, tuned on the 2-core reference CPU (see docs/training.md)."""
+    """Per-scenario PPO defaults: tuned for intersection and highway on the 2-core reference CPU
+    (see docs/training.md); the other scenarios take :class:`TrainConfig`'s field defaults."""
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
     env: dict[str, Any] = {"reward": dict(TRAINING_REWARD)}
@@ -290,6 +293,8 @@ def default_config(scenario: str) -> TrainConfig:
             schedule="fixed",
             env=env,
         )
+    if scenario != "intersection":
+        return TrainConfig(scenario=scenario, env=env)
     return TrainConfig(
         scenario="intersection",
         num_worlds=1024,

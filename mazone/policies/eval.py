@@ -23,7 +23,6 @@ NaN if none), ``mean_speed_mps`` (mean speed over all evaluated car-steps), ``me
 
 from __future__ import annotations
 
-import importlib
 import math
 import numbers
 from collections.abc import Sequence
@@ -33,16 +32,14 @@ import numpy as np
 import torch
 
 from mazone.core.world import EVENT_NAMES, check_seed
+from mazone.envs import scenario_module
+from mazone.envs.driving import DrivingParallelEnv
 from mazone.policies.loader import Policy, load_policy
 
 
-def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any]) -> Any:
-    """The PettingZoo ``ParallelEnv`` of ``scenario`` (``mazone.envs.<scenario>_v0``)."""
-    try:
-        module = importlib.import_module(f"mazone.envs.{scenario}_v0")
-    except ModuleNotFoundError as exc:
-        raise ValueError(f"scenario {scenario!r} has no PettingZoo env ({exc})") from None
-    return module.parallel_env(num_learned=num_learned, **env_config)
+def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any]) -> DrivingParallelEnv:
+    """The PettingZoo ``ParallelEnv`` of the registered ``scenario`` (``mazone.envs.<scenario>_v0``)."""
+    return scenario_module(scenario).parallel_env(num_learned=num_learned, **env_config)
 
 
 ENGINE_ARGS = {

@@ -21,12 +21,9 @@ from pathlib import Path
 import torch
 
 from mazone.core.world import CompileError
-from mazone.scenarios.config import CONFIGS
+from mazone.scenarios.registry import scenario_names
 from mazone.viz.rerun_logger import partial_path
 from mazone.viz.rollout import BASELINE_CHOICES, record_policy
-
-SCENARIOS = tuple(CONFIGS)
-"""Scenarios ``record`` knows; each maps to ``mazone.envs.<scenario>_v0``."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="checkpoint path written by 'mazone train', 'scripted' or 'pretrained' (default: pretrained; "
         "shipped for intersection and highway)",
     )
-    parser.add_argument("--scenario", default="intersection", choices=SCENARIOS)
+    parser.add_argument("--scenario", default="intersection", choices=scenario_names())
     parser.add_argument("--steps", type=int, default=300, help="env steps to record (>= 1)")
     parser.add_argument("--out", default="run.rrd", help="output .rrd file")
     parser.add_argument(

@@ -13,7 +13,6 @@ and the timeline continues.
 
 from __future__ import annotations
 
-import importlib
 import os
 import time
 from collections import Counter
@@ -289,7 +288,7 @@ def record_policy(
 
     Args:
         policy: a :class:`mazone.policies.loader.Policy`.
-        scenario: ``"intersection"`` or ``"highway"``.
+        scenario: a registered scenario name.
         out: the ``.rrd`` file (written atomically on return).
         steps: env steps.
         num_learned: learned cars (default: the scenario's).
@@ -297,12 +296,10 @@ def record_policy(
             (``mazone.policies.eval.policy_env_config``).
         **rollout_kwargs: passed to :func:`record_rollout` (``seed``, ``attributions``, ...).
     """
+    from mazone.envs import scenario_module
     from mazone.policies.eval import policy_env_config
 
-    try:
-        env_module = importlib.import_module(f"mazone.envs.{scenario}_v0")
-    except ModuleNotFoundError as exc:
-        raise ValueError(f"scenario {scenario!r} has no PettingZoo env ({exc})") from None
+    env_module = scenario_module(scenario)
     config = policy_env_config(policy, dict(env_config or {}))
     if num_learned is not None:
         config["num_learned"] = num_learned

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
-from mazone.envs import highway_v0, intersection_v0
+from mazone.envs import highway_v0, intersection_v0, scenario_module
+from mazone.scenarios.registry import scenario_names
 
 CONFIGS = [
     (intersection_v0, {"num_learned": 3}),
@@ -186,6 +187,34 @@ def test_observations_after_a_respawn_are_of_the_current_state(mod):
             np.testing.assert_array_equal(obs[a], fresh[a])
             assert infos[a]["neighbor_ids"] == fresh_infos[a]["neighbor_ids"]
     assert respawns >= 3
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_every_registered_scenario_has_its_versioned_module(scenario):
+    """``mazone.envs.<name>_v0`` exists for every registered scenario, with PettingZoo's three
+    functions: ``raw_env`` the AEC env, ``env`` it wrapped, ``parallel_env`` the parallel env."""
+    from pettingzoo import AECEnv, ParallelEnv
+    from pettingzoo.utils.conversions import aec_to_parallel
+    from pettingzoo.utils.wrappers import BaseWrapper
+
+    from mazone.envs.aec import DrivingAECEnv
+
+    mod = scenario_module(scenario)
+    assert mod.__name__ == f"mazone.envs.{scenario}_v0" and "Version history" in mod.__doc__
+    raw = mod.raw_env(num_learned=2)
+    assert isinstance(raw, DrivingAECEnv) and isinstance(raw, AECEnv) and not isinstance(raw, BaseWrapper)
+    wrapped = mod.env(num_learned=2)
+    assert isinstance(wrapped, BaseWrapper) and isinstance(wrapped.unwrapped, ParallelEnv)
+    par = mod.parallel_env(num_learned=2)
+    assert isinstance(par, ParallelEnv) and par.metadata["name"] == f"mazone_{scenario}_v0"
+    assert isinstance(aec_to_parallel(wrapped), type(par))  # the conversion unwraps, as PettingZoo's do
+    assert raw.feature_names == wrapped.feature_names == par.feature_names
+    raw.reset(seed=0)
+    for _ in range(3 * len(raw.agents)):
+        agent = raw.agent_selection
+        done = raw.terminations[agent] or raw.truncations[agent]
+        raw.step(None if done else raw.action_space(agent).sample())
+    assert raw.rewards.keys() == set(raw.agents)
 
 
 def test_aec_env_exposes_the_observation_metadata():
