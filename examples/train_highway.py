@@ -19,7 +19,7 @@ import torch
 from mazone.policies.config import default_config
 from mazone.policies.eval import evaluate
 from mazone.policies.loader import load_policy
-from mazone.policies.train import train
+from mazone.policies.runner import train
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--iterations", type=int, default=10)

@@ -15,7 +15,7 @@ import argparse
 from mazone.policies.config import default_config
 from mazone.policies.eval import evaluate
 from mazone.policies.loader import load_policy
-from mazone.policies.train import FINAL_POLICY, SelfPlayRunner, make_env
+from mazone.policies.runner import FINAL_POLICY, SelfPlayRunner, make_env
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--iterations", type=int, default=150)

@@ -210,7 +210,7 @@ def bench_training(iterations: int = 5, threads: int | None = None, **overrides:
     fields, e.g. smaller sizes for a smoke run); medians over ``iterations`` timed iterations after
     2 warm-up ones, from a DAgger-free start (the anchor steps still run)."""
     from mazone.policies.config import default_config
-    from mazone.policies.train import SelfPlayRunner, make_env
+    from mazone.policies.runner import SelfPlayRunner, make_env
 
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations must be an integer >= 1 (got {iterations!r})")

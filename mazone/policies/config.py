@@ -4,26 +4,20 @@
 with its valid range or choices. Sources, later ones winning: the per-scenario defaults
 (:func:`default_config`), a TOML file (top-level keys are fields, the ``[env]`` table holds the
 scenario's own config keys), then command-line flags (``--learning-rate 3e-4`` for
-``learning_rate``; :func:`add_config_arguments`).
+``learning_rate``; :func:`mazone.policies.cli.add_config_arguments`).
 """
 
 from __future__ import annotations
 
-import argparse
+import json
 import math
-import sys
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import MISSING, Field, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from mazone.scenarios.config import coerce_number_field, plain_number
 from mazone.scenarios.registry import scenario_names
 from mazone.tomlfile import read_toml
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 SCENARIOS = scenario_names()
 """Scenarios a run can train on: every registered one."""
@@ -221,7 +215,7 @@ class TrainConfig:
             raise ValueError(f"unknown training config key(s) {unknown}{where}{hint}; valid keys: {sorted(names)}")
         kw = {}
         for name, v in values.items():
-            default = _default(names[name])
+            default = field_default(names[name])
             if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
                 v = float(v)
             if isinstance(default, int) and not isinstance(default, bool) and isinstance(v, float):
@@ -327,119 +321,37 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     return read_toml(path, "training config file")
 
 
-_CLI_SKIP = {"env", "mlp_hidden_dims", "opponent_checkpoints"}
+def config_to_toml(cfg: TrainConfig) -> str:
+    """The config as TOML (readable by ``mazone train --config``)."""
+    data = cfg.to_dict()
+    env = data.pop("env")
+    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items()]
+    # TOML has no null: a key set to None (render_mode, the default) is left out, which reads back the same.
+    lines += ["", "[env]"] + [f"{key} = {_toml_value(value)}" for key, value in env.items() if value is not None]
+    return "\n".join(lines) + "\n"
 
 
-def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add one ``--flag`` per :class:`TrainConfig` field (default ``None`` = not given)."""
-    group = parser.add_argument_group("training config (overrides the scenario defaults and --config)")
-    per_scenario = {sc: default_config(sc) for sc in SCENARIOS}
-    for fld in fields(TrainConfig):
-        if fld.name in _CLI_SKIP or fld.name == "scenario":
-            continue
-        default = _default(fld)
-        flag = "--" + fld.name.replace("_", "-")
-        extra = fld.metadata.get("range") or fld.metadata.get("choices")
-        # The default the run gets: the scenario's default config where it sets the key.
-        values = {sc: getattr(c, fld.name) for sc, c in per_scenario.items()}
-        if all(v == default for v in values.values()):
-            shown = repr(default)
-        else:
-            shown = ", ".join(f"{sc} {v!r}" for sc, v in values.items())
-        help_text = f"{fld.metadata['doc']} (default {shown}" + (f"; valid {extra})" if extra else ")")
-        if isinstance(default, bool):
-            group.add_argument(
-                flag,
-                dest=fld.name,
-                action=argparse.BooleanOptionalAction,
-                default=None,
-                help=help_text,
-            )
-        else:
-            group.add_argument(
-                flag,
-                dest=fld.name,
-                type=type(default),
-                choices=fld.metadata.get("choices"),
-                default=None,
-                help=help_text,
-            )
-    group.add_argument(
-        "--mlp-hidden-dims",
-        dest="mlp_hidden_dims",
-        type=int,
-        nargs="+",
-        default=None,
-        help="mlp: hidden layer widths (default 128 128)",
-    )
-    group.add_argument(
-        "--opponent-checkpoints",
-        dest="opponent_checkpoints",
-        nargs="+",
-        default=None,
-        help="pool: extra checkpoint files always in the opponent pool",
-    )
-    group.add_argument(
-        "--env",
-        dest="env_overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=None,
-        help="scenario config key for mazone.vector_env, e.g. --env traffic_density=0.5 (repeatable)",
-    )
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    raise ValueError(f"cannot write {value!r} as TOML")
 
 
-def explicit_flags(args: argparse.Namespace) -> list[str]:
-    """Names of the training-config fields given on the command line."""
-    given = [f.name for f in fields(TrainConfig) if getattr(args, f.name, None) is not None]
-    if getattr(args, "env_overrides", None):
-        given.append("env")
-    return [name for name in given if name != "scenario"]
-
-
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """Scenario defaults, then ``args.config`` (TOML), then explicit flags. The scenario is
-    ``args.scenario``, else the TOML file's ``scenario``, else ``"intersection"``."""
-    values: dict[str, Any] = load_toml(args.config) if getattr(args, "config", None) else {}
-    scenario = getattr(args, "scenario", None)
-    if scenario is not None and values.get("scenario", scenario) != scenario:
-        raise ValueError(f"{args.config} sets scenario = {values['scenario']!r} but --scenario is {scenario!r}")
-    scenario = scenario or values.get("scenario", "intersection")
-    base = default_config(scenario).to_dict()
-    source = ""
-    if getattr(args, "config", None):
-        source = str(args.config)
-        env_table = values.pop("env", {})
-        if not isinstance(env_table, dict):
-            raise ValueError(f"'env' in {source} must be a table")
-        base.update(values)
-        base["env"] = {**base["env"], **env_table}
-    for fld in fields(TrainConfig):
-        value = getattr(args, fld.name, None)
-        if fld.name != "scenario" and fld.name != "env" and value is not None:
-            base[fld.name] = value
-    for item in getattr(args, "env_overrides", None) or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--env expects KEY=VALUE, got {item!r}")
-        base["env"] = {**base["env"], key: parse_value(raw)}
-    return TrainConfig.from_dict(base, source=source)
-
-
-def parse_value(raw: str) -> Any:
-    """A TOML scalar (``0.5``, ``true``, ``"meta"``) or, failing that, the raw string."""
-    try:
-        return tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        return raw
-
-
-def _default(fld: Any) -> Any:
+def field_default(fld: Field) -> object:
+    """The default value of the :class:`TrainConfig` field ``fld``."""
     return fld.default if fld.default is not MISSING else fld.default_factory()
 
 
-def _check_field(fld: Any, value: Any) -> None:
-    default = _default(fld)
+def _check_field(fld: Field, value: object) -> None:
+    default = field_default(fld)
     name = fld.name
     if isinstance(default, bool):
         if not isinstance(value, bool):

@@ -28,24 +28,29 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDict
 
 from mazone.policies.checkpoint import save_atomic
+from mazone.policies.config import TrainConfig
+from mazone.policies.networks import PolicyModel
 from mazone.policies.optim import adam
-from mazone.policies.rsl_adapter import OUTCOME_KEYS
+from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
+
+if TYPE_CHECKING:
+    from mazone.policies.runner import SelfPlayRunner
 
 EXPERT_ACTION_TYPES = ("continuous", "meta")
 """Action types whose scripted expert exists (:meth:`mazone.vector.VectorEnv.scripted_actions`)."""
 
 
-def dagger(runner: object, log: Callable[[str], None] = print) -> list[dict[str, float]]:
+def dagger(runner: SelfPlayRunner, log: Callable[[str], None] = print) -> list[dict[str, float]]:
     """Run ``cfg.imitation_iterations`` DAgger iterations on ``runner``'s actor and critic.
 
     Args:
-        runner: A :class:`mazone.policies.train.SelfPlayRunner` (its env, PPO modules and stats).
+        runner: A :class:`mazone.policies.runner.SelfPlayRunner` (its env, PPO modules and stats).
         log: Receives one line per iteration.
 
     Returns:
@@ -60,16 +65,16 @@ class Dagger:
     state (modules, engine, RNG, episode stats): the iteration count, the Adam state and the
     labelled states of the last ``imitation_buffer`` iterations (the actor's input groups only)."""
 
-    def __init__(self, runner: object) -> None:
+    def __init__(self, runner: SelfPlayRunner) -> None:
         self.runner = runner
-        self.cfg = runner.train_config  # type: ignore[attr-defined]
-        self.env = env = runner.env  # type: ignore[attr-defined]
+        self.cfg = runner.train_config
+        self.env = env = runner.env
         if env.action_type not in EXPERT_ACTION_TYPES:
             raise ValueError(
                 f"imitation_iterations > 0 needs an action type with a scripted expert {list(EXPERT_ACTION_TYPES)}; "
                 f"this run has action_type {env.action_type!r}"
             )
-        alg = runner.alg  # type: ignore[attr-defined]
+        alg = runner.alg
         self.actor, self.critic = alg.actor, alg.critic
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
         self.optimizer = adam(self.params, self.cfg.imitation_learning_rate)
@@ -119,7 +124,7 @@ class Dagger:
             # Episodes in flight are dropped (not counted); the reset seed is a function of the run's.
             with torch.inference_mode():  # the engine's state lives in inference mode, as in the rollouts
                 env.reset(seed=cfg.seed + RESET_SEED_OFFSET + it)
-                runner.stats.returns.zero_()  # type: ignore[attr-defined]
+                runner.stats.returns.zero_()
                 obs = env.get_observations()
         obs_buf, expert_buf, rew_buf, done_buf, val_buf = [], [], [], [], []
         with torch.inference_mode():
@@ -144,7 +149,7 @@ class Dagger:
                 # Bootstrap time-outs with the value of the state before the step, as rsl-rl's PPO does.
                 rew_buf.append(rewards + gamma * value * extras["time_outs"].float())
                 done_buf.append(dones.float())
-                runner.stats.step(rewards, dones, extras)  # type: ignore[attr-defined]
+                runner.stats.step(rewards, dones, extras)
             last_value = critic(obs).squeeze(-1)
         collect = time.perf_counter() - start
         batch = torch.stack(obs_buf).clone().reshape(-1)
@@ -167,7 +172,7 @@ class Dagger:
         bc_loss, v_loss = _fit(
             actor, self.optimizer, self.params, obs_all, lab_all, cfg.imitation_updates, cfg, critic, batch, returns
         )
-        summary = runner.stats.summary()  # type: ignore[attr-defined]
+        summary = runner.stats.summary()
         record = {
             "imitation_iteration": float(it + 1),
             "expert_drives": float(expert_drives),
@@ -261,9 +266,9 @@ def _load_entry(store: Path | None, name: str) -> dict[str, Any]:
     return data
 
 
-def _actor_keys(actor: torch.nn.Module, obs: TensorDict) -> list[str]:
+def _actor_keys(actor: PolicyModel, obs: TensorDict) -> list[str]:
     """The observation groups the actor reads (:func:`_actor_input`)."""
-    return [k for k in obs.keys() if k in actor.obs_groups or k == "action_mask"]  # type: ignore[attr-defined]
+    return [k for k in obs.keys() if k in actor.obs_groups or k == "action_mask"]
 
 
 class Anchor:
@@ -276,10 +281,10 @@ class Anchor:
     2018, as alternating steps).
     """
 
-    def __init__(self, runner: object) -> None:
-        self.cfg = runner.train_config  # type: ignore[attr-defined]
-        self.env = runner.env  # type: ignore[attr-defined]
-        self.actor = runner.alg.actor  # type: ignore[attr-defined]
+    def __init__(self, runner: SelfPlayRunner) -> None:
+        self.cfg = runner.train_config
+        self.env = runner.env
+        self.actor = runner.alg.actor
         if self.env.action_type not in EXPERT_ACTION_TYPES:
             raise ValueError(
                 f"imitation_anchor_updates > 0 needs an action type with a scripted expert "
@@ -327,16 +332,16 @@ def class_weights(labels: torch.Tensor, n: int, power: float) -> torch.Tensor | 
     return w * counts.sum() / (w * counts).sum()
 
 
-def _expert_actions(env: object) -> torch.Tensor:
+def _expert_actions(env: MazoneVecEnv) -> torch.Tensor:
     """The scripted controller's continuous actions for the trained rows ``[num_envs, 2]``."""
-    expert = env.venv.scripted_actions()  # type: ignore[attr-defined]
-    rows = env.train_rows  # type: ignore[attr-defined]
+    expert = env.venv.scripted_actions()
+    rows = env.train_rows
     return expert if rows is None else expert[rows]
 
 
-def _one_hot(index: torch.Tensor, env: object) -> torch.Tensor:
+def _one_hot(index: torch.Tensor, env: MazoneVecEnv) -> torch.Tensor:
     """Discrete expert indices ``[N]`` -> the one-hot rows rsl-rl actions have ``[N, n]``."""
-    return torch.nn.functional.one_hot(index, env.num_actions).float()  # type: ignore[attr-defined]
+    return torch.nn.functional.one_hot(index, env.num_actions).float()
 
 
 RESET_SEED_OFFSET = 1_000_003
@@ -344,9 +349,9 @@ RESET_SEED_OFFSET = 1_000_003
 ``cfg.seed + RESET_SEED_OFFSET + i``."""
 
 
-def _actor_input(actor: torch.nn.Module, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor | None]:
+def _actor_input(actor: PolicyModel, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor | None]:
     """``(x [N, F], action_mask [N, n] or None)``: the actor's input columns of a batch."""
-    x = torch.cat([obs[g] for g in actor.obs_groups], dim=-1)  # type: ignore[attr-defined]
+    x = torch.cat([obs[g] for g in actor.obs_groups], dim=-1)
     mask = obs["action_mask"] if "action_mask" in obs.keys() else None
     return x, mask
 
@@ -373,13 +378,13 @@ def _gae_returns(
 
 
 def _fit(
-    actor: torch.nn.Module,
+    actor: PolicyModel,
     optimizer: torch.optim.Optimizer,
     params: list[torch.nn.Parameter],
     obs_all: TensorDict,
     lab_all: torch.Tensor,
     updates: int,
-    cfg: object,
+    cfg: TrainConfig,
     critic: torch.nn.Module | None = None,
     batch: TensorDict | None = None,
     returns: torch.Tensor | None = None,
@@ -388,30 +393,30 @@ def _fit(
     expert labels ``lab_all`` of ``obs_all``, and (with ``critic``) critic -> ``returns`` of
     ``batch``. Returns the mean losses of the steps (value loss 0 without a critic)."""
     n_bc = lab_all.shape[0]
-    size = cfg.imitation_batch_size  # type: ignore[attr-defined]
+    size = cfg.imitation_batch_size
     bc_sum = v_sum = 0.0
     # The actor's columns once (not the critic group and a concatenation per mini-batch).
     x_all, mask_all = _actor_input(actor, obs_all)
     weight = None
-    if lab_all.dtype == torch.long and cfg.imitation_class_balance:  # type: ignore[attr-defined]
+    if lab_all.dtype == torch.long and cfg.imitation_class_balance:
         with torch.no_grad():
-            n_out = int(actor.actor_output(x_all[:1], None if mask_all is None else mask_all[:1]).shape[-1])  # type: ignore[attr-defined]
-        weight = class_weights(lab_all, n_out, cfg.imitation_class_balance)  # type: ignore[attr-defined]
+            n_out = int(actor.actor_output(x_all[:1], None if mask_all is None else mask_all[:1]).shape[-1])
+        weight = class_weights(lab_all, n_out, cfg.imitation_class_balance)
     for _ in range(updates):
         i_bc = torch.randint(n_bc, (min(size, n_bc),), device=lab_all.device)
         mask = None if mask_all is None else mask_all[i_bc]
-        out = actor.actor_output(x_all[i_bc], mask)  # type: ignore[attr-defined]
+        out = actor.actor_output(x_all[i_bc], mask)
         loss = bc = _bc_loss(out, lab_all[i_bc], weight)
         if critic is not None:
             assert batch is not None and returns is not None
             n_v = returns.shape[0]
             i_v = torch.randint(n_v, (min(size, n_v),), device=returns.device)
             v = (critic(batch[i_v]).squeeze(-1) - returns[i_v]).pow(2).mean()
-            loss = bc + cfg.value_loss_coef * v  # type: ignore[attr-defined]
+            loss = bc + cfg.value_loss_coef * v
             v_sum += float(v.detach())
         optimizer.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)  # type: ignore[attr-defined]
+        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
         optimizer.step()
         bc_sum += float(bc.detach())
     return bc_sum / updates, v_sum / updates

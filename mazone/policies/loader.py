@@ -36,7 +36,7 @@ def pretrained_path(scenario: str) -> Path:
 class ActorView(nn.Module):
     """Deterministic actor as a plain module: observations ``[N, F]`` -> mean ``[N, A]`` / logits.
 
-    Wraps a trained rsl-rl model (:class:`mazone.policies.networks._PolicyModel`); input
+    Wraps a trained rsl-rl model (:class:`mazone.policies.networks.PolicyModel`); input
     normalization is included, so attributions are with respect to the raw observation.
     """
 

@@ -16,7 +16,7 @@ log std) and ``output_activation="tanh"`` the network outputs the action mean in
 :class:`mazone.policies.distributions.MaskedCategorical` it outputs logits and reads the action mask
 from the observation group ``"action_mask"`` (bool ``[N, n]``) when the observations carry it.
 
-:meth:`_PolicyModel.actor_output` maps a plain observation tensor ``[N, F]`` to the action mean
+:meth:`PolicyModel.actor_output` maps a plain observation tensor ``[N, F]`` to the action mean
 ``[N, A]`` or the logits ``[N, n]``; the loader exposes it as ``Policy.actor`` for attribution.
 """
 
@@ -59,7 +59,7 @@ def update_normalizer(norm: EmpiricalNormalization, x: torch.Tensor) -> None:
     norm._std = torch.sqrt(norm._var)
 
 
-class _PolicyModel(nn.Module):
+class PolicyModel(nn.Module):
     """Shared rsl-rl model plumbing: observation groups, normalization, distribution, masking.
 
     Subclasses implement :meth:`_build_core` (input width -> output width network).
@@ -205,7 +205,7 @@ class _PolicyModel(nn.Module):
         return self.distribution.kl_divergence(old_params, new_params)
 
 
-class MLPPolicyModel(_PolicyModel):
+class MLPPolicyModel(PolicyModel):
     """Plain MLP model (rsl-rl's ``MLP``) with the mazone heads (tanh mean, masked categorical)."""
 
     def __init__(
@@ -220,7 +220,7 @@ class MLPPolicyModel(_PolicyModel):
         distribution_cfg: dict | None = None,
         output_activation: str | None = None,
     ) -> None:
-        """See :class:`_PolicyModel`; ``hidden_dims`` are the hidden layer widths (>= 1 layer)."""
+        """See :class:`PolicyModel`; ``hidden_dims`` are the hidden layer widths (>= 1 layer)."""
         if len(hidden_dims) == 0 or min(hidden_dims) < 1:
             raise ValueError(f"hidden_dims must be a non-empty list of positive ints, got {hidden_dims}")
         super().__init__(
@@ -375,7 +375,7 @@ class ResidualSetNet(nn.Module):
         return self.head(self.blocks(self.project(torch.cat(parts, dim=-1))))
 
 
-class ResidualSetModel(_PolicyModel):
+class ResidualSetModel(PolicyModel):
     """rsl-rl model around :class:`ResidualSetNet` (the highway paper's architecture)."""
 
     def __init__(
@@ -393,7 +393,7 @@ class ResidualSetModel(_PolicyModel):
         distribution_cfg: dict | None = None,
         output_activation: str | None = None,
     ) -> None:
-        """See :class:`_PolicyModel` and :class:`ResidualSetNet` for the arguments."""
+        """See :class:`PolicyModel` and :class:`ResidualSetNet` for the arguments."""
         super().__init__(
             obs,
             obs_groups,

@@ -3,14 +3,14 @@ import os
 
 import pytest
 
-from mazone.policies import train_cli
-from mazone.policies.config import TrainConfig, config_from_args, default_config, explicit_flags
-from mazone.policies.train import config_to_toml
+from mazone.policies import cli
+from mazone.policies.cli import config_from_args, explicit_flags
+from mazone.policies.config import TrainConfig, config_to_toml, default_config
 
 
 def _parse(*argv):
     parser = argparse.ArgumentParser()
-    train_cli.add_arguments(parser)
+    cli.add_train_arguments(parser)
     return parser.parse_args(["--out", "x", *argv])
 
 
@@ -87,7 +87,8 @@ def test_bad_values_name_the_key(tmp_path):
     with pytest.raises(ValueError, match="KEY=VALUE"):
         config_from_args(_parse("--env", "traffic_density"))
     with pytest.raises(ValueError, match="scenario"):
-        default_config("roundabout")
+        default_config("nowhere")
+    assert default_config("roundabout").scenario == "roundabout"  # every registered scenario trains
 
 
 def test_training_toml_leaves_out_none_values(tmp_path):
@@ -109,8 +110,7 @@ def test_interrupted_train_says_whether_it_can_resume(tmp_path, monkeypatch, cap
     --resume, which would fail."""
     import argparse
 
-    import mazone.policies.train as train_mod
-    from mazone.policies import train_cli
+    import mazone.policies.runner as train_mod
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
@@ -119,8 +119,8 @@ def test_interrupted_train_says_whether_it_can_resume(tmp_path, monkeypatch, cap
     if has_checkpoint:
         (tmp_path / train_mod.LAST).write_bytes(b"x")
     parser = argparse.ArgumentParser()
-    train_cli.add_arguments(parser)
-    assert train_cli.main(parser.parse_args(["--out", str(tmp_path)])) == 130
+    cli.add_train_arguments(parser)
+    assert cli.train_main(parser.parse_args(["--out", str(tmp_path)])) == 130
     err = capsys.readouterr().err
     assert ("--resume" in err) == has_checkpoint and "interrupted" in err
 

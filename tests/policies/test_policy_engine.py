@@ -12,7 +12,7 @@ from mazone.policies.config import TrainConfig
 from mazone.policies.eval import evaluate, evaluate_vector
 from mazone.policies.loader import load_policy
 from mazone.policies.rsl_adapter import MazoneVecEnv
-from mazone.policies.train import train
+from mazone.policies.runner import train
 
 torch.set_num_threads(1)
 
@@ -240,7 +240,7 @@ def test_meta_actions_train_and_evaluate_through_both_backends(tmp_path):
 
 def test_loading_another_scenarios_training_checkpoint_is_refused(tmp_path):
     from mazone.policies.checkpoint import CheckpointError
-    from mazone.policies.train import SelfPlayRunner, make_env
+    from mazone.policies.runner import SelfPlayRunner, make_env
 
     train(TrainConfig(**TINY, iterations=1), tmp_path, log=lambda line: None)
     cfg = TrainConfig(**TINY, scenario="highway", iterations=1)

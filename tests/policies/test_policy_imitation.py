@@ -10,7 +10,7 @@ import torch
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.config import TrainConfig
 from mazone.policies.imitation import RESET_SEED_OFFSET, _bc_loss, _gae_returns, class_weights, dagger
-from mazone.policies.train import LAST, SelfPlayRunner, make_env, train
+from mazone.policies.runner import LAST, SelfPlayRunner, make_env, train
 
 torch.set_num_threads(1)
 

@@ -8,7 +8,7 @@ from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.config import TrainConfig
 from mazone.policies.loader import load_policy
 from mazone.policies.rsl_adapter import MazoneVecEnv
-from mazone.policies.train import LAST, SelfPlayRunner
+from mazone.policies.runner import LAST, SelfPlayRunner
 
 torch.set_num_threads(1)
 
@@ -179,7 +179,7 @@ def test_a_checkpoint_cannot_name_the_code_that_runs(tmp_path):
 def test_a_bad_opponent_checkpoint_fails_before_anything_runs(tmp_path):
     """Found by an audit: a missing opponent file failed only after the DAgger phase, with the
     bad path stored in last.pt (so neither --resume nor a rerun in the folder could go on)."""
-    from mazone.policies.train import train
+    from mazone.policies.runner import train
 
     cfg = TrainConfig(**SMALL, opponents="pool", opponent_fraction=0.5, opponent_checkpoints=(tmp_path / "no.pt",))
     assert cfg.opponent_checkpoints == (str(tmp_path / "no.pt"),)  # a Path is stored as a string (TOML, checkpoints)
@@ -219,7 +219,7 @@ def test_history_json_is_strict_json():
     import json
     import math
 
-    from mazone.policies.train import _history_json
+    from mazone.policies.runner import _history_json
 
     text = _history_json([{"iteration": 1, "mean_return": math.nan, "loss": 0.5, "n": 3}])
 

@@ -3,7 +3,7 @@
 from rerun.chunk import RrdReader
 
 from mazone.policies.config import TrainConfig
-from mazone.policies.train import train
+from mazone.policies.runner import train
 
 TINY = dict(
     num_worlds=4,

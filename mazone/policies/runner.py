@@ -1,15 +1,11 @@
-"""Shared-policy PPO training with rsl-rl: self-play, an opponent pool, exact resume.
+"""Shared-policy PPO training with rsl-rl: the training loop and exact resume.
 
 One policy drives every learned car (parameter sharing). :class:`SelfPlayRunner` is an rsl-rl
 :class:`~rsl_rl.runners.OnPolicyRunner` whose PPO, models and rollout storage are rsl-rl's own; it
-replaces the runner's loop to add, per iteration: the opponent-pool draw, one log line, tensorboard
-scalars, and atomic checkpoints (``last.pt`` every iteration, ``model_<iteration>.pt`` every
+replaces the runner's loop to add, per iteration: the opponent-pool draw
+(:mod:`mazone.policies.selfplay`), one log line, tensorboard scalars, and atomic checkpoints
+(:mod:`mazone.policies.checkpoint`: ``last.pt`` every iteration, ``model_<iteration>.pt`` every
 ``save_interval``) that hold the complete training state, so ``resume`` continues exactly.
-
-With ``opponents = "pool"`` a seeded fraction of the learned rows is driven by a frozen snapshot
-drawn from the run's recent checkpoints (plus ``opponent_checkpoints``); those rows act in the
-worlds but are hidden from rsl-rl by :class:`~mazone.policies.rsl_adapter.MazoneVecEnv`, so they
-are never trained on.
 
 Run layout (``out_dir``): ``config.toml`` (the resolved :class:`TrainConfig`), ``last.pt``,
 ``model_<iteration>.pt``, ``policy.pt`` (inference-only final policy), ``best.pt`` (with
@@ -37,17 +33,21 @@ from rsl_rl.utils import check_nan
 
 import mazone
 from mazone.atomic import write_bytes_atomic
-from mazone.policies.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
-from mazone.policies.config import TrainConfig
-from mazone.policies.imitation import BUFFER_DIR
-from mazone.policies.loader import Policy, load_policy
+from mazone.policies.checkpoint import Checkpoint, read_checkpoint, restore_runner, runner_payload, save_checkpoint
+from mazone.policies.config import TrainConfig, config_to_toml
+from mazone.policies.imitation import BUFFER_DIR, Anchor, Dagger
+from mazone.policies.loader import load_policy
 from mazone.policies.networks import layout_to_ranges
 from mazone.policies.optim import fuse_rsl_optimizer
 from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
+from mazone.policies.selfplay import OpponentPool, as_opponent
 
 LAST = "last.pt"
+"""The run's latest full training state (``--resume`` continues from it)."""
 FINAL_POLICY = "policy.pt"
+"""The inference policy a run ends with."""
 BEST_POLICY = "best.pt"
+"""The inference policy that did best on the validation trips."""
 
 
 def make_env(cfg: TrainConfig) -> MazoneVecEnv:
@@ -152,64 +152,6 @@ class EpisodeStats:
         self.returns.copy_(state["returns"])
 
 
-class OpponentPool:
-    """Frozen snapshots for the opponent rows, sampled (seeded) from recent run checkpoints.
-
-    Run checkpoints are referenced by file name inside the run folder; ``fixed`` entries (the
-    ``opponent_checkpoints`` config) are paths and always stay in the pool.
-    """
-
-    def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
-        self.scenario = cfg.scenario
-        self.pool_size = cfg.pool_size
-        self.run_dir = run_dir
-        self.fixed = [str(p) for p in cfg.opponent_checkpoints]
-        self.recent: list[str] = []
-        self.current: str | None = None
-        self.generator = torch.Generator().manual_seed(cfg.seed + 7919)
-        self._cache: dict[str, Policy] = {}
-        for entry in self.fixed:  # a bad file fails now, not after the DAgger phase
-            self.policy(entry)
-
-    def add(self, file_name: str) -> None:
-        """Make a new run checkpoint available (the oldest beyond ``pool_size`` drop out)."""
-        self.recent = (self.recent + [file_name])[-self.pool_size :]
-
-    def draw(self) -> Policy:
-        """Draw a snapshot uniformly from the pool and return it (loaded once, then cached)."""
-        candidates = self.fixed + self.recent
-        if not candidates:
-            raise RuntimeError("the opponent pool is empty")
-        index = int(torch.randint(len(candidates), (1,), generator=self.generator))
-        self.current = candidates[index]
-        return self.policy(self.current)
-
-    def policy(self, entry: str) -> Policy:
-        if entry not in self._cache:
-            path = Path(entry) if entry in self.fixed else self.run_dir / entry
-            self._cache = {k: v for k, v in self._cache.items() if k in self.fixed + self.recent}
-            # Building the network draws initial weights from torch's global generator, which the
-            # run's own sampling uses: a resumed run loads its snapshots at other times than an
-            # unbroken one, so the load must not move that generator.
-            with torch.random.fork_rng(devices=[]):
-                self._cache[entry] = load_policy(str(path), self.scenario)
-        return self._cache[entry]
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "fixed": list(self.fixed),
-            "recent": list(self.recent),
-            "current": self.current,
-            "generator": self.generator.get_state(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.fixed = list(state["fixed"])
-        self.recent = list(state["recent"])
-        self.current = state["current"]
-        self.generator.set_state(state["generator"])
-
-
 class SelfPlayRunner(OnPolicyRunner):
     """rsl-rl ``OnPolicyRunner`` with self-play, per-iteration logging and exact checkpoints."""
 
@@ -247,15 +189,11 @@ class SelfPlayRunner(OnPolicyRunner):
         self.imitation_history: list[dict[str, float]] = []
         self.best_validation: dict[str, float] | None = None
         """The best :meth:`validate` figures so far (``iteration``, ``validation_*``)."""
-        self.dagger = None
-        """The DAgger phase while it runs or after a resume into it (:class:`mazone.policies.imitation.Dagger`)."""
-        self.anchor = None
-        if cfg.imitation_anchor_updates:
-            from mazone.policies.imitation import Anchor
-
-            self.anchor = Anchor(self)
+        self.dagger: Dagger | None = None
+        """The DAgger phase while it runs or after a resume into it."""
+        self.anchor: Anchor | None = Anchor(self) if cfg.imitation_anchor_updates else None
         self.stats = EpisodeStats(env.num_envs, cfg.device)
-        self.pool = None
+        self.pool: OpponentPool | None = None
         if cfg.opponents == "pool":
             if self.out_dir is None and not cfg.opponent_checkpoints:
                 raise ValueError("opponents = 'pool' needs an out_dir or opponent_checkpoints")
@@ -285,7 +223,7 @@ class SelfPlayRunner(OnPolicyRunner):
         end = self.iteration + num_learning_iterations
         while self.iteration < end:
             if self.pool is not None and self.iteration % cfg.opponent_resample_interval == 0:
-                self.env.set_opponent(_as_opponent(self.pool.draw()))
+                self.env.set_opponent(as_opponent(self.pool.draw()))
             start = time.perf_counter()
             with torch.inference_mode():
                 for _ in range(cfg.num_steps_per_env):
@@ -327,8 +265,6 @@ class SelfPlayRunner(OnPolicyRunner):
         """The DAgger phase (or what is left of it after a resume); with a run folder ``last.pt``
         is written after every DAgger iteration (with the phase's state until it is done), and
         the policy it ends with is validated like the PPO iterations'."""
-        from mazone.policies.imitation import Dagger
-
         if self.dagger is None:
             self.dagger = Dagger(self)
         dagger = self.dagger
@@ -409,7 +345,7 @@ class SelfPlayRunner(OnPolicyRunner):
         if records:
             records[-1].update({k: v for k, v in figures.items() if k != "iteration"})
         if self.out_dir is not None and self.history:
-            _write_text_atomic(self.out_dir / "history.json", _history_json(self.history))
+            write_bytes_atomic(self.out_dir / "history.json", _history_json(self.history))
         if self.writer is not None:
             for key, value in figures.items():
                 if key != "iteration":
@@ -424,125 +360,27 @@ class SelfPlayRunner(OnPolicyRunner):
         )
         return figures
 
-    def save(self, path: str | Path, infos: dict | None = None) -> dict[str, Any] | None:
+    def save(self, path: str | Path, infos: dict[str, object] | None = None) -> Checkpoint | None:
         """Write the full training state to ``path`` atomically. During the DAgger phase its
         buffer goes to ``dagger/`` beside ``path`` (:meth:`mazone.policies.imitation.Dagger.state_dict`);
         returns the DAgger state written (``None`` outside the phase)."""
-        payload = self.checkpoint_payload(training=True, infos=infos, store=Path(path).parent / BUFFER_DIR)
+        payload = runner_payload(self, training=True, infos=infos, store=Path(path).parent / BUFFER_DIR)
         save_checkpoint(path, payload)
         return payload.get("imitation_state")
 
     def export_policy(self, path: str | Path) -> Path:
         """Write an inference-only checkpoint (actor, config, spaces; no optimizer or env state)."""
-        return save_checkpoint(path, self.checkpoint_payload(training=False))
+        return save_checkpoint(path, runner_payload(self, training=False))
 
     def load(
         self,
         path: str | Path,
-        load_cfg: dict | None = None,
+        load_cfg: dict[str, bool] | None = None,
         strict: bool = True,
         map_location: str | None = None,
-    ) -> dict:
+    ) -> dict[str, object]:
         """Restore a training checkpoint written by :meth:`save` (``weights_only`` load)."""
-        return self._restore(read_checkpoint(path), path, load_cfg, strict)
-
-    def _restore(self, data: dict, path: str | Path, load_cfg: dict | None = None, strict: bool = True) -> dict:
-        """:meth:`load` from the checkpoint ``data`` already read from ``path`` (checks its scenario)."""
-        if data.get("scenario") != self.train_config.scenario:
-            raise CheckpointError(
-                f"checkpoint {str(path)!r} was trained on scenario {data.get('scenario')!r}, "
-                f"not {self.train_config.scenario!r}"
-            )
-        if data.get("kind") != "training":
-            raise CheckpointError(f"checkpoint {str(path)!r} holds no training state (kind {data.get('kind')!r})")
-        if data["rsl_cfg"] != self.rsl_cfg:
-            raise CheckpointError(f"checkpoint {str(path)!r} was made with another network/PPO configuration")
-        self.alg.load(data, load_cfg, strict)
-        self.iteration = int(data["iteration"])
-        self.current_learning_iteration = self.iteration
-        self.history = list(data["history"])
-        self.imitation_history = list(data.get("imitation_history", []))
-        self.best_validation = data.get("best_validation")
-        torch.set_rng_state(data["rng_state"])
-        if data["env_state"] is not None:
-            self.env.load_state_dict(data["env_state"])
-        else:
-            # The engine could not save its state: continue from freshly reset worlds (seeded by
-            # the iteration), which is reproducible but not the run that would have continued.
-            self.env.reset(seed=self.train_config.seed + 1_000_003 * self.iteration)
-            self.log_fn(
-                f"resume: the engine has no state_dict(); worlds were reset at iteration "
-                f"{self.iteration} (the continuation is reproducible, not bit-identical)"
-            )
-        self.stats.load_state_dict(data["stats_state"])
-        imitation = data.get("imitation_state")
-        if imitation is not None:  # interrupted during DAgger: continue the phase where it was
-            from mazone.policies.imitation import Dagger
-
-            if int(imitation["iteration"]) != len(self.imitation_history):
-                raise CheckpointError(
-                    f"checkpoint {str(path)!r}: its DAgger state ({imitation['iteration']} iterations) does "
-                    f"not match its imitation history ({len(self.imitation_history)} records)"
-                )
-            self.dagger = Dagger(self)
-            try:
-                self.dagger.load_state_dict(imitation, store=Path(path).parent / BUFFER_DIR)
-            except ValueError as exc:
-                raise CheckpointError(f"checkpoint {str(path)!r}: {exc}") from None
-        if self.anchor is not None and data.get("anchor_optimizer_state_dict") is not None:
-            self.anchor.optimizer.load_state_dict(data["anchor_optimizer_state_dict"])
-        if self.pool is not None:
-            self.pool.load_state_dict(data["opponent_state"])
-            if self.pool.current is not None:
-                self.env.set_opponent(_as_opponent(self.pool.policy(self.pool.current)))
-        return data.get("infos") or {}
-
-    def checkpoint_payload(
-        self, training: bool = True, infos: dict | None = None, store: Path | None = None
-    ) -> dict[str, Any]:
-        """The checkpoint dict (plain data and tensors; see :mod:`mazone.policies.checkpoint`);
-        ``store``: where a DAgger phase in progress keeps its buffer (``None``: inline)."""
-        env, venv = self.env, self.env.venv
-        spaces = {
-            "obs_dim": int(venv.obs_dim),
-            "critic_obs_dim": int(venv.critic_obs_dim),
-            "action_type": env.action_type,
-            "num_actions": env.num_actions,
-            "discrete": env.discrete,
-            "feature_names": [str(n) for n in venv.feature_names],
-            "observation_layout": layout_to_ranges(venv.observation_layout),
-        }
-        config = venv.config.to_dict() if hasattr(venv.config, "to_dict") else vars(venv.config)
-        payload: dict[str, Any] = {
-            "kind": "training" if training else "policy",
-            "mazone_version": mazone.__version__,
-            "scenario": self.train_config.scenario,
-            "train_config": self.train_config.to_dict(),
-            "env_config": _plain({k: v for k, v in config.items() if k != "compile"}),  # (the training engine's)
-            "spaces": spaces,
-            "rsl_cfg": copy.deepcopy(self.rsl_cfg),
-            "iteration": self.iteration,
-            "actor_state_dict": self.alg.get_policy().state_dict(),
-            "history": [dict(h) for h in self.history],
-            "imitation_history": [dict(h) for h in self.imitation_history],
-            "best_validation": dict(self.best_validation) if self.best_validation is not None else None,
-        }
-        if training:
-            payload.update(
-                critic_state_dict=self.alg._raw_critic.state_dict(),
-                optimizer_state_dict=self.alg.optimizer.state_dict(),
-                learning_rate=float(self.alg.learning_rate),
-                rng_state=torch.get_rng_state(),
-                env_state=self.env.state_dict(),
-                stats_state=self.stats.state_dict(),
-                opponent_state=self.pool.state_dict() if self.pool is not None else None,
-                anchor_optimizer_state_dict=self.anchor.optimizer.state_dict() if self.anchor is not None else None,
-                imitation_state=(
-                    self.dagger.state_dict(store) if self.dagger is not None and not self.dagger.done else None
-                ),
-                infos=infos,
-            )
-        return payload
+        return restore_runner(self, read_checkpoint(path), path, load_cfg, strict)
 
     def _save_snapshot(self, pool: bool = True) -> None:
         """``model_<iteration>.pt``; with an opponent pool and ``pool``, added to it (the
@@ -586,7 +424,7 @@ class SelfPlayRunner(OnPolicyRunner):
                     tag = key if "/" in key else f"Train/{key}"
                     self.writer.add_scalar(tag, value, self.iteration)
         if self.out_dir is not None:
-            _write_text_atomic(self.out_dir / "history.json", _history_json(self.history))
+            write_bytes_atomic(self.out_dir / "history.json", _history_json(self.history))
 
 
 def _history_json(history: list[dict[str, float]]) -> str:
@@ -606,7 +444,7 @@ def train(
     resume: bool = False,
     iterations: int | None = None,
     log: Callable[[str], None] = print,
-    _last: dict | None = None,
+    _last: Checkpoint | None = None,
     compile: bool | None = None,  # noqa: A002
 ) -> SelfPlayRunner:
     """Train until ``iterations`` (default ``cfg.iterations``) PPO iterations are done in total.
@@ -658,9 +496,9 @@ def train(
     env = make_env(cfg)
     runner = SelfPlayRunner(env, cfg, out_dir, log=log)
     if resume:
-        runner._restore(data, Path(out_dir) / LAST)
+        restore_runner(runner, data, Path(out_dir) / LAST)
     elif out_dir is not None:
-        _write_text_atomic(Path(out_dir) / "config.toml", config_to_toml(cfg))
+        write_bytes_atomic(Path(out_dir) / "config.toml", config_to_toml(cfg))
     remaining = cfg.iterations - runner.iteration
     if remaining > 0:
         runner.learn(remaining)
@@ -669,55 +507,5 @@ def train(
     return runner
 
 
-def config_to_toml(cfg: TrainConfig) -> str:
-    """The config as TOML (readable by ``mazone train --config``)."""
-    data = cfg.to_dict()
-    env = data.pop("env")
-    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items()]
-    # TOML has no null: a key set to None (render_mode, the default) is left out, which reads back the same.
-    lines += ["", "[env]"] + [f"{key} = {_toml_value(value)}" for key, value in env.items() if value is not None]
-    return "\n".join(lines) + "\n"
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    raise ValueError(f"cannot write {value!r} as TOML")
-
-
-def _as_opponent(policy: Policy) -> Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor]:
-    """A frozen snapshot as the adapter's opponent: it samples its own action distribution."""
-
-    def act(obs: torch.Tensor, action_mask: torch.Tensor | None) -> torch.Tensor:
-        return policy.act(obs, deterministic=False, action_mask=action_mask)
-
-    return act
-
-
 def _mean(values: torch.Tensor) -> float:
     return float(values.float().mean()) if values.numel() else math.nan
-
-
-def _plain(value: Any) -> Any:
-    """Nested config value -> str/int/float/bool/None/list/dict (``weights_only`` safe)."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    if hasattr(value, "item"):
-        return value.item()
-    return str(value)
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    write_bytes_atomic(path, text)
