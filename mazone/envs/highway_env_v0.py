@@ -62,17 +62,15 @@ Process-wide state
     classes are left as the rest of the process set them.
 
 Version history
-    v0: initial release (highway-env 1.12).
+    v0: initial release (highway-env 1.12); ``raw_env`` is the unwrapped AEC env (it was the
+    parallel env), ``env`` it with PettingZoo's order-enforcing wrapper.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import inspect
 import os
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium
@@ -86,203 +84,23 @@ from highway_env.envs.common.action import (
     DiscreteAction,
     DiscreteMetaAction,
 )
-from highway_env.envs.intersection_env import IntersectionEnv
-from highway_env.envs.parking_env import ParkingEnv
 from highway_env.vehicle.kinematics import Vehicle
-from highway_env.vehicle.objects import RoadObject
-from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+from mazone.envs.highway_env_rules import rules_for
+from mazone.envs.highway_env_shield import ClassAttributeShield
 
 __all__ = ["HighwayEnvParallel", "env", "parallel_env", "raw_env"]
 
 _MULTI_ACTION = "MultiAgentAction"
 _MULTI_OBSERVATION = "MultiAgentObservation"
 
-# ---------------------------------------------------------------------------------------------
-# Shield for highway-env's mutation of vehicle class attributes.
-# ---------------------------------------------------------------------------------------------
 
-_ClassState = dict[type, dict[str, Any]]
-
-
-def _vehicle_classes() -> list[type]:
-    """Every class derived from highway-env's ``RoadObject`` loaded in the process (and itself)."""
-    found: list[type] = [RoadObject]
-    index = 0
-    while index < len(found):
-        for sub in found[index].__subclasses__():
-            if sub not in found:
-                found.append(sub)
-        index += 1
-    return found
-
-
-def _is_plain_attribute(name: str, value: object) -> bool:
-    """True for the data attributes highway-env's envs assign (``COMFORT_ACC_MAX`` etc.)."""
-    if name.startswith("_"):
-        return False
-    return not (inspect.isroutine(value) or isinstance(value, (classmethod, staticmethod, property, type)))
-
-
-def _snapshot() -> _ClassState:
-    """The public data attributes defined on each vehicle class itself (not inherited)."""
-    return {
-        cls: {name: copy.copy(value) for name, value in vars(cls).items() if _is_plain_attribute(name, value)}
-        for cls in _vehicle_classes()
-    }
-
-
-def _restore(state: _ClassState) -> None:
-    """Make each class in ``state`` define exactly the data attributes recorded there."""
-    for cls, attributes in state.items():
-        current = {name for name, value in vars(cls).items() if _is_plain_attribute(name, value)}
-        for name in current - attributes.keys():
-            delattr(cls, name)
-        for name, value in attributes.items():
-            setattr(cls, name, copy.copy(value))
-
-
-class _ClassAttributeShield:
-    """Gives one highway-env instance its own view of the vehicle class attributes.
-
-    On entry the process-wide values are saved and the instance's last seen values applied; on
-    exit the instance's values (whatever highway-env assigned) are saved and the process-wide ones
-    put back.
-    """
-
-    def __init__(self) -> None:
-        self._own: _ClassState | None = None
-
-    @contextlib.contextmanager
-    def active(self) -> Iterator[None]:
-        outside = _snapshot()
-        if self._own is not None:
-            _restore(self._own)
-        try:
-            yield
-        finally:
-            self._own = _snapshot()
-            _restore(outside)
-
-
-# ---------------------------------------------------------------------------------------------
-# Per-layout rules: how to read one car's reward and termination out of a highway-env id.
-# ---------------------------------------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def _as_ego(highway: AbstractEnv, vehicle: Vehicle) -> Iterator[None]:
-    """Temporarily make ``vehicle`` highway-env's ``env.vehicle`` (``controlled_vehicles[0]``)."""
-    original = highway.controlled_vehicles
-    highway.controlled_vehicles = [vehicle] + [v for v in original if v is not vehicle]
-    try:
-        yield
-    finally:
-        highway.controlled_vehicles = original
-
-
-def _float_terms(terms: dict[str, Any]) -> dict[str, float]:
-    return {name: float(value) for name, value in terms.items()}
-
-
-@dataclass(frozen=True)
-class _AgentRules:
-    """How a family of highway-env ids scores and ends one controlled car.
-
-    Attributes:
-        max_controlled: most controlled cars the layout can place without stacking them
-            (None: no limit beyond what the id itself places).
-        reward: (env, action, vehicle, agent_obs) -> that car's scalar reward.
-        terms: (env, action, vehicle, agent_obs) -> that car's named reward components.
-        terminated: (env, vehicle, agent_obs) -> whether that car's episode is over.
-        arrived: (env, vehicle, agent_obs) -> whether that car reached its goal.
-
-    """
-
-    max_controlled: int | None
-    reward: Callable[[AbstractEnv, Any, Vehicle, Any], float]
-    terms: Callable[[AbstractEnv, Any, Vehicle, Any], dict[str, float]]
-    terminated: Callable[[AbstractEnv, Vehicle, Any], bool]
-    arrived: Callable[[AbstractEnv, Vehicle, Any], bool]
-
-
-def _ego_reward(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> float:
-    with _as_ego(highway, vehicle):
-        return float(highway._reward(action))
-
-
-def _ego_terms(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> dict[str, float]:
-    with _as_ego(highway, vehicle):
-        try:
-            return _float_terms(highway._rewards(action))
-        except NotImplementedError:
-            return {}
-
-
-def _ego_terminated(highway: AbstractEnv, vehicle: Vehicle, obs: Any) -> bool:
-    with _as_ego(highway, vehicle):
-        return bool(highway._is_terminated())
-
-
-def _ego_arrived(highway: AbstractEnv, vehicle: Vehicle, obs: Any) -> bool:
-    success = getattr(highway, "_is_success", None)
-    if success is None or inspect.signature(success).parameters:
-        return False
-    with _as_ego(highway, vehicle):
-        return bool(success())
-
-
-_EGO_RULES = _AgentRules(
-    max_controlled=None,
-    reward=_ego_reward,
-    terms=_ego_terms,
-    terminated=_ego_terminated,
-    arrived=_ego_arrived,
-)
-
-_INTERSECTION_RULES = _AgentRules(
-    # One incoming lane per arm: the fifth controlled car is placed on arm 0 again, ~5 m from the
-    # first one (IntersectionEnv._make_vehicles uses ego_id % 4).
-    max_controlled=4,
-    reward=lambda h, a, v, o: float(h._agent_reward(a, v)),
-    terms=lambda h, a, v, o: _float_terms(h._agent_rewards(a, v)),
-    terminated=lambda h, v, o: bool(h._agent_is_terminal(v)),
-    arrived=lambda h, v, o: bool(h.has_arrived(v)),
-)
-
-
-def _parking_reward(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> float:
-    terms = _parking_terms(highway, action, vehicle, obs)
-    return terms["goal_reward"] + highway.config["collision_reward"] * terms["collision_reward"]
-
-
-def _parking_terms(highway: AbstractEnv, action: Any, vehicle: Vehicle, obs: Any) -> dict[str, float]:
-    goal = highway.compute_reward(obs["achieved_goal"], obs["desired_goal"], {})
-    return {"goal_reward": float(goal), "collision_reward": float(vehicle.crashed)}
-
-
-def _parking_arrived(highway: AbstractEnv, vehicle: Vehicle, obs: Any) -> bool:
-    return bool(highway._is_success(obs["achieved_goal"], obs["desired_goal"]))
-
-
-_PARKING_RULES = _AgentRules(
-    # ParkingEnv._create_vehicles puts controlled car i at x = (i - n // 2) * 10 m between the two
-    # rows of 14 spots; from the eighth car on, two cars share the outermost spot and highway-env
-    # fails with "list.remove(x): x not in list".
-    max_controlled=7,
-    reward=_parking_reward,
-    terms=_parking_terms,
-    terminated=lambda h, v, o: bool(v.crashed) or _parking_arrived(h, v, o),
-    arrived=_parking_arrived,
-)
-
-
-def _rules_for(cls: type) -> _AgentRules:
-    if issubclass(cls, IntersectionEnv):
-        return _INTERSECTION_RULES
-    if issubclass(cls, ParkingEnv):
-        return _PARKING_RULES
-    return _EGO_RULES
+def _whole(v: float) -> bool:
+    """Whether ``v`` is a finite whole number (a float that can stand for an index)."""
+    return bool(np.isfinite(v)) and float(v).is_integer()
 
 
 def _neutral_action(action_type: ActionType) -> Any:
@@ -350,7 +168,7 @@ class HighwayEnvParallel(ParallelEnv):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of None, 'rgb_array', 'human', got {render_mode!r}")
         cls = _env_class(env_id)
-        self._rules = _rules_for(cls)
+        self._rules = rules_for(cls)
         limit = self._rules.max_controlled
         if num_learned < 1 or (limit is not None and num_learned > limit):
             upper = "" if limit is None else f" and <= {limit}"
@@ -385,7 +203,7 @@ class HighwayEnvParallel(ParallelEnv):
         self.env_id = env_id
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": config["policy_frequency"]}
-        self._shield = _ClassAttributeShield()
+        self._shield = ClassAttributeShield()
         with self._shield.active():
             # AbstractEnv.__init__ already resets once, placing the controlled cars.
             self.highway: AbstractEnv = cls(config=config, render_mode=render_mode)
@@ -504,12 +322,13 @@ class HighwayEnvParallel(ParallelEnv):
         a = action_array(action, agent)
         if isinstance(space, spaces.Discrete):
             v = a.reshape(()).item() if a.size == 1 and a.ndim <= 1 else None
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and a.dtype.kind in "iuf"
-            if not ok or (isinstance(v, float) and (not np.isfinite(v) or not float(v).is_integer())):
+            number = isinstance(v, (int, float)) and not isinstance(v, bool) and a.dtype.kind in "iuf"
+            if not isinstance(v, (int, float)) or not number or (isinstance(v, float) and not _whole(v)):
                 raise ValueError(f"action of {agent} must be one integer in [0, {space.n - 1}], got {action!r}")
-            if not 0 <= int(v) < int(space.n):  # type: ignore[arg-type]
-                raise ValueError(f"action of {agent} = {int(v)} is out of range [0, {space.n - 1}]")  # type: ignore[arg-type]
-            return int(v)  # type: ignore[arg-type]
+            index = int(v)
+            if not 0 <= index < int(space.n):
+                raise ValueError(f"action of {agent} = {index} is out of range [0, {space.n - 1}]")
+            return index
         if a.dtype.kind not in "iuf":
             raise ValueError(f"action of {agent} must be real numbers, got {action!r} (dtype {a.dtype})")
         if a.shape != space.shape:
@@ -548,31 +367,32 @@ class HighwayEnvParallel(ParallelEnv):
         self.highway.close()
 
 
-def raw_env(
-    env_id: str = "intersection-v1",
-    num_learned: int = 4,
-    render_mode: str | None = None,
-    **highway_config: Any,
-) -> HighwayEnvParallel:
-    """The unwrapped :class:`HighwayEnvParallel`."""
-    return HighwayEnvParallel(env_id, num_learned, render_mode, **highway_config)
-
-
 def parallel_env(
     env_id: str = "intersection-v1",
     num_learned: int = 4,
     render_mode: str | None = None,
-    **highway_config: Any,
+    **highway_config: object,
 ) -> HighwayEnvParallel:
     """PettingZoo ParallelEnv over highway-env's ``env_id`` with ``num_learned`` controlled cars."""
-    return raw_env(env_id, num_learned, render_mode, **highway_config)
+    return HighwayEnvParallel(env_id, num_learned, render_mode, **highway_config)
+
+
+def raw_env(
+    env_id: str = "intersection-v1",
+    num_learned: int = 4,
+    render_mode: str | None = None,
+    **highway_config: object,
+) -> AECEnv:
+    """The AEC form of :func:`parallel_env`, unwrapped (PettingZoo's ``parallel_to_aec_wrapper``)."""
+    return parallel_to_aec_wrapper(parallel_env(env_id, num_learned, render_mode, **highway_config))
 
 
 def env(
     env_id: str = "intersection-v1",
     num_learned: int = 4,
     render_mode: str | None = None,
-    **highway_config: Any,
-) -> Any:
-    """AEC form of :func:`parallel_env` (PettingZoo's ``parallel_to_aec``)."""
-    return parallel_to_aec(parallel_env(env_id, num_learned, render_mode, **highway_config))
+    **highway_config: object,
+) -> OrderEnforcingWrapper:
+    """The AEC form of :func:`parallel_env` with PettingZoo's order-enforcing wrapper (the
+    parallel env checks each action when the last agent of a step has acted)."""
+    return OrderEnforcingWrapper(raw_env(env_id, num_learned, render_mode, **highway_config))

@@ -44,34 +44,21 @@ import rerun as rr
 from mazone.viz.blueprint import default_blueprint
 from mazone.viz.frame import RoadDrawing, VehicleEvent, VehicleFrame
 from mazone.viz.overlays import (
-    ATTENTION_RADIUS_M,
     EVENT_MARKER_RADIUS_M,
     EVENT_RGB,
-    LINK_RADIUS_M,
-    SCANLINE_SPACING_M,
-    SHARE_FULL_SCALE,
     TRAIL_LEARNED_RGBA,
     TRAIL_SCRIPTED_RGBA,
-    polygon_scanlines,
-    share_colors,
-    tint_colors,
     vehicle_trails,
 )
 from mazone.viz.render import (
     LEARNED_RGB,
-    MARKING_RGB,
-    ROAD_RGB,
     SCRIPTED_RGB,
-    dash_segments,
 )
+from mazone.viz.rerun_layers import Z_EVENT, Z_ROUTE, Z_TRAIL, Z_VEHICLE, log_attention, log_road
 
 FILE_BATCHER = rr.ChunkBatcherConfig(flush_tick=2.0, flush_num_bytes=16 * 1024 * 1024)
 """Chunk batching of file recordings (the default flushes every 200 ms: many tiny chunks)."""
 _WARN_EVENTS = frozenset({"collision", "off_road"})
-
-# draw order: larger is on top
-_Z_SURFACE, _Z_AREA, _Z_CENTER, _Z_MARKING = 0.0, 0.5, 0.8, 1.0
-_Z_ROUTE, _Z_TRAIL, _Z_ATTENDED, _Z_LINK, _Z_VEHICLE, _Z_EVENT = 2.0, 3.0, 4.0, 5.0, 6.0, 7.0
 
 
 def _closed_outlines(corners: np.ndarray) -> np.ndarray:
@@ -279,56 +266,7 @@ class RerunLogger:
         drawing.validate()
         if not self._blueprint_sent:
             self._view_bounds = view_bounds if view_bounds is not None else drawing.bounds
-        rec = self.recording
-        rec.log(
-            "world/road/surface",
-            rr.LineStrips2D(
-                list(drawing.centers),
-                radii=drawing.lane_widths / 2,
-                colors=ROAD_RGB,
-                draw_order=_Z_SURFACE,
-            ),
-            static=True,
-        )
-        if drawing.intersection_area is not None:
-            rows = polygon_scanlines(drawing.intersection_area, SCANLINE_SPACING_M)
-            outline = np.concatenate([drawing.intersection_area, drawing.intersection_area[:1]])
-            rec.log(
-                "world/road/intersection",
-                rr.LineStrips2D(
-                    [*rows, outline],
-                    radii=SCANLINE_SPACING_M * 0.6,
-                    colors=ROAD_RGB,
-                    draw_order=_Z_AREA,
-                ),
-                static=True,
-            )
-        rec.log(
-            "world/road/centers",
-            rr.LineStrips2D(
-                list(drawing.centers),
-                radii=-0.5,  # negative: UI points, a hairline at any zoom
-                colors=(120, 120, 120),
-                draw_order=_Z_CENTER,
-            ),
-            static=True,
-        )
-        edges = zip(
-            drawing.left_boundaries + drawing.right_boundaries,
-            drawing.left_line_types + drawing.right_line_types,
-            strict=True,
-        )
-        solid: list[np.ndarray] = []
-        dashes: list[np.ndarray] = []
-        for boundary, kind in edges:
-            if kind == "continuous":
-                solid.append(boundary)
-            elif kind == "striped":
-                dashes.append(dash_segments(boundary))
-        marking = {"radii": 0.15, "colors": MARKING_RGB, "draw_order": _Z_MARKING}
-        rec.log("world/road/markings/continuous", rr.LineStrips2D(solid, **marking), static=True)
-        dash_strips = np.concatenate(dashes) if dashes else np.zeros((0, 2, 2))
-        rec.log("world/road/markings/striped", rr.LineStrips2D(dash_strips, **marking), static=True)
+        log_road(self.recording, drawing)
 
     # -- per step ----------------------------------------------------------------------------
     def log_step(
@@ -390,7 +328,7 @@ class RerunLogger:
                 radii=0.3,
                 colors=LEARNED_RGB,
                 labels=names,
-                draw_order=_Z_VEHICLE,
+                draw_order=Z_VEHICLE,
             ),
         )
         rec.log(
@@ -400,7 +338,7 @@ class RerunLogger:
                 radii=0.15,
                 colors=SCRIPTED_RGB,
                 labels=[f"#{int(i)}" for i in ids[~learned]],
-                draw_order=_Z_VEHICLE,
+                draw_order=Z_VEHICLE,
             ),
         )
         centers = np.stack([frame.x, frame.y], axis=-1)
@@ -413,7 +351,7 @@ class RerunLogger:
                 vectors=fwd * (frame.length / 2)[:, None],
                 radii=0.12,
                 colors=colors,
-                draw_order=_Z_VEHICLE,
+                draw_order=Z_VEHICLE,
             ),
         )
         self._history.append((ids.copy(), centers))
@@ -428,7 +366,7 @@ class RerunLogger:
         ).astype(np.uint8)
         rec.log(
             "world/vehicles/trails",
-            rr.LineStrips2D(trails, radii=0.1, colors=trail_colors, draw_order=_Z_TRAIL),
+            rr.LineStrips2D(trails, radii=0.1, colors=trail_colors, draw_order=Z_TRAIL),
         )
         route_key = tuple(sorted(frame.route))
         if route_key != self._route_key:
@@ -441,7 +379,7 @@ class RerunLogger:
                     colors=(*LEARNED_RGB, 110),
                     labels=[self._names_of.get(k, f"#{k}") for k in route_key],
                     show_labels=False,
-                    draw_order=_Z_ROUTE,
+                    draw_order=Z_ROUTE,
                 ),
             )
 
@@ -517,7 +455,7 @@ class RerunLogger:
                     radii=EVENT_MARKER_RADIUS_M,
                     colors=EVENT_RGB.get(kind, (255, 255, 255)),
                     labels=[e.agent or f"#{e.vehicle_id}" for e in recent],
-                    draw_order=_Z_EVENT,
+                    draw_order=Z_EVENT,
                 ),
             )
         self._event_kinds = {k for k in kinds if any(e.kind == k for _, e in self._events)}
@@ -572,30 +510,7 @@ class RerunLogger:
                 f"{attr.shape[0]}; expected one name per feature"
             )
         rec = self.recording
-        ok = np.all(np.isfinite(nb), axis=1) & np.isfinite(shares)
-        nb, shares = nb[ok], np.clip(shares[ok], 0.0, 1.0)
-        strength = np.minimum(shares / SHARE_FULL_SCALE, 1.0)
-        base = f"world/attribution/{agent_name}"
-        rec.log(
-            f"{base}/links",
-            rr.LineStrips2D(
-                np.stack([np.broadcast_to(ego, nb.shape), nb], axis=1),
-                radii=LINK_RADIUS_M[0] + (LINK_RADIUS_M[1] - LINK_RADIUS_M[0]) * strength,
-                colors=share_colors(shares),
-                labels=[f"{100 * s:.0f}%" for s in shares],
-                show_labels=False,
-                draw_order=_Z_LINK,
-            ),
-        )
-        rec.log(
-            f"{base}/attended",
-            rr.Points2D(
-                nb,
-                radii=ATTENTION_RADIUS_M,
-                colors=tint_colors(shares),
-                draw_order=_Z_ATTENDED,
-            ),
-        )
+        log_attention(rec, f"world/attribution/{agent_name}", ego, nb, shares)
         self._overlaid.add(agent_name)
         if self.selected_agent is None and (not self._live_agents or agent_name in self._live_agents):
             self.selected_agent = agent_name
