@@ -16,6 +16,7 @@ import gymnasium
 import numpy as np
 import torch
 
+from mazone.core.observation_sets import HighwayPaperSet
 from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World
 from mazone.scenarios.config import ScenarioConfig, load_toml
@@ -53,8 +54,8 @@ def baseline_observation(world: World, variant: Variant, kind: str = "empty_road
         return torch.zeros(spec.size, device=world.device)
     if kind != "empty_road":
         raise ValueError(f"baseline kind must be 'empty_road' or 'zeros' (got {kind!r})")
-    if cfg.observation == "highway_paper":
-        return variant.obs_set.baseline()  # type: ignore[attr-defined]
+    if isinstance(variant.obs_set, HighwayPaperSet):
+        return variant.obs_set.baseline()
     if cfg.observation != "default":
         raise ValueError(
             f"the 'empty_road' baseline exists for observation 'default' and 'highway_paper' "

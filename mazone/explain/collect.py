@@ -22,6 +22,7 @@ Policy interface (duck-typed; :func:`mazone.policies.loader.load_policy` provide
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -243,10 +244,17 @@ def rollout(
     return out
 
 
-def policy_is_discrete(policy: object) -> bool:
+class ActionTyped(Protocol):
+    """What :func:`policy_is_discrete` reads: a policy's ``action_type`` (and, where it has one,
+    its ``discrete`` flag)."""
+
+    action_type: str
+
+
+def policy_is_discrete(policy: ActionTyped) -> bool:
     """The policy's ``discrete`` flag, else whether its ``action_type`` is discrete."""
     flag = getattr(policy, "discrete", None)
-    return bool(flag) if flag is not None else is_discrete_action_type(str(policy.action_type))  # type: ignore[attr-defined]
+    return bool(flag) if flag is not None else is_discrete_action_type(str(policy.action_type))
 
 
 def attribute(

@@ -255,7 +255,10 @@ def integrated_gradients_refined(
     atol: float = DELTA_ATOL,
     target: int | Tensor | None = None,
     extra_args: Sequence[Tensor] = (),
-    **kwargs: object,
+    batch_size: int | None = None,
+    method: str = "gausslegendre",
+    progress: bool = False,
+    precision: str = "float32",
 ) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`integrated_gradients` with ``steps`` points, then again with :data:`REFINE_FACTOR`
     times as many (up to ``max_steps``) for the samples that have not converged
@@ -265,8 +268,8 @@ def integrated_gradients_refined(
     Args:
         max_steps: the most points a sample gets (default ``16 * steps``; ``steps``: no refinement).
         rtol, atol: the convergence tolerance.
-        kwargs: passed to :func:`integrated_gradients` (``method``, ``batch_size``, ``precision``,
-            ``progress``); ``batch_size`` is scaled down as the points grow.
+        batch_size, method, progress, precision: as :func:`integrated_gradients`'s;
+            ``batch_size`` is scaled down as the points grow.
 
     Returns:
         ``(attributions, delta, steps_used [N] long)``: the points each sample's result used.
@@ -276,10 +279,20 @@ def integrated_gradients_refined(
         raise ValueError(f"max_steps must be >= steps ({steps}), got {max_steps}")
     if rtol < 0 or atol < 0:
         raise ValueError(f"rtol and atol must be >= 0, got {rtol}, {atol}")
-    attr, delta = integrated_gradients(f, x, baseline, steps=steps, target=target, extra_args=extra_args, **kwargs)  # type: ignore[arg-type]
+    attr, delta = integrated_gradients(
+        f,
+        x,
+        baseline,
+        steps=steps,
+        target=target,
+        extra_args=extra_args,
+        batch_size=batch_size,
+        method=method,
+        progress=progress,
+        precision=precision,
+    )
     n = x.shape[0]
     used = torch.full((n,), steps, dtype=torch.long)
-    batch = kwargs.pop("batch_size", None)
     cur = steps
     while cur < max_steps:
         bad = (delta.abs() > rtol * attr.abs().sum(-1) + atol).reshape(n, -1).any(1).cpu()
@@ -290,7 +303,7 @@ def integrated_gradients_refined(
         rows_x = rows.to(x.device)
         base_r = baseline if baseline.dim() == 1 else baseline[rows_x]
         tgt = target[rows_x] if isinstance(target, Tensor) else target
-        b = None if batch is None else max(1, int(batch) * steps // cur)  # type: ignore[call-overload]
+        b = None if batch_size is None else max(1, int(batch_size) * steps // cur)
         extra_r = [e[rows_x] for e in extra_args]
         a_r, d_r = integrated_gradients(
             f,
@@ -300,7 +313,9 @@ def integrated_gradients_refined(
             target=tgt,
             extra_args=extra_r,
             batch_size=b,
-            **kwargs,  # type: ignore[arg-type]
+            method=method,
+            progress=progress,
+            precision=precision,
         )
         better = d_r.abs().reshape(len(rows), -1).amax(1) < delta[rows_x].abs().reshape(len(rows), -1).amax(1)
         keep = rows_x[better.to(rows_x.device)]
