@@ -14,9 +14,10 @@ import torch
 
 from mazone.core.world import World
 from mazone.scenarios.config import make_config
+from mazone.scenarios.registry import scenario_names
 
 parser = argparse.ArgumentParser()
-parser.add_argument("scenario", choices=("intersection", "highway", "merge"))
+parser.add_argument("scenario", choices=scenario_names())
 parser.add_argument("--worlds", type=int, default=512)
 parser.add_argument("--steps", type=int, default=1200)
 parser.add_argument("--density", type=float, default=None, help="traffic_density (scenario default if omitted)")

@@ -146,9 +146,9 @@ def integrated_gradients(
             repeated for the sample's interpolation points), e.g. an action mask.
         progress: show a tqdm progress bar over chunks.
         precision: ``"float32"`` (exact; matches captum) or ``"bfloat16"``: the network's
-            matrix products run under ``torch.autocast`` in bfloat16 (about 4x faster on CPUs
-            with AVX512-BF16, gradients within about 1 % relative error; the delta and the
-            end-point outputs stay float32).
+            matrix products run under ``torch.autocast`` in bfloat16 (faster on CPUs with
+            AVX512-BF16, gradients to bfloat16 precision; the delta and the end-point outputs
+            stay float32).
 
     Returns:
         ``(attributions, delta)``: attributions [N, F] (or [N, O, F] for ``target=None`` with a

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import MISSING, Field, asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TypeVar
 
 from mazone.scenarios.config import coerce_number_field, plain_number
 from mazone.scenarios.registry import scenario_names
@@ -31,8 +32,19 @@ ACTIVATIONS: tuple[str, ...] = (
 """rsl-rl 5.5's ``resolve_nn_activation`` names."""
 
 
-def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None = None) -> Any:  # noqa: A002
-    meta: dict[str, Any] = {"doc": doc}
+FieldValue = TypeVar("FieldValue")
+"""The type of one :class:`TrainConfig` field."""
+
+
+def _f(  # noqa: A002
+    default: FieldValue,
+    doc: str,
+    range: tuple[float, float] | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> FieldValue:
+    """A :class:`TrainConfig` field: its default, its documentation (``--help``, the docs) and its
+    valid range or choices (checked by :func:`_check_field`)."""
+    meta: dict[str, object] = {"doc": doc}
     if range is not None:
         meta["range"] = range
     if choices is not None:
@@ -50,7 +62,7 @@ class TrainConfig:
     seed: int = _f(0, "seed of the engine, the torch RNG and the opponent sampler", range=(0, 2**31 - 1))
     num_worlds: int = _f(256, "parallel worlds W (rows = W x num_learned)", range=(1, 65536))
     num_learned: int = _f(4, "learned cars per world", range=(1, 64))
-    env: dict = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
+    env: dict[str, object] = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
     iterations: int = _f(200, "PPO iterations (rollout + update)", range=(1, 1_000_000))
     num_steps_per_env: int = _f(32, "rollout steps per row and iteration", range=(1, 4096))
     save_interval: int = _f(25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000))
@@ -59,8 +71,7 @@ class TrainConfig:
         False,
         "compile the training worlds' engine with torch.compile (mazone.vector_env's compile key, for the "
         "rollouts of DAgger and PPO only; validation, evaluation and recordings run the [env] config): "
-        "faster steps after a one-off compile when the run starts (about 10 s with inductor's on-disk "
-        "cache, 45 s without)",
+        "faster steps after a one-off compile when the run starts (shorter with inductor's on-disk cache)",
     )
     # PPO (rsl_rl.algorithms.PPO)
     learning_rate: float = _f(1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0))
@@ -132,7 +143,7 @@ class TrainConfig:
     encoder_dim: int = _f(16, "residual_set: width of each part encoder", range=(1, 4096))
     hidden_dim: int = _f(32, "residual_set: width of the residual trunk", range=(1, 4096))
     num_residual_blocks: int = _f(3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64))
-    mlp_hidden_dims: tuple = _f((128, 128), "mlp: hidden layer widths")
+    mlp_hidden_dims: tuple[int, ...] = _f((128, 128), "mlp: hidden layer widths")
     activation: str = _f("elu", "activation function (rsl-rl names)", choices=ACTIVATIONS)
     obs_normalization: bool = _f(False, "normalize inputs with running statistics")
     # self-play
@@ -145,7 +156,7 @@ class TrainConfig:
     opponent_fraction: float = _f(0.25, "pool: fraction of learned rows driven by snapshots", range=(0.0, 0.95))
     pool_size: int = _f(8, "pool: most recent checkpoints the snapshots are sampled from", range=(1, 10_000))
     opponent_resample_interval: int = _f(5, "pool: iterations between snapshot draws", range=(1, 1_000_000))
-    opponent_checkpoints: tuple = _f((), "pool: extra checkpoint files always in the pool")
+    opponent_checkpoints: tuple[str, ...] = _f((), "pool: extra checkpoint files always in the pool")
     # visual debugging
     record_every: int = _f(
         0,
@@ -196,7 +207,7 @@ class TrainConfig:
             )
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any], source: str = "") -> TrainConfig:
+    def from_dict(cls, values: Mapping[str, object], source: str = "") -> TrainConfig:
         """Build from a mapping (TOML, checkpoint); unknown keys raise ``ValueError``."""
         where = f" in {source}" if source else ""
         names = {f.name: f for f in fields(cls)}
@@ -230,11 +241,11 @@ class TrainConfig:
         except ValueError as exc:
             raise ValueError(f"{exc}{where}") from None
 
-    def replace(self, **changes: Any) -> TrainConfig:
+    def replace(self, **changes: object) -> TrainConfig:
         """A copy with ``changes`` applied (validated)."""
         return type(self).from_dict({**self.to_dict(), **changes})
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-python view (tuples as lists): safe for TOML, JSON, ``weights_only`` loads."""
         out = asdict(self)
         for key, value in out.items():
@@ -251,17 +262,15 @@ class TrainConfig:
 TRAINING_REWARD = {"progress": 1.0, "arrived": 1.0, "collision": -10.0, "off_road": -10.0, "comfort": -0.02}
 """Reward weights of the default training configs: the engine's ``"default"`` preset with the
 collision and off-road weights raised from -2 to -10 (both failures cost the same, so leaving the
-road is never a cheaper way out than a crash). With -2, PPO settled on fast driving with ~30 % collisions
-(mostly learned car against learned car inside the intersection) and its exploration collapsed
-before it found the careful policy; the events, not the reward, are what ``mazone eval`` scores."""
+road is never a cheaper way out than a crash). With -2, PPO settled on fast driving with frequent
+collisions before it found the careful policy; the events, not the reward, are what ``mazone eval``
+scores."""
 
 
 HIGHWAY_META_SPEEDS = (10.0, 15.0, 20.0, 25.0, 30.0)
 """Target speeds [m/s] of the highway default's ``meta`` actions: highway-env's [20, 25, 30] plus
 10 and 15. With 20 m/s as the slowest target a car cannot follow a slower one in dense traffic
-and must change lanes or crash: the scripted ``meta`` expert crashed in 1.1 % of its trips with
-[20, 25, 30] and 0.24 % (spawn conflicts only) with these, at 22.6 / 22.3 m/s (128 worlds x 600
-steps, ``VectorEnv.scripted_actions()`` driving)."""
+and must change lanes or crash (the scripted ``meta`` expert too)."""
 
 
 def default_config(scenario: str) -> TrainConfig:
@@ -269,7 +278,7 @@ def default_config(scenario: str) -> TrainConfig:
     (see docs/training.md); the other scenarios take :class:`TrainConfig`'s field defaults."""
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
-    env: dict[str, Any] = {"reward": dict(TRAINING_REWARD)}
+    env: dict[str, object] = {"reward": dict(TRAINING_REWARD)}
     if scenario == "highway":
         if "meta" in _engine_action_types():
             env["action_type"] = "meta"
@@ -316,7 +325,7 @@ def _engine_action_types() -> tuple[str, ...]:
     return tuple(ACTION_TYPES)
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
+def load_toml(path: str | Path) -> dict[str, object]:
     """Read a training TOML file into a mapping; errors name the file."""
     return read_toml(path, "training config file")
 

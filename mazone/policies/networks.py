@@ -39,10 +39,9 @@ _OUTPUT_ACTIVATIONS = (None, "tanh")
 
 def update_normalizer(norm: EmpiricalNormalization, x: torch.Tensor) -> None:
     """``norm.update(x)`` (rsl-rl's running mean and variance of the batch ``x [N, F]``, the same
-    formulas and state), with the batch variance computed in two passes, ``mean((x - mean)^2)``:
-    ``torch.var(x, dim=0)`` took 20-35 ms on the ``[32768, 150-250]`` rollouts of the
-    intersection default where this takes 5-7 (2 threads), twice per PPO iteration. Distributed
-    runs (rsl-rl's all-reduce) use rsl-rl's own update."""
+    formulas and state), with the batch variance computed in two passes, ``mean((x - mean)^2)``,
+    which is cheaper on CPU than ``torch.var(x, dim=0)`` on large rollouts. Distributed runs
+    (rsl-rl's all-reduce) use rsl-rl's own update."""
     if not norm.training or (norm.until is not None and norm.count >= norm.until):
         return
     if torch.distributed.is_available() and torch.distributed.is_initialized():
@@ -315,9 +314,9 @@ class ResidualSetNet(nn.Module):
             torch.tensor([c for r in neighbor_ranges for c in r], dtype=torch.long),
         )
         self.register_buffer("other_index", torch.tensor(other, dtype=torch.long))
-        # Contiguous column sets are read as views (narrow), the others by index_select: the
-        # copies took 15 % of a 4,096-row forward pass of the intersection default. The spans
-        # follow the index buffers (recomputed after a load_state_dict).
+        # Contiguous column sets are read as views (narrow), the others by index_select: copies
+        # are a large part of a forward pass. The spans follow the index buffers (recomputed
+        # after a load_state_dict).
         self._update_spans()
         self.register_load_state_dict_post_hook(lambda module, _keys: module._update_spans())
 

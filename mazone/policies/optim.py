@@ -20,9 +20,8 @@ def fused_supported(params: list[torch.Tensor]) -> bool:
 
 def adam(params: Iterable[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
     """``torch.optim.Adam(params, lr)`` with torch's fused kernel (the same update rule, to float
-    rounding; on CPU torch's default is a Python loop over the parameters: 1.19 against 0.27 ms
-    a step for the intersection default's 57 actor and critic tensors, and a PPO iteration
-    takes 27 steps with the anchor), or torch's default where the kernel does not take the
+    rounding; on CPU torch's default is a Python loop over the parameters, slow for the many
+    small tensors of these networks), or torch's default where the kernel does not take the
     parameters (:func:`fused_supported`).
 
     A checkpoint's optimizer state brings its own ``fused`` flag along (``load_state_dict``

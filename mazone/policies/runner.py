@@ -25,7 +25,6 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
@@ -65,10 +64,10 @@ def make_env(cfg: TrainConfig) -> MazoneVecEnv:
     return MazoneVecEnv(venv, opponent_fraction=fraction, seed=cfg.seed)
 
 
-def build_rsl_cfg(cfg: TrainConfig, env: MazoneVecEnv) -> dict[str, Any]:
+def build_rsl_cfg(cfg: TrainConfig, env: MazoneVecEnv) -> dict[str, object]:
     """The rsl-rl runner config (plain data: it is stored in every checkpoint)."""
     if cfg.network == "residual_set":
-        model: dict[str, Any] = {
+        model: dict[str, object] = {
             "class_name": "mazone.policies.networks:ResidualSetModel",
             "observation_layout": layout_to_ranges(env.venv.observation_layout),
             "encoder_dim": cfg.encoder_dim,
