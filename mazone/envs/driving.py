@@ -9,8 +9,9 @@ slot and the episode ends after ``max_steps`` environment steps (all agents trun
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -19,7 +20,13 @@ from pettingzoo import ParallelEnv
 
 from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World, check_seed
+from mazone.scenarios.config import ScenarioConfig
 from mazone.vector import resolve_config
+
+if TYPE_CHECKING:
+    from pygame.time import Clock
+
+    from mazone.viz.frame import RoadDrawing, VehicleFrame
 
 STATE_FEATURES = ("present", "x", "y", "cos_h", "sin_h", "speed", "learned")
 """Per-vehicle-slot features of :meth:`DrivingParallelEnv.state` (a centralised critic's input):
@@ -61,7 +68,13 @@ class DrivingParallelEnv(ParallelEnv):
         "render_fps": 10,
     }
 
-    def __init__(self, scenario: Any, num_learned: int = 4, render_mode: str | None = None, **config: Any) -> None:
+    def __init__(
+        self,
+        scenario: str | os.PathLike[str] | ScenarioConfig,
+        num_learned: int = 4,
+        render_mode: str | None = None,
+        **config: object,
+    ) -> None:
         if render_mode not in (None, "rgb_array", "human"):
             raise ValueError(f"render_mode must be None, 'rgb_array' or 'human' (got {render_mode!r})")
         number = isinstance(num_learned, (int, float)) and not isinstance(num_learned, bool)
@@ -109,9 +122,9 @@ class DrivingParallelEnv(ParallelEnv):
         self._next_name = 0
         self._t = 0
         self._was_reset = False
-        self._drawing: Any = None
-        self._window: Any = None  # render_mode "human": the pygame display (False: none available)
-        self._clock: Any = None  # its frame clock (render_fps)
+        self._drawing: RoadDrawing | None = None
+        self._window: bool | None = None  # render_mode "human": the pygame display shown (False: none available)
+        self._clock: Clock | None = None  # its frame clock (render_fps)
 
     # ---------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> gymnasium.Space:
@@ -314,7 +327,7 @@ class DrivingParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     # ---------------------------------------------------------------- extras
-    def scripted_actions(self) -> dict[str, Any]:
+    def scripted_actions(self) -> dict[str, int | np.ndarray]:
         """The scripted controller's action for every alive agent (the ``scripted`` baseline):
         ``[accel, steer]`` for ``continuous``, a meta-action index for ``meta``
         (:meth:`mazone.core.actions.MetaActions.expert`)."""
@@ -335,7 +348,7 @@ class DrivingParallelEnv(ParallelEnv):
 
         return baseline_observation(self.world, self.variant, kind)
 
-    def road_drawing(self) -> Any:
+    def road_drawing(self) -> RoadDrawing:
         """The static road as a :class:`mazone.viz.frame.RoadDrawing` (built once, cached)."""
         if self._drawing is None:
             from mazone.viz.frame import road_drawing_from_network
@@ -344,7 +357,7 @@ class DrivingParallelEnv(ParallelEnv):
             self._drawing = road_drawing_from_network(self.world.scenario.network, intersection_area=area)
         return self._drawing
 
-    def vehicle_frame(self) -> Any:
+    def vehicle_frame(self) -> VehicleFrame:
         """The vehicles now, as a :class:`mazone.viz.frame.VehicleFrame`."""
         from mazone.viz.frame import VehicleFrame
 
@@ -397,7 +410,6 @@ class DrivingParallelEnv(ParallelEnv):
     def _show(self, image: np.ndarray) -> None:
         """``image`` in the pygame window at ``render_fps``. The window is pygame's one display,
         shared by the human-mode envs of a process (opened by the first, closed with the last)."""
-        import os
         import warnings
 
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")

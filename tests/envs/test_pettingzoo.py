@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
-from mazone.envs import highway_v0, intersection_v0, scenario_module
+from mazone.envs import highway_v0, intersection_v0, merge_v0, roundabout_v0, scenario_module
 from mazone.scenarios.registry import scenario_names
 
 CONFIGS = [
@@ -13,6 +13,8 @@ CONFIGS = [
     (intersection_v0, {"num_learned": 4, "respawn": True, "max_steps": 50}),
     (highway_v0, {"num_learned": 3}),
     (highway_v0, {"num_learned": 2, "lanes": 4, "respawn": True, "max_steps": 50}),
+    (roundabout_v0, {"num_learned": 3}),
+    (merge_v0, {"num_learned": 2, "respawn": True, "max_steps": 50}),
 ]
 
 
