@@ -53,8 +53,9 @@ def test_bench_json_is_one_line(monkeypatch, capsys):
     import argparse
 
     res = {"vector_env": [{"scenario": "intersection", "num_worlds": 2}], "ratio": 1.5}
-    monkeypatch.setattr(bench, "run", lambda quick, threads: res)
-    assert bench.main(argparse.Namespace(json=True, quick=True, threads=1)) == 0
+    monkeypatch.setattr(bench, "run", lambda quick, threads, scenarios: res)
+    args = argparse.Namespace(json=True, quick=True, threads=1, scenarios=list(bench.BENCH_SCENARIOS))
+    assert bench.main(args) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 1 and json.loads(lines[0]) == res
 
