@@ -37,7 +37,7 @@ from mazone.envs.driving import DrivingParallelEnv
 from mazone.policies.loader import Policy, load_policy
 
 
-def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any]) -> DrivingParallelEnv:
+def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, object]) -> DrivingParallelEnv:
     """The PettingZoo ``ParallelEnv`` of the registered ``scenario`` (``mazone.envs.<scenario>_v0``)."""
     return scenario_module(scenario).parallel_env(num_learned=num_learned, **env_config)
 
@@ -157,7 +157,7 @@ MAX_EVAL_WORLDS = 65536
 
 
 def _check_eval_args(
-    episodes: Any, seed: Any, num_learned: Any, opponents: Sequence[Policy], opponent_fraction: Any
+    episodes: object, seed: object, num_learned: object, opponents: Sequence[Policy], opponent_fraction: object
 ) -> int:
     """``ValueError`` naming the first bad argument of :func:`evaluate` / :func:`evaluate_vector`;
     returns the seed as ``int``."""
@@ -327,7 +327,9 @@ def _finish(trip: dict[str, Any], dt: float) -> dict[str, Any]:
     return record
 
 
-def _actions(env: Any, obs: dict[str, Any], role: dict[str, Policy], deterministic: bool) -> dict:
+def _actions(
+    env: DrivingParallelEnv, obs: dict[str, Any], role: dict[str, Policy], deterministic: bool
+) -> dict[str, Any]:
     """One batched ``act`` per distinct policy over the agents it drives."""
     actions: dict[str, Any] = {}
     groups: dict[int, list[str]] = {}
@@ -340,7 +342,8 @@ def _actions(env: Any, obs: dict[str, Any], role: dict[str, Policy], determinist
     return actions
 
 
-def _plain(value: Any) -> Any:
+def _plain(value: object) -> object:
+    """A numpy scalar as the Python number it holds (JSON-ready); anything else as it is."""
     if isinstance(value, (np.generic,)):
         return value.item()
     return value
