@@ -211,12 +211,7 @@ def test_every_registered_scenario_has_its_versioned_module(scenario):
     assert isinstance(par, ParallelEnv) and par.metadata["name"] == f"mazone_{scenario}_v0"
     assert isinstance(aec_to_parallel(wrapped), type(par))  # the conversion unwraps, as PettingZoo's do
     assert raw.feature_names == wrapped.feature_names == par.feature_names
-    raw.reset(seed=0)
-    for _ in range(3 * len(raw.agents)):
-        agent = raw.agent_selection
-        done = raw.terminations[agent] or raw.truncations[agent]
-        raw.step(None if done else raw.action_space(agent).sample())
-    assert raw.rewards.keys() == set(raw.agents)
+    api_test(raw, num_cycles=20)  # PettingZoo's AEC checks hold for the unwrapped env too
 
 
 def test_aec_env_exposes_the_observation_metadata():
