@@ -16,9 +16,11 @@ import gymnasium
 import numpy as np
 import torch
 
+from mazone.core.observation_sets import HighwayPaperSet
 from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World
-from mazone.scenarios.config import ScenarioConfig, load_toml, make_config
+from mazone.scenarios.config import ScenarioConfig, load_toml
+from mazone.scenarios.registry import get
 
 
 def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) -> ScenarioConfig:
@@ -33,7 +35,7 @@ def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) 
         raise ValueError(
             f"scenario must be a scenario name, a TOML file path or a ScenarioConfig, got {type(scenario).__name__}"
         )
-    return make_config(scenario, **config)
+    return get(scenario).config.from_dict(config)
 
 
 def _clone(x: Any) -> Any:
@@ -52,8 +54,8 @@ def baseline_observation(world: World, variant: Variant, kind: str = "empty_road
         return torch.zeros(spec.size, device=world.device)
     if kind != "empty_road":
         raise ValueError(f"baseline kind must be 'empty_road' or 'zeros' (got {kind!r})")
-    if cfg.observation == "highway_paper":
-        return variant.obs_set.baseline()  # type: ignore[attr-defined]
+    if isinstance(variant.obs_set, HighwayPaperSet):
+        return variant.obs_set.baseline()
     if cfg.observation != "default":
         raise ValueError(
             f"the 'empty_road' baseline exists for observation 'default' and 'highway_paper' "
@@ -92,7 +94,8 @@ class VectorEnv:
     """``num_worlds`` worlds stepped as one batch; see the module docstring.
 
     Args:
-        scenario: ``"intersection"``, ``"highway"``, a ``.toml`` scenario file or a config object.
+        scenario: a registered scenario name (:func:`mazone.scenarios.registry.scenario_names`), a
+            ``.toml`` scenario file or a config object.
         num_worlds: number of worlds ``W``.
         device: torch device (``"cpu"``, ``"cuda"``).
         seed: seed of the first :meth:`reset` when it is given none.

@@ -4,27 +4,24 @@
 with its valid range or choices. Sources, later ones winning: the per-scenario defaults
 (:func:`default_config`), a TOML file (top-level keys are fields, the ``[env]`` table holds the
 scenario's own config keys), then command-line flags (``--learning-rate 3e-4`` for
-``learning_rate``; :func:`add_config_arguments`).
+``learning_rate``; :func:`mazone.policies.cli.add_config_arguments`).
 """
 
 from __future__ import annotations
 
-import argparse
+import json
 import math
-import sys
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from collections.abc import Mapping
+from dataclasses import MISSING, Field, asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TypeVar
 
 from mazone.scenarios.config import coerce_number_field, plain_number
+from mazone.scenarios.registry import scenario_names
 from mazone.tomlfile import read_toml
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-SCENARIOS = ("intersection", "highway")
+SCENARIOS = scenario_names()
+"""Scenarios a run can train on: every registered one."""
 NETWORKS = ("residual_set", "mlp")
 OPPONENTS = ("self", "pool")
 
@@ -35,8 +32,19 @@ ACTIVATIONS: tuple[str, ...] = (
 """rsl-rl 5.5's ``resolve_nn_activation`` names."""
 
 
-def _f(default: Any, doc: str, range: tuple | None = None, choices: tuple | None = None) -> Any:  # noqa: A002
-    meta: dict[str, Any] = {"doc": doc}
+FieldValue = TypeVar("FieldValue")
+"""The type of one :class:`TrainConfig` field."""
+
+
+def _f(  # noqa: A002
+    default: FieldValue,
+    doc: str,
+    range: tuple[float, float] | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> FieldValue:
+    """A :class:`TrainConfig` field: its default, its documentation (``--help``, the docs) and its
+    valid range or choices (checked by :func:`_check_field`)."""
+    meta: dict[str, object] = {"doc": doc}
     if range is not None:
         meta["range"] = range
     if choices is not None:
@@ -54,7 +62,7 @@ class TrainConfig:
     seed: int = _f(0, "seed of the engine, the torch RNG and the opponent sampler", range=(0, 2**31 - 1))
     num_worlds: int = _f(256, "parallel worlds W (rows = W x num_learned)", range=(1, 65536))
     num_learned: int = _f(4, "learned cars per world", range=(1, 64))
-    env: dict = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
+    env: dict[str, object] = _f({}, "scenario config keys passed to mazone.vector_env (e.g. traffic_density)")
     iterations: int = _f(200, "PPO iterations (rollout + update)", range=(1, 1_000_000))
     num_steps_per_env: int = _f(32, "rollout steps per row and iteration", range=(1, 4096))
     save_interval: int = _f(25, "iterations between checkpoints (the last is always saved)", range=(1, 1_000_000))
@@ -63,8 +71,7 @@ class TrainConfig:
         False,
         "compile the training worlds' engine with torch.compile (mazone.vector_env's compile key, for the "
         "rollouts of DAgger and PPO only; validation, evaluation and recordings run the [env] config): "
-        "faster steps after a one-off compile when the run starts (about 10 s with inductor's on-disk "
-        "cache, 45 s without)",
+        "faster steps after a one-off compile when the run starts (shorter with inductor's on-disk cache)",
     )
     # PPO (rsl_rl.algorithms.PPO)
     learning_rate: float = _f(1e-3, "Adam learning rate (initial value for 'adaptive')", range=(1e-7, 1.0))
@@ -136,7 +143,7 @@ class TrainConfig:
     encoder_dim: int = _f(16, "residual_set: width of each part encoder", range=(1, 4096))
     hidden_dim: int = _f(32, "residual_set: width of the residual trunk", range=(1, 4096))
     num_residual_blocks: int = _f(3, "residual_set: residual blocks (the paper uses 3)", range=(0, 64))
-    mlp_hidden_dims: tuple = _f((128, 128), "mlp: hidden layer widths")
+    mlp_hidden_dims: tuple[int, ...] = _f((128, 128), "mlp: hidden layer widths")
     activation: str = _f("elu", "activation function (rsl-rl names)", choices=ACTIVATIONS)
     obs_normalization: bool = _f(False, "normalize inputs with running statistics")
     # self-play
@@ -149,7 +156,7 @@ class TrainConfig:
     opponent_fraction: float = _f(0.25, "pool: fraction of learned rows driven by snapshots", range=(0.0, 0.95))
     pool_size: int = _f(8, "pool: most recent checkpoints the snapshots are sampled from", range=(1, 10_000))
     opponent_resample_interval: int = _f(5, "pool: iterations between snapshot draws", range=(1, 1_000_000))
-    opponent_checkpoints: tuple = _f((), "pool: extra checkpoint files always in the pool")
+    opponent_checkpoints: tuple[str, ...] = _f((), "pool: extra checkpoint files always in the pool")
     # visual debugging
     record_every: int = _f(
         0,
@@ -200,7 +207,7 @@ class TrainConfig:
             )
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any], source: str = "") -> TrainConfig:
+    def from_dict(cls, values: Mapping[str, object], source: str = "") -> TrainConfig:
         """Build from a mapping (TOML, checkpoint); unknown keys raise ``ValueError``."""
         where = f" in {source}" if source else ""
         names = {f.name: f for f in fields(cls)}
@@ -219,7 +226,7 @@ class TrainConfig:
             raise ValueError(f"unknown training config key(s) {unknown}{where}{hint}; valid keys: {sorted(names)}")
         kw = {}
         for name, v in values.items():
-            default = _default(names[name])
+            default = field_default(names[name])
             if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
                 v = float(v)
             if isinstance(default, int) and not isinstance(default, bool) and isinstance(v, float):
@@ -234,11 +241,11 @@ class TrainConfig:
         except ValueError as exc:
             raise ValueError(f"{exc}{where}") from None
 
-    def replace(self, **changes: Any) -> TrainConfig:
+    def replace(self, **changes: object) -> TrainConfig:
         """A copy with ``changes`` applied (validated)."""
         return type(self).from_dict({**self.to_dict(), **changes})
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-python view (tuples as lists): safe for TOML, JSON, ``weights_only`` loads."""
         out = asdict(self)
         for key, value in out.items():
@@ -255,24 +262,23 @@ class TrainConfig:
 TRAINING_REWARD = {"progress": 1.0, "arrived": 1.0, "collision": -10.0, "off_road": -10.0, "comfort": -0.02}
 """Reward weights of the default training configs: the engine's ``"default"`` preset with the
 collision and off-road weights raised from -2 to -10 (both failures cost the same, so leaving the
-road is never a cheaper way out than a crash). With -2, PPO settled on fast driving with ~30 % collisions
-(mostly learned car against learned car inside the intersection) and its exploration collapsed
-before it found the careful policy; the events, not the reward, are what ``mazone eval`` scores."""
+road is never a cheaper way out than a crash). With -2, PPO settled on fast driving with frequent
+collisions before it found the careful policy; the events, not the reward, are what ``mazone eval``
+scores."""
 
 
 HIGHWAY_META_SPEEDS = (10.0, 15.0, 20.0, 25.0, 30.0)
 """Target speeds [m/s] of the highway default's ``meta`` actions: highway-env's [20, 25, 30] plus
 10 and 15. With 20 m/s as the slowest target a car cannot follow a slower one in dense traffic
-and must change lanes or crash: the scripted ``meta`` expert crashed in 1.1 % of its trips with
-[20, 25, 30] and 0.24 % (spawn conflicts only) with these, at 22.6 / 22.3 m/s (128 worlds x 600
-steps, ``VectorEnv.scripted_actions()`` driving)."""
+and must change lanes or crash (the scripted ``meta`` expert too)."""
 
 
 def default_config(scenario: str) -> TrainConfig:
-    """Per-scenario PPO defaults, tuned on the 2-core reference CPU (see docs/training.md)."""
+    """Per-scenario PPO defaults: tuned for intersection and highway on the 2-core reference CPU
+    (see docs/training.md); the other scenarios take :class:`TrainConfig`'s field defaults."""
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
-    env: dict[str, Any] = {"reward": dict(TRAINING_REWARD)}
+    env: dict[str, object] = {"reward": dict(TRAINING_REWARD)}
     if scenario == "highway":
         if "meta" in _engine_action_types():
             env["action_type"] = "meta"
@@ -290,6 +296,8 @@ def default_config(scenario: str) -> TrainConfig:
             schedule="fixed",
             env=env,
         )
+    if scenario != "intersection":
+        return TrainConfig(scenario=scenario, env=env)
     return TrainConfig(
         scenario="intersection",
         num_worlds=1024,
@@ -317,124 +325,42 @@ def _engine_action_types() -> tuple[str, ...]:
     return tuple(ACTION_TYPES)
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
+def load_toml(path: str | Path) -> dict[str, object]:
     """Read a training TOML file into a mapping; errors name the file."""
     return read_toml(path, "training config file")
 
 
-_CLI_SKIP = {"env", "mlp_hidden_dims", "opponent_checkpoints"}
+def config_to_toml(cfg: TrainConfig) -> str:
+    """The config as TOML (readable by ``mazone train --config``)."""
+    data = cfg.to_dict()
+    env = data.pop("env")
+    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items()]
+    # TOML has no null: a key set to None (render_mode, the default) is left out, which reads back the same.
+    lines += ["", "[env]"] + [f"{key} = {_toml_value(value)}" for key, value in env.items() if value is not None]
+    return "\n".join(lines) + "\n"
 
 
-def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add one ``--flag`` per :class:`TrainConfig` field (default ``None`` = not given)."""
-    group = parser.add_argument_group("training config (overrides the scenario defaults and --config)")
-    per_scenario = {sc: default_config(sc) for sc in SCENARIOS}
-    for fld in fields(TrainConfig):
-        if fld.name in _CLI_SKIP or fld.name == "scenario":
-            continue
-        default = _default(fld)
-        flag = "--" + fld.name.replace("_", "-")
-        extra = fld.metadata.get("range") or fld.metadata.get("choices")
-        # The default the run gets: the scenario's default config where it sets the key.
-        values = {sc: getattr(c, fld.name) for sc, c in per_scenario.items()}
-        if all(v == default for v in values.values()):
-            shown = repr(default)
-        else:
-            shown = ", ".join(f"{sc} {v!r}" for sc, v in values.items())
-        help_text = f"{fld.metadata['doc']} (default {shown}" + (f"; valid {extra})" if extra else ")")
-        if isinstance(default, bool):
-            group.add_argument(
-                flag,
-                dest=fld.name,
-                action=argparse.BooleanOptionalAction,
-                default=None,
-                help=help_text,
-            )
-        else:
-            group.add_argument(
-                flag,
-                dest=fld.name,
-                type=type(default),
-                choices=fld.metadata.get("choices"),
-                default=None,
-                help=help_text,
-            )
-    group.add_argument(
-        "--mlp-hidden-dims",
-        dest="mlp_hidden_dims",
-        type=int,
-        nargs="+",
-        default=None,
-        help="mlp: hidden layer widths (default 128 128)",
-    )
-    group.add_argument(
-        "--opponent-checkpoints",
-        dest="opponent_checkpoints",
-        nargs="+",
-        default=None,
-        help="pool: extra checkpoint files always in the opponent pool",
-    )
-    group.add_argument(
-        "--env",
-        dest="env_overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=None,
-        help="scenario config key for mazone.vector_env, e.g. --env traffic_density=0.5 (repeatable)",
-    )
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    raise ValueError(f"cannot write {value!r} as TOML")
 
 
-def explicit_flags(args: argparse.Namespace) -> list[str]:
-    """Names of the training-config fields given on the command line."""
-    given = [f.name for f in fields(TrainConfig) if getattr(args, f.name, None) is not None]
-    if getattr(args, "env_overrides", None):
-        given.append("env")
-    return [name for name in given if name != "scenario"]
-
-
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """Scenario defaults, then ``args.config`` (TOML), then explicit flags. The scenario is
-    ``args.scenario``, else the TOML file's ``scenario``, else ``"intersection"``."""
-    values: dict[str, Any] = load_toml(args.config) if getattr(args, "config", None) else {}
-    scenario = getattr(args, "scenario", None)
-    if scenario is not None and values.get("scenario", scenario) != scenario:
-        raise ValueError(f"{args.config} sets scenario = {values['scenario']!r} but --scenario is {scenario!r}")
-    scenario = scenario or values.get("scenario", "intersection")
-    base = default_config(scenario).to_dict()
-    source = ""
-    if getattr(args, "config", None):
-        source = str(args.config)
-        env_table = values.pop("env", {})
-        if not isinstance(env_table, dict):
-            raise ValueError(f"'env' in {source} must be a table")
-        base.update(values)
-        base["env"] = {**base["env"], **env_table}
-    for fld in fields(TrainConfig):
-        value = getattr(args, fld.name, None)
-        if fld.name != "scenario" and fld.name != "env" and value is not None:
-            base[fld.name] = value
-    for item in getattr(args, "env_overrides", None) or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--env expects KEY=VALUE, got {item!r}")
-        base["env"] = {**base["env"], key: parse_value(raw)}
-    return TrainConfig.from_dict(base, source=source)
-
-
-def parse_value(raw: str) -> Any:
-    """A TOML scalar (``0.5``, ``true``, ``"meta"``) or, failing that, the raw string."""
-    try:
-        return tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        return raw
-
-
-def _default(fld: Any) -> Any:
+def field_default(fld: Field) -> object:
+    """The default value of the :class:`TrainConfig` field ``fld``."""
     return fld.default if fld.default is not MISSING else fld.default_factory()
 
 
-def _check_field(fld: Any, value: Any) -> None:
-    default = _default(fld)
+def _check_field(fld: Field, value: object) -> None:
+    default = field_default(fld)
     name = fld.name
     if isinstance(default, bool):
         if not isinstance(value, bool):

@@ -23,7 +23,6 @@ NaN if none), ``mean_speed_mps`` (mean speed over all evaluated car-steps), ``me
 
 from __future__ import annotations
 
-import importlib
 import math
 import numbers
 from collections.abc import Sequence
@@ -33,16 +32,14 @@ import numpy as np
 import torch
 
 from mazone.core.world import EVENT_NAMES, check_seed
+from mazone.envs import scenario_module
+from mazone.envs.driving import DrivingParallelEnv
 from mazone.policies.loader import Policy, load_policy
 
 
-def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, Any]) -> Any:
-    """The PettingZoo ``ParallelEnv`` of ``scenario`` (``mazone.envs.<scenario>_v0``)."""
-    try:
-        module = importlib.import_module(f"mazone.envs.{scenario}_v0")
-    except ModuleNotFoundError as exc:
-        raise ValueError(f"scenario {scenario!r} has no PettingZoo env ({exc})") from None
-    return module.parallel_env(num_learned=num_learned, **env_config)
+def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, object]) -> DrivingParallelEnv:
+    """The PettingZoo ``ParallelEnv`` of the registered ``scenario`` (``mazone.envs.<scenario>_v0``)."""
+    return scenario_module(scenario).parallel_env(num_learned=num_learned, **env_config)
 
 
 ENGINE_ARGS = {
@@ -160,7 +157,7 @@ MAX_EVAL_WORLDS = 65536
 
 
 def _check_eval_args(
-    episodes: Any, seed: Any, num_learned: Any, opponents: Sequence[Policy], opponent_fraction: Any
+    episodes: object, seed: object, num_learned: object, opponents: Sequence[Policy], opponent_fraction: object
 ) -> int:
     """``ValueError`` naming the first bad argument of :func:`evaluate` / :func:`evaluate_vector`;
     returns the seed as ``int``."""
@@ -330,7 +327,9 @@ def _finish(trip: dict[str, Any], dt: float) -> dict[str, Any]:
     return record
 
 
-def _actions(env: Any, obs: dict[str, Any], role: dict[str, Policy], deterministic: bool) -> dict:
+def _actions(
+    env: DrivingParallelEnv, obs: dict[str, Any], role: dict[str, Policy], deterministic: bool
+) -> dict[str, Any]:
     """One batched ``act`` per distinct policy over the agents it drives."""
     actions: dict[str, Any] = {}
     groups: dict[int, list[str]] = {}
@@ -343,7 +342,8 @@ def _actions(env: Any, obs: dict[str, Any], role: dict[str, Policy], determinist
     return actions
 
 
-def _plain(value: Any) -> Any:
+def _plain(value: object) -> object:
+    """A numpy scalar as the Python number it holds (JSON-ready); anything else as it is."""
     if isinstance(value, (np.generic,)):
         return value.item()
     return value

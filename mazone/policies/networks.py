@@ -16,7 +16,7 @@ log std) and ``output_activation="tanh"`` the network outputs the action mean in
 :class:`mazone.policies.distributions.MaskedCategorical` it outputs logits and reads the action mask
 from the observation group ``"action_mask"`` (bool ``[N, n]``) when the observations carry it.
 
-:meth:`_PolicyModel.actor_output` maps a plain observation tensor ``[N, F]`` to the action mean
+:meth:`PolicyModel.actor_output` maps a plain observation tensor ``[N, F]`` to the action mean
 ``[N, A]`` or the logits ``[N, n]``; the loader exposes it as ``Policy.actor`` for attribution.
 """
 
@@ -39,10 +39,9 @@ _OUTPUT_ACTIVATIONS = (None, "tanh")
 
 def update_normalizer(norm: EmpiricalNormalization, x: torch.Tensor) -> None:
     """``norm.update(x)`` (rsl-rl's running mean and variance of the batch ``x [N, F]``, the same
-    formulas and state), with the batch variance computed in two passes, ``mean((x - mean)^2)``:
-    ``torch.var(x, dim=0)`` took 20-35 ms on the ``[32768, 150-250]`` rollouts of the
-    intersection default where this takes 5-7 (2 threads), twice per PPO iteration. Distributed
-    runs (rsl-rl's all-reduce) use rsl-rl's own update."""
+    formulas and state), with the batch variance computed in two passes, ``mean((x - mean)^2)``,
+    which is cheaper on CPU than ``torch.var(x, dim=0)`` on large rollouts. Distributed runs
+    (rsl-rl's all-reduce) use rsl-rl's own update."""
     if not norm.training or (norm.until is not None and norm.count >= norm.until):
         return
     if torch.distributed.is_available() and torch.distributed.is_initialized():
@@ -59,7 +58,7 @@ def update_normalizer(norm: EmpiricalNormalization, x: torch.Tensor) -> None:
     norm._std = torch.sqrt(norm._var)
 
 
-class _PolicyModel(nn.Module):
+class PolicyModel(nn.Module):
     """Shared rsl-rl model plumbing: observation groups, normalization, distribution, masking.
 
     Subclasses implement :meth:`_build_core` (input width -> output width network).
@@ -205,7 +204,7 @@ class _PolicyModel(nn.Module):
         return self.distribution.kl_divergence(old_params, new_params)
 
 
-class MLPPolicyModel(_PolicyModel):
+class MLPPolicyModel(PolicyModel):
     """Plain MLP model (rsl-rl's ``MLP``) with the mazone heads (tanh mean, masked categorical)."""
 
     def __init__(
@@ -220,7 +219,7 @@ class MLPPolicyModel(_PolicyModel):
         distribution_cfg: dict | None = None,
         output_activation: str | None = None,
     ) -> None:
-        """See :class:`_PolicyModel`; ``hidden_dims`` are the hidden layer widths (>= 1 layer)."""
+        """See :class:`PolicyModel`; ``hidden_dims`` are the hidden layer widths (>= 1 layer)."""
         if len(hidden_dims) == 0 or min(hidden_dims) < 1:
             raise ValueError(f"hidden_dims must be a non-empty list of positive ints, got {hidden_dims}")
         super().__init__(
@@ -315,9 +314,9 @@ class ResidualSetNet(nn.Module):
             torch.tensor([c for r in neighbor_ranges for c in r], dtype=torch.long),
         )
         self.register_buffer("other_index", torch.tensor(other, dtype=torch.long))
-        # Contiguous column sets are read as views (narrow), the others by index_select: the
-        # copies took 15 % of a 4,096-row forward pass of the intersection default. The spans
-        # follow the index buffers (recomputed after a load_state_dict).
+        # Contiguous column sets are read as views (narrow), the others by index_select: copies
+        # are a large part of a forward pass. The spans follow the index buffers (recomputed
+        # after a load_state_dict).
         self._update_spans()
         self.register_load_state_dict_post_hook(lambda module, _keys: module._update_spans())
 
@@ -375,7 +374,7 @@ class ResidualSetNet(nn.Module):
         return self.head(self.blocks(self.project(torch.cat(parts, dim=-1))))
 
 
-class ResidualSetModel(_PolicyModel):
+class ResidualSetModel(PolicyModel):
     """rsl-rl model around :class:`ResidualSetNet` (the highway paper's architecture)."""
 
     def __init__(
@@ -393,7 +392,7 @@ class ResidualSetModel(_PolicyModel):
         distribution_cfg: dict | None = None,
         output_activation: str | None = None,
     ) -> None:
-        """See :class:`_PolicyModel` and :class:`ResidualSetNet` for the arguments."""
+        """See :class:`PolicyModel` and :class:`ResidualSetNet` for the arguments."""
         super().__init__(
             obs,
             obs_groups,
