@@ -14,6 +14,7 @@ import torch
 
 from mazone.core.world import World
 from mazone.scenarios.config import make_config
+from mazone.scenarios.registry import build_scenario
 
 parser = argparse.ArgumentParser()
 parser.add_argument("scenario", choices=("intersection", "highway", "merge"))
@@ -29,7 +30,8 @@ if args.density is not None:
     cfg["traffic_density"] = args.density
 if args.right_of_way:
     cfg["right_of_way"] = args.right_of_way
-world = World(make_config(args.scenario, **cfg), num_worlds=args.worlds, seed=args.seed)
+config = make_config(args.scenario, **cfg)
+world = World(config, num_worlds=args.worlds, seed=args.seed, scenario=build_scenario(config))
 world.reset(seed=args.seed, warmup_s=0.0)
 collisions = 0
 for _ in range(args.steps):

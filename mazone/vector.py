@@ -16,9 +16,11 @@ import gymnasium
 import numpy as np
 import torch
 
+from mazone.core.config import ScenarioConfig
 from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World
-from mazone.scenarios.config import ScenarioConfig, load_toml, make_config
+from mazone.scenarios.config import load_toml, make_config
+from mazone.scenarios.registry import build_scenario
 
 
 def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) -> ScenarioConfig:
@@ -114,7 +116,9 @@ class VectorEnv:
         if self.config.num_learned < 0:
             raise ValueError("num_learned must be >= 0")
         self.scenario = self.config.scenario
-        self.world = World(self.config, num_worlds, device, seed=0 if seed is None else seed)
+        self.world = World(
+            self.config, num_worlds, device, seed=0 if seed is None else seed, scenario=build_scenario(self.config)
+        )
         self.variant = Variant(self.world)
         self._seed = seed
         self.device = self.world.device

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from mazone.core.road import realize
+from mazone.core.geometry.road import realize
 
 if TYPE_CHECKING:
     from mazone.core.traffic import PairCompaction

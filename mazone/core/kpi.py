@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from mazone.core.road import wrap_to_pi
+from mazone.core.geometry.road import wrap_to_pi
 
 STATIONARY_SPEED = 0.5
 """Speed below which a car counts as stationary [m/s]."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mazone.core.road import RouteSet, realize
+from mazone.core.geometry.road import RouteSet, realize
 from mazone.core.state import VehicleState
 from mazone.core.traffic import as_float, fmask, self_infinity, smallest
 

@@ -31,10 +31,24 @@ import torch
 
 from mazone.core import rss
 from mazone.core.observation import ObservationSpec, feature_table
-from mazone.scenarios.config import CARINTERSECT_FEATURES
 
-CARINTERSECT_GROUPS = CARINTERSECT_FEATURES
-"""Selectable CarIntersect feature groups (``carintersect_features``)."""
+CARINTERSECT_FEATURES = (
+    "hull_position",
+    "hull_angle",
+    "car_speed",
+    "wheels_positions",
+    "track_sensor",
+    "road_sensor",
+    "finish_sensor",
+    "cross_road_sensor",
+    "collide_sensor",
+    "checkpoint_sensor",
+    "car_radar_1",
+    "car_radar_2",
+    "car_radar_3",
+    "time",
+)
+"""Selectable feature groups of the ``carintersect`` observation (``carintersect_features``)."""
 CARINTERSECT_DEFAULT = tuple(g for g in CARINTERSECT_FEATURES if g not in ("car_radar_1", "car_radar_2"))
 """Groups of the ``carintersect`` set when ``carintersect_features`` is not given (one radar)."""
 FINISH_DISTANCE = 5.0
@@ -664,4 +678,4 @@ def make_observation_set(cfg: Any, world: Any, actions: Any) -> ObservationSet:
     return SETS[cfg.observation](cfg, world, actions)
 
 
-__all__ = ["BEV_CHANNELS", "CARINTERSECT_GROUPS", "SETS", "ObservationSet", "StaticRoad", "make_observation_set"]
+__all__ = ["BEV_CHANNELS", "CARINTERSECT_FEATURES", "SETS", "ObservationSet", "StaticRoad", "make_observation_set"]

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import torch
 
 from mazone.core.collision import overlap_parts
-from mazone.core.road import ConflictTable, RouteSet, realize, take, wrap_to_pi
+from mazone.core.geometry.conflicts import ConflictTable
+from mazone.core.geometry.road import RouteSet, realize, take, wrap_to_pi
 from mazone.core.state import VehicleState
 
 INF = 1e6

@@ -17,7 +17,6 @@ from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation_sets import make_observation_set
-from mazone.scenarios.roundabout import RingYield
 
 
 class Variant:
@@ -46,10 +45,6 @@ class Variant:
         """Stepped inside the world's step (the compiled core: no graph call of its own)."""
         self.obs_set = make_observation_set(cfg, world, self.actions)
         self.last_kpis: dict[str, torch.Tensor] = {}
-        self.ring = RingYield(world) if world.scenario.name == "roundabout" else None
-        """The roundabout's entry gap acceptance (applied to the world's commands every step)."""
-        if self.ring is not None:
-            self.ring.apply()
 
     @property
     def masked(self) -> bool:
@@ -58,8 +53,6 @@ class Variant:
 
     def reset(self) -> None:
         """Forget every car (after ``world.reset``)."""
-        if self.ring is not None:
-            self.ring.apply()
         self.actions.reset()
         self.kpis.reset()
         self.obs_set.reset()
@@ -77,8 +70,6 @@ class Variant:
         if before is not None:
             res.terms.update(reward_terms.extra_terms(w, before, self.extra, self.actions.changed))
             res.reward = reward_mod.combine(res.terms, self.weights)
-        if self.ring is not None:
-            self.ring.apply()
         self.last_kpis = res.kpis
         self.obs_set.after_step()
         return res

@@ -18,12 +18,12 @@ import torch
 from mazone.core import native, traffic
 from mazone.core import reward as reward_mod
 from mazone.core.collision import neighbor_collisions
+from mazone.core.config import ScenarioConfig
 from mazone.core.dynamics import bicycle_step, clip_acceleration
+from mazone.core.geometry.road import wrap_to_pi
 from mazone.core.observation import Observer, make_spec
-from mazone.core.road import wrap_to_pi
+from mazone.core.scenario import ScenarioDef
 from mazone.core.state import VehicleState
-from mazone.scenarios.config import ScenarioConfig
-from mazone.scenarios.registry import build_scenario
 
 EVENT_NONE, EVENT_COLLISION, EVENT_OFF_ROAD, EVENT_ARRIVED, EVENT_TIMEOUT = range(5)
 EVENT_NAMES = ("none", "collision", "off_road", "arrived", "timeout")
@@ -223,9 +223,19 @@ class World:
         num_worlds: number of independent worlds ``W``.
         device: torch device.
         seed: seed of the world's random generator.
+        scenario: the compiled scenario of ``cfg`` (:func:`mazone.scenarios.registry.build_scenario`),
+            on any device.
     """
 
-    def __init__(self, cfg: ScenarioConfig, num_worlds: int, device: str | torch.device = "cpu", seed: int = 0) -> None:
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        num_worlds: int,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        *,
+        scenario: ScenarioDef,
+    ) -> None:
         seed = check_seed(seed)
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, numbers.Integral) or num_worlds < 1:
             raise ValueError(f"num_worlds must be an integer >= 1 (got {num_worlds!r})")
@@ -239,7 +249,9 @@ class World:
         self.num_slots = cfg.num_learned + cfg.num_scripted
         if self.num_slots < 1:
             raise ValueError("num_learned + num_scripted must be >= 1")
-        self.scenario = build_scenario(cfg).to(self.device)
+        if scenario.name != cfg.scenario:
+            raise ValueError(f"scenario {scenario.name!r} does not match the config's scenario {cfg.scenario!r}")
+        self.scenario = scenario.to(self.device)
         self.routes = self.scenario.routes
         self.params = traffic.IDMParams()
         self.dt = float(cfg.dt)
@@ -308,8 +320,13 @@ class World:
         self._cache: dict[str, Any] = {"pair_overflow": None, "yield_before": self.must_yield}
         if not cfg.compile:
             self._refresh_control()
-            return
-        try:  # the first graphs compile here: a machine without a working C++ compiler fails now
+        else:
+            self._build_compiled()
+        self._apply_rules()
+
+    def _build_compiled(self) -> None:
+        """``compile``: the graphs, built now: a machine without a working C++ compiler fails here."""
+        try:
             self._compile()
             self._refresh_control()
             self._precompile_spawns()
@@ -322,6 +339,14 @@ class World:
                 f"{': ' + lines[0] if lines else ''}). Inductor needs a working C++ compiler; "
                 "without one, run the eager engine: compile=False (mazone train: --no-compile)"
             ) from exc
+
+    def _apply_rules(self) -> None:
+        """The scenario's own rules (:class:`mazone.core.scenario.ScenarioRule`) on the scripted
+        commands just computed."""
+        for rule in self.scenario.rules:
+            self.ctl.accel, hold = rule.apply(self.state, self.routes, self.params, self.ctl.accel, self.dt)
+            self.must_yield = self.must_yield | hold
+            self.ctl.must_yield = self.must_yield
 
     def _compile(self) -> None:
         """``compile``: the step up to the spawns (:meth:`_core`: dynamics with the route
@@ -371,6 +396,7 @@ class World:
                 mask[:, slot] = True
                 self.spawn_learned(mask, candidates=n_cells, dense=False)
         self._refresh_control()
+        self._apply_rules()
 
     # ------------------------------------------------------------------ control
     def scripted_control(self, dense: bool = False) -> traffic.Control:
@@ -687,6 +713,7 @@ class World:
         if changes:
             self.stats["lane_changes"] += changes[0]
         self._spawn_scripted()
+        self._apply_rules()
         return result
 
     def _outcome(self, s_before: torch.Tensor, hit: torch.Tensor) -> tuple[dict[str, Any], torch.Tensor]:

@@ -19,6 +19,7 @@ from pettingzoo import ParallelEnv
 
 from mazone.core.variant import Variant
 from mazone.core.world import EVENT_NAMES, World, check_seed
+from mazone.scenarios.registry import build_scenario
 from mazone.vector import resolve_config
 
 STATE_FEATURES = ("present", "x", "y", "cos_h", "sin_h", "speed", "learned")
@@ -65,7 +66,7 @@ class DrivingParallelEnv(ParallelEnv):
             config["render_mode"] = render_mode
         self.config = resolve_config(scenario, num_learned=num_learned, **config)
         self.render_mode = self.config.render_mode
-        self.world = World(self.config, 1, "cpu", seed=0)
+        self.world = World(self.config, 1, "cpu", seed=0, scenario=build_scenario(self.config))
         self.variant = Variant(self.world)
         spec = self.variant.obs_set.spec
         self.feature_names = spec.names

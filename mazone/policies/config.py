@@ -16,7 +16,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from mazone.scenarios.config import coerce_number_field, plain_number
+from mazone.core.config import coerce_number_field, plain_number
 from mazone.tomlfile import read_toml
 
 if sys.version_info >= (3, 11):
@@ -312,7 +312,7 @@ def default_config(scenario: str) -> TrainConfig:
 
 def _engine_action_types() -> tuple[str, ...]:
     """Action types the installed engine accepts (the highway default prefers ``"meta"``)."""
-    from mazone.scenarios.config import ACTION_TYPES
+    from mazone.core.config import ACTION_TYPES
 
     return tuple(ACTION_TYPES)
 

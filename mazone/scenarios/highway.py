@@ -11,8 +11,8 @@ from __future__ import annotations
 import torch
 from highway_env.road.road import RoadNetwork
 
-from mazone.core.road import RouteSpec, compile_routes
-from mazone.scenarios.base import ScenarioDef, pad_rows
+from mazone.core.geometry.road import RouteSpec, compile_routes
+from mazone.core.scenario import ScenarioDef, pad_rows
 from mazone.scenarios.config import HighwayConfig
 
 _CACHE: dict[tuple, ScenarioDef] = {}

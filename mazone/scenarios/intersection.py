@@ -15,8 +15,9 @@ import torch
 from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.road.road import RoadNetwork
 
-from mazone.core.road import RouteSpec, build_conflicts, compile_routes
-from mazone.scenarios.base import ScenarioDef, pad_rows
+from mazone.core.geometry.conflicts import build_conflicts
+from mazone.core.geometry.road import RouteSpec, compile_routes
+from mazone.core.scenario import ScenarioDef, pad_rows
 from mazone.scenarios.config import IntersectionConfig
 
 TURNS = {"right": -1, "straight": 2, "left": 1}

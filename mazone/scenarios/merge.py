@@ -5,7 +5,7 @@ Routes: lane 0 (left) and lane 1 (right) from ``a`` to ``d`` (lane changes betwe
 ramp ``j -> k -> b`` continued by a straight merge lane that mazone adds from the end of the ramp
 into lane 1 over the 80 m merge section (highway-env's own ramp ends at an obstacle; its vehicles
 change lanes). Ramp cars yield at the start of the merge section to lane-1 traffic (the conflict
-machinery of :func:`mazone.core.road.build_conflicts`, with the highway lane having priority).
+machinery of :func:`mazone.core.geometry.conflicts.build_conflicts`, with the highway lane having priority).
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ from highway_env.envs.merge_env import MergeEnv
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from mazone.core.road import RouteSpec, build_conflicts, compile_routes
-from mazone.scenarios.base import ScenarioDef, pad_rows
+from mazone.core.geometry.conflicts import build_conflicts
+from mazone.core.geometry.road import RouteSpec, compile_routes
+from mazone.core.scenario import ScenarioDef, pad_rows
 from mazone.scenarios.config import MergeConfig
 
 MERGE_LANE = ("b", "c", 3)

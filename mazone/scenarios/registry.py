@@ -7,7 +7,7 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mazone.scenarios.base import ScenarioDef
+from mazone.core.scenario import ScenarioDef
 from mazone.scenarios.config import CONFIGS, ScenarioConfig
 
 

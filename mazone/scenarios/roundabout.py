@@ -10,12 +10,15 @@ connector lane at each entry and exit so that every route is one continuous poly
 Right of way: circulating cars have priority. A car approaching the ring holds at its stop line
 (:data:`STOP_BEFORE` before the end of its access lane) while a car on the ring would reach its
 merge point before it has entered and cleared it plus :data:`GAP_TIME` (:class:`RingYield`, batched
-gap acceptance applied to the scripted commands); cars sharing the ring follow each other by IDM.
+gap acceptance: the scenario rule the world applies to the scripted commands); cars sharing the
+ring follow each other by IDM.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -24,9 +27,12 @@ from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from mazone.core import traffic
-from mazone.core.road import RouteSpec, compile_routes
-from mazone.scenarios.base import ScenarioDef, pad_rows
+from mazone.core.geometry.road import RouteSet, RouteSpec, compile_routes
+from mazone.core.scenario import ScenarioDef, pad_rows
 from mazone.scenarios.config import RoundaboutConfig
+
+if TYPE_CHECKING:
+    from mazone.core.state import VehicleState
 
 RING = ("se", "ex", "ee", "nx", "ne", "wx", "we", "sx")
 """Ring nodes in driving order (entries at even, exits at odd positions)."""
@@ -47,6 +53,10 @@ GAP_TIME = 2.0
 """Accepted time gap to a circulating car [s]."""
 ENTRY_SPEED = 3.0
 """Lowest speed assumed for a car entering the ring [m/s]."""
+APPROACH_RANGE = 60.0
+"""A car yields to the ring from this far before its stop line [m]."""
+STOP_DECEL = 5.0
+"""Deceleration [m/s^2] at which a car must still be able to stop at its line to yield."""
 
 _CACHE: dict[tuple, ScenarioDef] = {}
 
@@ -138,22 +148,29 @@ def build(cfg: RoundaboutConfig) -> ScenarioDef:
         off_road_lateral=4.0,
         speed_scale=15.0,
         extent=(-180.0, 180.0, -180.0, 180.0),
+        rules=(RingYield.from_routes(routes, net),),
     )
     _CACHE[key] = sd
     return sd
 
 
+@dataclass(frozen=True)
 class RingYield:
-    """Batched gap acceptance at the ring's entries, for every car of a roundabout world.
+    """Batched gap acceptance at the ring's entries, for every car of a roundabout world (a
+    :class:`mazone.core.scenario.ScenarioRule`).
 
-    ``merge_s[a]``: arc length of route ``a``'s merge point (start of its first ring lane);
-    ``pass_s[a, b]``: arc length at which route ``b`` passes that point (``nan``: never).
+    Attributes:
+        merge_s: ``[R]`` arc length [m] of each route's merge point (start of its first ring lane).
+        pass_s: ``[R, R]`` arc length [m] at which route ``b`` passes route ``a``'s merge point
+            (``nan``: never).
     """
 
-    def __init__(self, world: object) -> None:
-        routes = world.routes  # type: ignore[attr-defined]
-        net = world.scenario.network  # type: ignore[attr-defined]
-        self.world = world
+    merge_s: torch.Tensor
+    pass_s: torch.Tensor
+
+    @classmethod
+    def from_routes(cls, routes: RouteSet, net: RoadNetwork) -> RingYield:
+        """The merge points and passing arc lengths of the roundabout's ``routes`` on ``net``."""
         specs = routes.specs
         r_n = len(specs)
         merge = np.zeros(r_n)
@@ -168,19 +185,23 @@ class RingYield:
                     m = sb.lanes.index(into)
                     passing[a, b] = float(np.sum([net.get_lane(k).length for k in sb.lanes[: m + 1]]))
         dev = routes.points.device
-        self.merge_s = torch.as_tensor(merge, dtype=torch.float32, device=dev)
-        self.pass_s = torch.as_tensor(passing, dtype=torch.float32, device=dev)
+        return cls(
+            merge_s=torch.as_tensor(merge, dtype=torch.float32, device=dev),
+            pass_s=torch.as_tensor(passing, dtype=torch.float32, device=dev),
+        )
 
-    def must_yield(self) -> torch.Tensor:
+    def to(self, device: torch.device | str) -> RingYield:
+        """The rule with its tables on ``device``."""
+        return RingYield(merge_s=self.merge_s.to(device), pass_s=self.pass_s.to(device))
+
+    def must_yield(self, st: VehicleState, routes: RouteSet, p: traffic.IDMParams) -> torch.Tensor:
         """``[W, V]`` cars that must hold at their stop line now."""
-        w = self.world
-        st, routes, p = w.state, w.routes, w.params  # type: ignore[attr-defined]
         half = st.length / 2
         front = st.s + half
         merge = self.merge_s[st.route]
         stop = routes.stop_s[st.route]
-        approaching = st.alive & (front < merge + 0.5) & (front > stop - 60.0)
-        can_stop = (stop - p.stop_margin - front) > st.speed**2 / (2 * 5.0) - 0.5
+        approaching = st.alive & (front < merge + 0.5) & (front > stop - APPROACH_RANGE)
+        can_stop = (stop - p.stop_margin - front) > st.speed**2 / (2 * STOP_DECEL) - 0.5
         r_n = routes.num_routes
         pass_j = self.pass_s.reshape(-1)[st.route.unsqueeze(2) * r_n + st.route.unsqueeze(1)]  # [W, i, j]
         d_j = pass_j - (st.s + half).unsqueeze(1)  # j's front to i's merge point
@@ -196,12 +217,11 @@ class RingYield:
         conflict = near & (t_j < (t_i + GAP_TIME).unsqueeze(2))
         return approaching & can_stop & conflict.any(-1)
 
-    def apply(self) -> torch.Tensor:
-        """Hold the yielding cars: limit the world's cached commands by IDM braking to the stop line;
-        marks them in ``world.must_yield``. Returns the mask ``[W, V]``."""
-        w = self.world
-        st, routes, p, ctl = w.state, w.routes, w.params, w.ctl  # type: ignore[attr-defined]
-        yield_ = self.must_yield()
+    def apply(
+        self, st: VehicleState, routes: RouteSet, p: traffic.IDMParams, accel: torch.Tensor, dt: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Hold the yielding cars: ``accel`` limited by IDM braking to the stop line, and the cars held."""
+        yield_ = self.must_yield(st, routes, p)
         if bool(yield_.any()):
             stop = routes.stop_s[st.route]
             d = (stop - st.s).clamp(min=0.05)
@@ -209,11 +229,9 @@ class RingYield:
             a_stop = traffic.idm_free(st.speed, v_des, p) - traffic.idm_interaction(
                 st.speed, st.speed, d, st.time_wanted, st.length / 2 + p.stop_margin, p
             )
-            a_stop = torch.maximum(a_stop.clamp(-p.brake_max, p.acc_max), -st.speed.clamp(min=0) / w.dt)
-            ctl.accel = torch.where(yield_, torch.minimum(ctl.accel, a_stop), ctl.accel)
-        w.must_yield = w.must_yield | yield_
-        ctl.must_yield = w.must_yield
-        return yield_
+            a_stop = torch.maximum(a_stop.clamp(-p.brake_max, p.acc_max), -st.speed.clamp(min=0) / dt)
+            accel = torch.where(yield_, torch.minimum(accel, a_stop), accel)
+        return accel, yield_
 
 
 __all__ = ["RING", "TURN_KINDS", "RingYield", "build", "make_network"]

@@ -9,10 +9,11 @@ import torch
 
 from mazone.core.world import World
 from mazone.scenarios.config import make_config
+from mazone.scenarios.registry import build_scenario
 
 
 def _run(cfg, worlds, steps, seed=0):
-    w = World(cfg, num_worlds=worlds, seed=seed)
+    w = World(cfg, num_worlds=worlds, seed=seed, scenario=build_scenario(cfg))
     w.reset(seed=seed, warmup_s=0.0)
     collisions = 0
     for _ in range(steps):
@@ -43,7 +44,8 @@ def test_highway_traffic_changes_lanes_without_collisions():
 
 def _two_cars(routes, s, speed, v0, **cfg):
     """A one-world intersection with exactly two scripted cars placed on ``routes`` at ``s``."""
-    w = World(make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, **cfg), 1, seed=0)
+    config = make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, **cfg)
+    w = World(config, 1, seed=0, scenario=build_scenario(config))
     w.reset(seed=0, warmup_s=0.0)
     w._place_rows(
         torch.tensor([0, 0]),  # world 0, slots 0 and 1
@@ -86,7 +88,7 @@ def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
     from mazone.core import snapshot
 
     cfg = make_config(scenario, num_learned=4)
-    base = World(cfg, num_worlds=6, seed=2)
+    base = World(cfg, num_worlds=6, seed=2, scenario=build_scenario(cfg))
     base.reset(seed=2)
     for _ in range(20):
         base.step(torch.zeros(6, 4), torch.zeros(6, 4))
@@ -99,7 +101,7 @@ def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
         # eager rows; every slot; then the respawning slots first in a fixed number of rows (the
         # compiled engine's above DENSE_SPAWN_ROWS, run eagerly here): all 24 slots, 20, exactly them
         for mode in (False, True, 24, 20, "exact"):
-            w = World(cfg, num_worlds=6, seed=2)
+            w = World(cfg, num_worlds=6, seed=2, scenario=build_scenario(cfg))
             snapshot.load_state_dict(w, saved)
             w.state.alive[:, :4] &= ~mask
             if isinstance(mode, bool):
@@ -148,7 +150,8 @@ def test_a_scripted_arrival_enters_slow_enough_to_stop_behind_a_standing_car():
     """A standing car 70 m past a highway entry (beyond the 60 m within which an arrival takes the
     leader's speed): the arrival enters at most at sqrt(2 b (70 m - 15 m)), b the IDM's comfortable
     deceleration, not at the 30 m/s limit (the merge ramp's queue crashes before this bound)."""
-    w = World(make_config("highway", num_learned=0, num_scripted=2, traffic_density=0.0), 1, seed=0)
+    config = make_config("highway", num_learned=0, num_scripted=2, traffic_density=0.0)
+    w = World(config, 1, seed=0, scenario=build_scenario(config))
     w.reset(seed=0, warmup_s=0.0)
     entries = w.scenario.entry_routes
     route = int(entries[1, 0])

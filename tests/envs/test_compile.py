@@ -63,7 +63,8 @@ def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
     batches do), the compiled engine's graphs store them into buffers (inductor's
     ``force_stride_order`` prim) and it still follows the eager one over an episode. (The torch
     pair code: the native kernels take the per-car tensors as they are.)"""
-    from mazone.core import native, road, world
+    from mazone.core import native, world
+    from mazone.core.geometry import road
 
     monkeypatch.setattr(native, "usable", lambda x: False)
     monkeypatch.setattr(road, "REALIZE_MIN_NUMEL", 0)
@@ -243,12 +244,14 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_ro
     from mazone.core import snapshot, world
     from mazone.core.world import World
     from mazone.scenarios.config import make_config
+    from mazone.scenarios.registry import build_scenario
 
     monkeypatch.setattr(world, "DENSE_SPAWN_ROWS", dense_rows)
     monkeypatch.setattr(world, "SPAWN_BUCKET_ROWS", bucket_rows)
     monkeypatch.setattr(world, "ARRIVAL_BUCKET_WORLDS", arrival_worlds)
 
-    eager, compiled = (World(make_config("intersection", num_learned=2, compile=c), 4, seed=5) for c in (False, True))
+    cfgs = [make_config("intersection", num_learned=2, compile=c) for c in (False, True)]
+    eager, compiled = (World(c, 4, seed=5, scenario=build_scenario(c)) for c in cfgs)
     assert all(torch.equal(v, getattr(compiled.state, k)) for k, v in vars(eager.state).items())
     eager.reset(seed=5)
     for _ in range(10):
@@ -301,7 +304,7 @@ def test_realize_computes_a_buffer_only_under_compile():
     the realized tensor is a buffer of its own, the inlined one is not."""
     import torch
 
-    from mazone.core.road import REALIZE_MIN_NUMEL, realize
+    from mazone.core.geometry.road import REALIZE_MIN_NUMEL, realize
 
     x = torch.randn(4, REALIZE_MIN_NUMEL // 4)
     assert realize(x) is x
@@ -367,6 +370,7 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction,
     from mazone.core import native, traffic
     from mazone.core.world import World
     from mazone.scenarios.config import make_config
+    from mazone.scenarios.registry import build_scenario
 
     monkeypatch.setattr(native, "usable", lambda x: False)  # the torch code's lists (the kernel has none)
     monkeypatch.setattr(traffic, "CROSSING_ROWS", fraction)
@@ -380,7 +384,7 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction,
             return fn()
 
     def scene(dense):  # tests/core/test_traffic.py::test_a_car_stopped_in_the_junction_waits_for_a_crossing_car
-        w = run(lambda: World(cfg, 1, seed=0), dense)
+        w = run(lambda: World(cfg, 1, seed=0, scenario=build_scenario(cfg)), dense)
         run(lambda: w.reset(seed=0, warmup_s=0.0), dense)
         args = ([[6, 10]], [[104.4, 111.0]], [[0.0, 3.64]], [[10.0, 10.0]], [[1.5, 1.5]])
         args = tuple([a[0][::-1]] if swap else a for a in args)

@@ -6,13 +6,14 @@ import torch
 from mazone.core.variant import Variant
 from mazone.core.world import World
 from mazone.scenarios.config import make_config
+from mazone.scenarios.registry import build_scenario
 
 
 def make(scenario="highway", num_scripted=6, **cfg):
     """One empty world (no spawning) with ``num_learned`` learned slots."""
     cfg.setdefault("num_learned", 1)
     config = make_config(scenario, num_scripted=num_scripted, traffic_density=0.0, **cfg)
-    world = World(config, 1, "cpu", seed=0)
+    world = World(config, 1, "cpu", seed=0, scenario=build_scenario(config))
     world.reset(seed=0, warmup_s=0.0, spawn_learned=False)
     return world, Variant(world)
 

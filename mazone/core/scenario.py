@@ -1,14 +1,43 @@
-"""What a scenario hands the engine: a road network, compiled routes and spawn rules."""
+"""What a scenario hands the engine: a road network, compiled routes, spawn cells and its rules.
+
+The core never imports a scenario: :mod:`mazone.scenarios` builds a :class:`ScenarioDef`, the
+front-ends pass it to :class:`mazone.core.world.World`, and the world applies the rules the
+scenario declares (:class:`ScenarioRule`) to its scripted commands.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import torch
 from highway_env.road.road import RoadNetwork
 
-from mazone.core.road import ConflictTable, RouteSet
+from mazone.core.geometry.conflicts import ConflictTable
+from mazone.core.geometry.road import RouteSet
+
+if TYPE_CHECKING:
+    from mazone.core.state import VehicleState
+    from mazone.core.traffic import IDMParams
+
+
+class ScenarioRule(Protocol):
+    """A traffic rule of one scenario that the generic controllers do not know (the roundabout's
+    entry gap acceptance). The world applies it whenever it has computed its scripted commands for
+    the next step: at the end of its construction, of ``World.reset`` and of ``World.step``."""
+
+    def to(self, device: torch.device | str) -> ScenarioRule:
+        """The rule with its tables on ``device``."""
+        ...
+
+    def apply(
+        self, state: VehicleState, routes: RouteSet, params: IDMParams, accel: torch.Tensor, dt: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(accel, hold)``: the scripted accelerations ``accel`` ``[W, V]`` [m/s^2] of the next
+        step of ``dt`` [s] as the rule limits them, and the cars ``[W, V]`` it holds at their stop
+        line (added to the world's ``must_yield``)."""
+        ...
 
 
 @dataclass
@@ -50,11 +79,11 @@ class ScenarioDef:
     control_neighbors: int = 10
     """How many nearest cars (by centre distance) the scripted controllers of each car look at
     (leaders, right of way, MOBIL, emergency braking), and the collision test."""
+    rules: tuple[ScenarioRule, ...] = ()
+    """The scenario's own traffic rules, applied by the world in this order."""
 
     def to(self, device: torch.device | str) -> ScenarioDef:
-        def mv(x: object) -> object:
-            return x.to(device) if isinstance(x, torch.Tensor) else x
-
+        """The scenario with every tensor on ``device``."""
         conf = self.conflicts
         if conf is not None:
             conf = ConflictTable(**{k: v.to(device) for k, v in vars(conf).items()})
@@ -63,7 +92,7 @@ class ScenarioDef:
             network=self.network,
             routes=self.routes.to(device),
             conflicts=conf,
-            lane_neighbors=mv(self.lane_neighbors),  # type: ignore[arg-type]
+            lane_neighbors=None if self.lane_neighbors is None else self.lane_neighbors.to(device),
             entry_routes=self.entry_routes.to(device),
             learned_routes=self.learned_routes.to(device),
             learned_cells=self.learned_cells.to(device),
@@ -73,6 +102,7 @@ class ScenarioDef:
             extent=self.extent,
             junction_area=self.junction_area,
             control_neighbors=self.control_neighbors,
+            rules=tuple(rule.to(device) for rule in self.rules),
         )
 
 
