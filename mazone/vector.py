@@ -17,8 +17,9 @@ import numpy as np
 import torch
 
 from mazone.core.config import ScenarioConfig
+from mazone.core.outcome import EVENT_NAMES
 from mazone.core.variant import Variant
-from mazone.core.world import EVENT_NAMES, World
+from mazone.core.world import World
 from mazone.scenarios.config import load_toml, make_config
 from mazone.scenarios.registry import build_scenario
 

@@ -15,14 +15,14 @@ from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
 from mazone.core.observation_sets import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES
-from mazone.core.reward import PRESETS, validate_reward_spec
+from mazone.core.rewards.presets import PRESETS, validate_reward_spec
 
 ACTION_TYPES = ("continuous", "steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "maneuver")
 """``action_type`` choices (see :mod:`mazone.core.actions`)."""
 OBSERVATIONS = ("default", "carintersect", "highway_paper", "bev", "vector+bev")
 """``observation`` choices (see :mod:`mazone.core.observation_sets`)."""
 REWARD_PRESETS = tuple(PRESETS)
-"""``reward`` preset names (see :mod:`mazone.core.reward`)."""
+"""``reward`` preset names (see :mod:`mazone.core.rewards.presets`)."""
 
 
 def config_field(
@@ -104,7 +104,7 @@ class ScenarioConfig:
     action_type: str = config_field("continuous", "action space of learned cars", choices=ACTION_TYPES)
     observation: str = config_field("default", "observation feature set", choices=OBSERVATIONS)
     reward: Any = config_field(
-        "default", "reward preset name, or a dict of term name -> weight (see mazone.core.reward)"
+        "default", "reward preset name, or a dict of term name -> weight (see mazone.core.rewards.presets)"
     )
     max_steps: int = config_field(600, "steps after which a learned car's episode is truncated", range=(1, 100_000))
     dt: float = config_field(0.1, "simulation and policy step [s]", range=(0.01, 1.0))

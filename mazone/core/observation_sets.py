@@ -198,7 +198,7 @@ class CarIntersectSet(VectorSet):
     raster); ``finish_sensor``: a car point within :data:`FINISH_DISTANCE` of the goal;
     ``cross_road_sensor``: a car point past the stop line inside the intersection;
     ``collide_sensor``: the car overlapped another in the last step; ``checkpoint_sensor``: the
-    next checkpoint (:mod:`mazone.core.reward_terms`) in the ego frame [m]; ``car_radar_N``: the
+    next checkpoint (:mod:`mazone.core.rewards.paper_terms`) in the ego frame [m]; ``car_radar_N``: the
     N nearest cars, each (present, distance / 60 m, sin / cos of the bearing, sin / cos of the
     angle between the velocity vectors); ``time``: sin t, sin 2t, sin 3t of the car's age in steps.
     """
@@ -210,7 +210,7 @@ class CarIntersectSet(VectorSet):
         self.road = StaticRoad(world)
         xmin, xmax, ymin, ymax = world.scenario.extent
         vmax = 2 * world.scenario.speed_scale
-        from mazone.core.reward_terms import CHECKPOINTS
+        from mazone.core.rewards.paper_terms import CHECKPOINTS
 
         trip = float((world.routes.arrive_s - world.routes.spawn_s).max())
         cp = trip / CHECKPOINTS * 2.0
@@ -284,7 +284,7 @@ class CarIntersectSet(VectorSet):
         parts["cross_road_sensor"] = inside.any(-1, keepdim=True).float()
         parts["collide_sensor"] = w.hit[:, :n_l].unsqueeze(-1).float()
         if "checkpoint_sensor" in need:
-            from mazone.core.reward_terms import CHECKPOINTS
+            from mazone.core.rewards.paper_terms import CHECKPOINTS
 
             start = self._learned("start_s")
             trip = (goal - start).clamp(min=1.0)

@@ -12,11 +12,11 @@ from typing import Any
 
 import torch
 
-from mazone.core import reward as reward_mod
-from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation_sets import make_observation_set
+from mazone.core.rewards import paper_terms
+from mazone.core.rewards.presets import BASE_TERMS, EXTRA_TERMS, combine
 
 
 class Variant:
@@ -38,8 +38,8 @@ class Variant:
         self.actions = make_adapter(cfg.action_type, world)
         self.action_names = ACTION_NAMES[cfg.action_type]
         self.weights = dict(world.weights)
-        self.extra = tuple(t for t in reward_mod.EXTRA_TERMS if self.weights.get(t, 0.0) != 0.0)
-        self.term_names = reward_mod.BASE_TERMS + self.extra
+        self.extra = tuple(t for t in EXTRA_TERMS if self.weights.get(t, 0.0) != 0.0)
+        self.term_names = BASE_TERMS + self.extra
         self._need_rss = "overtaking" in self.extra
         self.kpis = KpiTracker(world)
         """Stepped inside the world's step (the compiled core: no graph call of its own)."""
@@ -65,11 +65,11 @@ class Variant:
         """
         w = self.world
         accel, steer = self.actions.command(actions)
-        before = reward_terms.snapshot(w, self._need_rss) if self.extra else None
+        before = paper_terms.snapshot(w, self._need_rss) if self.extra else None
         res = w.step(accel, steer, kpi=self.kpis)
         if before is not None:
-            res.terms.update(reward_terms.extra_terms(w, before, self.extra, self.actions.changed))
-            res.reward = reward_mod.combine(res.terms, self.weights)
+            res.terms.update(paper_terms.extra_terms(w, before, self.extra, self.actions.changed))
+            res.reward = combine(res.terms, self.weights)
         self.last_kpis = res.kpis
         self.obs_set.after_step()
         return res

@@ -17,8 +17,9 @@ import numpy as np
 import torch
 from pettingzoo import ParallelEnv
 
+from mazone.core.outcome import EVENT_NAMES
 from mazone.core.variant import Variant
-from mazone.core.world import EVENT_NAMES, World, check_seed
+from mazone.core.world import World, check_seed
 from mazone.scenarios.registry import build_scenario
 from mazone.vector import resolve_config
 

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from mazone.core.world import EVENT_NAMES, check_seed
+from mazone.core.outcome import EVENT_NAMES
+from mazone.core.world import check_seed
 from mazone.policies.loader import Policy, load_policy
 
 

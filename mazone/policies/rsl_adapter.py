@@ -32,7 +32,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from mazone.core.world import EVENT_NAMES
+from mazone.core.outcome import EVENT_NAMES
 from mazone.policies.networks import ACTION_MASK_GROUP
 
 OUTCOME_KEYS = {

@@ -47,7 +47,7 @@ def _two_cars(routes, s, speed, v0, **cfg):
     config = make_config("intersection", num_learned=0, num_scripted=2, traffic_density=0.0, **cfg)
     w = World(config, 1, seed=0, scenario=build_scenario(config))
     w.reset(seed=0, warmup_s=0.0)
-    w._place_rows(
+    w.spawner.place_rows(
         torch.tensor([0, 0]),  # world 0, slots 0 and 1
         torch.tensor([0, 1]),
         torch.ones(2, dtype=torch.bool),
@@ -105,10 +105,10 @@ def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
             snapshot.load_state_dict(w, saved)
             w.state.alive[:, :4] &= ~mask
             if isinstance(mode, bool):
-                w.spawn_learned(mask, dense=mode)
+                w.spawner.learned(mask, dense=mode)
             else:
                 rows = int(mask.sum()) if mode == "exact" else mode
-                w._bucket_rows = lambda rows=rows: rows  # noqa: B023
+                w.spawner._bucket_rows = lambda rows=rows: rows  # noqa: B023
                 w.spawn_learned(mask)
             worlds.append(w)
         sparse = worlds[0]
@@ -156,7 +156,7 @@ def test_a_scripted_arrival_enters_slow_enough_to_stop_behind_a_standing_car():
     entries = w.scenario.entry_routes
     route = int(entries[1, 0])
     s0 = float(w.routes.spawn_s[route])
-    w._place_rows(
+    w.spawner.place_rows(
         torch.tensor([0]),  # world 0, slot 0
         torch.tensor([0]),
         torch.ones(1, dtype=torch.bool),
@@ -170,7 +170,7 @@ def test_a_scripted_arrival_enters_slow_enough_to_stop_behind_a_standing_car():
     arrive = torch.zeros(1, entries.shape[0], dtype=torch.bool)
     arrive[0, 1] = True
     u = torch.zeros(4, 1, entries.shape[0])  # the entry's first route, v0 = 1 (the speed limit)
-    placed, mask = w._spawn_scripted_rows(torch.tensor([0]), arrive, u, dense=False)
+    placed, mask = w.spawner._scripted_rows(torch.tensor([0]), arrive, u, dense=False)
     assert int(placed) == 1 and bool(mask[0, 1])
     b = -w.params.comfort_acc_min
     assert float(w.state.speed[0, 1]) == pytest.approx((2 * b * (70.0 - 15.0)) ** 0.5, rel=1e-5)
@@ -178,7 +178,7 @@ def test_a_scripted_arrival_enters_slow_enough_to_stop_behind_a_standing_car():
     w.state.alive[0, 1] = False
     w.state.s[0, 0] = s0 + 200.0
     w.state.x[0, 0] += 130.0
-    w._spawn_scripted_rows(torch.tensor([0]), arrive, u, dense=False)
+    w.spawner._scripted_rows(torch.tensor([0]), arrive, u, dense=False)
     assert float(w.state.speed[0, 1]) == pytest.approx(30.0)
 
 
@@ -220,7 +220,7 @@ def test_flagged_first_is_a_stable_sort_of_the_flags():
     stable argsort of ``~flags`` it replaces, along either dimension, for empty and full masks."""
     import torch
 
-    from mazone.core.world import flagged_first
+    from mazone.core.spawn import flagged_first
 
     gen = torch.Generator().manual_seed(0)
     for shape, dim in (((8192,), -1), ((1024,), 0), ((371, 8), 1), ((5, 900), 0), ((37, 8), 1), ((0,), -1)):

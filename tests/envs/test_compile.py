@@ -241,14 +241,14 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_ro
     with an arrival first, are checked in a graph of that size (more at once: every world)."""
     import torch
 
-    from mazone.core import snapshot, world
+    from mazone.core import snapshot, spawn
     from mazone.core.world import World
     from mazone.scenarios.config import make_config
     from mazone.scenarios.registry import build_scenario
 
-    monkeypatch.setattr(world, "DENSE_SPAWN_ROWS", dense_rows)
-    monkeypatch.setattr(world, "SPAWN_BUCKET_ROWS", bucket_rows)
-    monkeypatch.setattr(world, "ARRIVAL_BUCKET_WORLDS", arrival_worlds)
+    monkeypatch.setattr(spawn, "DENSE_SPAWN_ROWS", dense_rows)
+    monkeypatch.setattr(spawn, "SPAWN_BUCKET_ROWS", bucket_rows)
+    monkeypatch.setattr(spawn, "ARRIVAL_BUCKET_WORLDS", arrival_worlds)
 
     cfgs = [make_config("intersection", num_learned=2, compile=c) for c in (False, True)]
     eager, compiled = (World(c, 4, seed=5, scenario=build_scenario(c)) for c in cfgs)
@@ -267,7 +267,7 @@ def test_compiled_spawns_place_the_eager_cars(monkeypatch, dense_rows, bucket_ro
             w.state.alive[:, :2] &= ~mask
             regions = _compiled_regions(lambda: w.spawn_learned(mask))  # noqa: B023
             assert (regions > 0) == (w is compiled and (dense_rows > 0 or bucket_rows > 1))
-            w._spawn_scripted(rate=3.0)
+            w.spawner.scripted(rate=3.0)
         for name, value in vars(eager.state).items():
             assert torch.equal(value, getattr(compiled.state, name)), name
         assert torch.equal(eager.next_vid, compiled.next_vid) and eager.stats == compiled.stats
@@ -389,7 +389,7 @@ def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction,
         args = ([[6, 10]], [[104.4, 111.0]], [[0.0, 3.64]], [[10.0, 10.0]], [[1.5, 1.5]])
         args = tuple([a[0][::-1]] if swap else a for a in args)
         rows = (torch.tensor([0, 0]), torch.tensor([0, 1]), torch.ones(2, dtype=torch.bool))  # world 0, slots 0, 1
-        w._place_rows(*rows, *(torch.tensor(a[0]) for a in args), None)
+        w.spawner.place_rows(*rows, *(torch.tensor(a[0]) for a in args), None)
         run(w._refresh_control, dense)
         return w
 
@@ -418,7 +418,7 @@ def test_compiled_collision_list_finds_the_dense_hits(monkeypatch):
 
     import mazone
     from mazone.core import collision, native, traffic
-    from mazone.core.world import EVENT_COLLISION
+    from mazone.core.outcome import EVENT_COLLISION
 
     monkeypatch.setattr(native, "usable", lambda x: False)  # the torch code's lists (the kernel has none)
 

@@ -6,7 +6,7 @@ import torch
 from pettingzoo.test import parallel_api_test
 
 import mazone
-from mazone.core.reward import PRESETS
+from mazone.core.rewards.presets import PRESETS
 from mazone.envs import highway_v0, intersection_v0
 
 ACTION_TYPES = ["steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "maneuver"]

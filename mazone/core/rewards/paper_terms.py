@@ -109,7 +109,7 @@ def _right_lane_rel(world: Any, nb: Any) -> torch.Tensor:
 
 
 def extra_terms(world: Any, before: Before, names: tuple[str, ...], changed: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The terms ``names`` (a subset of :data:`mazone.core.reward.EXTRA_TERMS`) for this step."""
+    """The terms ``names`` (a subset of :data:`mazone.core.rewards.presets.EXTRA_TERMS`) for this step."""
     if not names:
         return {}
     st, routes, n_l, dt = world.state, world.routes, world.num_learned, world.dt

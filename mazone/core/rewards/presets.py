@@ -13,12 +13,12 @@ Default terms:
 - ``off_road``: 1 on the step the car leaves the road.
 - ``comfort``: ``(accel / 5)^2 + (jerk / 50)^2`` [-] with accel [m/s^2] and jerk [m/s^3].
 
-Seed-paper terms (:data:`EXTRA_TERMS`, computed by :mod:`mazone.core.reward_terms` only when their
+Seed-paper terms (:data:`EXTRA_TERMS`, computed by :mod:`mazone.core.rewards.paper_terms` only when their
 weight is non-zero; all are >= 0 so that the weight's sign says reward or penalty, as in the
 highway paper): see that module for each definition. Presets: ``default``; ``carintersect``
 (CarIntersect: +0.5 per checkpoint, +2 at the finish, -1 off track or crash; use ``max_steps=500``);
 ``acc_paper`` (highway paper Eq. 2); ``maneuver_paper`` (Eq. 3); ``carla_exp1`` .. ``carla_exp5``
-(CARLA paper Tables I-V, scaled as documented in :mod:`mazone.core.reward_terms`).
+(CARLA paper Tables I-V, scaled as documented in :mod:`mazone.core.rewards.paper_terms`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Any
 import torch
 
 BASE_TERMS = ("progress", "arrived", "collision", "off_road", "comfort")
-"""Terms the world computes on every step."""
+"""Terms the world computes on every step (:mod:`mazone.core.rewards.base`)."""
 EXTRA_TERMS = (
     "alive",
     "checkpoint",
@@ -51,7 +51,7 @@ EXTRA_TERMS = (
     "closer_small",
     "closer_large",
 )
-"""Terms of the seed papers' rewards (:mod:`mazone.core.reward_terms`)."""
+"""Terms of the seed papers' rewards (:mod:`mazone.core.rewards.paper_terms`)."""
 TERMS = BASE_TERMS + EXTRA_TERMS
 """Names of every reward term."""
 
