@@ -14,13 +14,13 @@ import numbers
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
-from mazone.core.observation_sets import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES
+from mazone.core.observation.carintersect import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES
 from mazone.core.rewards.presets import PRESETS, validate_reward_spec
 
 ACTION_TYPES = ("continuous", "steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "maneuver")
 """``action_type`` choices (see :mod:`mazone.core.actions`)."""
 OBSERVATIONS = ("default", "carintersect", "highway_paper", "bev", "vector+bev")
-"""``observation`` choices (see :mod:`mazone.core.observation_sets`)."""
+"""``observation`` choices (see :mod:`mazone.core.observation`)."""
 REWARD_PRESETS = tuple(PRESETS)
 """``reward`` preset names (see :mod:`mazone.core.rewards.presets`)."""
 

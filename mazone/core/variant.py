@@ -14,7 +14,7 @@ import torch
 
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
-from mazone.core.observation_sets import make_observation_set
+from mazone.core.observation.sets import make_observation_set
 from mazone.core.rewards import paper_terms
 from mazone.core.rewards.presets import BASE_TERMS, EXTRA_TERMS, combine
 
@@ -24,7 +24,7 @@ class Variant:
 
     Attributes:
         actions: the :class:`mazone.core.actions.ActionAdapter` of ``action_type``.
-        obs_set: the observation set of ``observation`` (:mod:`mazone.core.observation_sets`).
+        obs_set: the observation set of ``observation`` (:mod:`mazone.core.observation`).
         term_names: the reward terms reported (the engine's plus every weighted seed-paper term).
         kpis: the :class:`mazone.core.kpi.KpiTracker`.
     """

@@ -20,7 +20,7 @@ from mazone.core.collision import neighbor_collisions
 from mazone.core.config import ScenarioConfig
 from mazone.core.dynamics import bicycle_step, clip_acceleration
 from mazone.core.geometry.road import wrap_to_pi
-from mazone.core.observation import Observer, make_spec
+from mazone.core.observation.observer import Observer, make_spec
 from mazone.core.outcome import learned_outcome, scripted_leaving
 from mazone.core.rewards.base import base_terms
 from mazone.core.rewards.presets import combine, resolve_weights

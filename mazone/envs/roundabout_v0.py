@@ -4,7 +4,7 @@
 |---|---|
 | Agents | ``learned_<n>`` (a fresh name for every car that enters) |
 | Action space | by ``action_type`` (default ``Box(-1, 1, (2,))``, see :mod:`mazone.core.actions`) |
-| Observation space | by ``observation`` (default ``Box(-1, 1, (F,))``, see :mod:`mazone.core.observation_sets`) |
+| Observation space | by ``observation`` (default ``Box(-1, 1, (F,))``, see :mod:`mazone.core.observation`) |
 | Reward | named terms in ``infos[agent]["reward_terms"]`` (``reward`` preset or weights) |
 
 Arguments: ``num_learned`` (4), ``render_mode`` (None | "rgb_array" | "human") and every key of

@@ -6,7 +6,7 @@ import pytest
 import torch
 from variant_worlds import make, place
 
-from mazone.core.observation_sets import BEV_EGO_ROW
+from mazone.core.observation.bev import BEV_EGO_ROW
 
 
 def _obs(var):
