@@ -226,7 +226,7 @@ class VectorEnv:
     def scripted_actions(self) -> torch.Tensor:
         """The scripted controller's decision as actions of this env for every row (the
         ``scripted`` baseline and the imitation expert): ``[N, 2]`` for ``continuous``, ``[N]``
-        meta-action indices for ``meta`` (:meth:`mazone.core.actions.MetaActions.expert`)."""
+        meta-action indices for ``meta`` (:meth:`mazone.core.actions.meta.MetaActions.expert`)."""
         self._require_reset()
         if self.action_type == "meta":
             return self._flat(self.variant.actions.expert())

@@ -23,7 +23,7 @@ class Variant:
     """Adapters of ``world.cfg``'s variant keys around one :class:`mazone.core.world.World`.
 
     Attributes:
-        actions: the :class:`mazone.core.actions.ActionAdapter` of ``action_type``.
+        actions: the :class:`mazone.core.actions.base.ActionAdapter` of ``action_type``.
         obs_set: the observation set of ``observation`` (:mod:`mazone.core.observation`).
         term_names: the reward terms reported (the engine's plus every weighted seed-paper term).
         kpis: the :class:`mazone.core.kpi.KpiTracker`.

@@ -313,7 +313,7 @@ class DrivingParallelEnv(ParallelEnv):
     def scripted_actions(self) -> dict[str, Any]:
         """The scripted controller's action for every alive agent (the ``scripted`` baseline):
         ``[accel, steer]`` for ``continuous``, a meta-action index for ``meta``
-        (:meth:`mazone.core.actions.MetaActions.expert`)."""
+        (:meth:`mazone.core.actions.meta.MetaActions.expert`)."""
         if self.config.action_type == "meta":
             labels = self.variant.actions.expert()[0].numpy()
             return {n: int(labels[s]) for s, n in enumerate(self._slot_agent) if n in self.agents}

@@ -498,7 +498,7 @@ class HighwayEnvParallel(ParallelEnv):
         """A live agent's action as highway-env takes it; ``ValueError`` naming the agent for a
         wrong shape or type, NaN / inf, or a discrete index out of range or not whole (values
         outside a Box are clipped by highway-env, as in mazone's envs)."""
-        from mazone.core.actions import action_array
+        from mazone.core.actions.base import action_array
 
         space = self._action_space
         a = action_array(action, agent)

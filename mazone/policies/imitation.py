@@ -16,7 +16,7 @@ training reward.
 Everything runs on rsl-rl's own actor and critic modules (:attr:`rsl_rl.algorithms.PPO.actor`,
 ``.critic``), their observation normalizers included, through the rsl-rl adapter; the rollouts are
 seeded like the rest of the run. Experts exist for ``continuous`` actions (the scripted command
-itself) and ``meta`` actions (:meth:`mazone.core.actions.MetaActions.expert`: MOBIL lane choice and
+itself) and ``meta`` actions (:meth:`mazone.core.actions.meta.MetaActions.expert`: MOBIL lane choice and
 the target speed nearest to where the scripted command leads); for ``meta`` the policy's own
 loss is the cross-entropy of its logits.
 """

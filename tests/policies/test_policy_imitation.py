@@ -255,7 +255,7 @@ def test_meta_expert_brakes_before_it_changes_lanes():
     change (a policy that misses the change still brakes); lane changes happen elsewhere. The cars
     are driven by a policy that always presses FASTER, so that they close in on slower cars."""
     import mazone
-    from mazone.core.actions import META_EXPERT_HORIZON
+    from mazone.core.actions.meta import META_EXPERT_HORIZON
 
     env = mazone.vector_env("highway", num_worlds=32, num_learned=4, action_type="meta")
     env.reset(seed=5)
