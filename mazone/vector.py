@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -103,6 +103,9 @@ class VectorEnv:
             pass on steps where a car finishes); ``False``: ``info["final_observation"]`` is ``None``.
         **config: scenario config keys (see :mod:`mazone.scenarios.config`).
     """
+
+    state_fields: ClassVar[tuple[str, ...]] = ("world", "variant", "_critic", "_ids", "_raw", "_ready", "_seed")
+    """The engine state :meth:`state_dict` saves (:mod:`mazone.core.snapshot`)."""
 
     def __init__(
         self,

@@ -15,7 +15,7 @@ Per car, from its entry to its last step:
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -47,6 +47,9 @@ FLAG_NAMES = ("standing_still", "circling")
 
 class KpiTracker:
     """Running sums per learned slot; reset whenever a new car enters the slot."""
+
+    state_fields: ClassVar[tuple[str, ...]] = ("vid", "sums")
+    """The tracker's state (:mod:`mazone.core.snapshot`)."""
 
     def __init__(self, world: Any) -> None:
         self.world = world

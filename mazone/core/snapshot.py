@@ -1,60 +1,74 @@
 """Save and restore the complete mutable state of an engine front-end (for exact training resume).
 
-:func:`state_dict` walks the objects reachable from a root (a :class:`mazone.vector.VectorEnv`:
-its world, vehicle state, cached controls, variant, action adapter, KPI tracker, observation set)
-and collects every tensor, random-generator state and plain value by attribute path. The result
-holds only tensors, numbers, strings, lists and dicts, so it loads with
+Every object that holds state declares it: its class's ``state_fields`` names the attributes whose
+values change while it runs (tensors, random generators, plain values, string-keyed dicts of
+those, or objects that declare their own ``state_fields``; a non-frozen dataclass without the
+declaration stands for its public fields, e.g. :class:`mazone.core.state.VehicleState`).
+:func:`state_dict` collects them by attribute path (``world.state.x``, ``variant.kpis.sums``);
+the result holds only tensors, numbers, strings, lists and dicts, so it loads with
 ``torch.load(..., weights_only=True)``. :func:`load_state_dict` writes the values back into an
 object built with the same config: tensors in place when shape and dtype match (tensors shared
-between objects stay shared), otherwise rebound.
-
-Frozen dataclasses (configs, parameters) are immutable and skipped; so are caches (``_cache``,
-cleared after a load, and whatever an object's ``reset_caches()`` drops).
+between objects stay shared), otherwise rebound. Whatever an object derives from its state
+(``reset_caches()``, a ``_cache`` dict) is dropped after a load.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from collections.abc import Iterator
+from typing import Any, ClassVar, Protocol
 
 import torch
 
 _PLAIN = (bool, int, float, str, type(None))
-_SKIP = {"_cache"}
 
 
-def _walk(root: Any):  # noqa: ANN202
-    """Yield ``(path, owner, name, value)`` for the state attributes reachable from ``root``."""
-    seen: set[int] = set()
-    stack: list[tuple[str, Any]] = [("", root)]
-    while stack:
-        prefix, obj = stack.pop(0)
-        if id(obj) in seen:
-            continue
-        seen.add(id(obj))
-        for name, value in list(vars(obj).items()):
-            if name in _SKIP:
-                continue
-            path = f"{prefix}{name}"
-            if isinstance(value, (torch.Tensor, torch.Generator)) or isinstance(value, _PLAIN):
-                yield path, obj, name, value
-            elif isinstance(value, dict) and all(isinstance(k, str) for k in value):
-                if all(isinstance(v, (*_PLAIN, torch.Tensor)) for v in value.values()):
-                    yield path, obj, name, value
-            elif _is_state_object(value):
-                stack.append((path + ".", value))
+class Stateful(Protocol):
+    """An object whose mutable state is the attributes ``state_fields`` names."""
+
+    state_fields: ClassVar[tuple[str, ...]]
 
 
-def _is_state_object(value: Any) -> bool:
-    if not type(value).__module__.startswith("mazone.") or not hasattr(value, "__dict__"):
-        return False
-    if dataclasses.is_dataclass(value) and value.__dataclass_params__.frozen:  # type: ignore[attr-defined]
-        return False
-    return True
+def _fields_of(obj: object) -> tuple[str, ...]:
+    """The declared state attributes of ``obj`` (a dataclass's public fields by default)."""
+    declared = getattr(type(obj), "state_fields", None)
+    if declared is not None:
+        return tuple(declared)
+    if dataclasses.is_dataclass(obj) and not type(obj).__dataclass_params__.frozen:
+        return tuple(f.name for f in dataclasses.fields(obj) if not f.name.startswith("_"))
+    raise TypeError(f"{type(obj).__name__} declares no state_fields")
 
 
-def state_dict(root: Any) -> dict[str, Any]:
-    """Every mutable value reachable from ``root``, by attribute path (cloned)."""
+def _is_leaf(value: object) -> bool:
+    if isinstance(value, (torch.Tensor, torch.Generator, *_PLAIN)):
+        return True
+    return isinstance(value, dict) and all(
+        isinstance(k, str) and isinstance(v, (*_PLAIN, torch.Tensor)) for k, v in value.items()
+    )
+
+
+def _walk(root: object, prefix: str = "") -> Iterator[tuple[str, object, str, Any]]:
+    """Yield ``(path, owner, name, value)`` for the declared state reachable from ``root``."""
+    for name in _fields_of(root):
+        value = getattr(root, name)
+        path = f"{prefix}{name}"
+        if _is_leaf(value):
+            yield path, root, name, value
+        else:
+            yield from _walk(value, path + ".")
+
+
+def _owners(root: object) -> Iterator[object]:
+    """``root`` and every object inside its declared state."""
+    yield root
+    for name in _fields_of(root):
+        value = getattr(root, name)
+        if not _is_leaf(value):
+            yield from _owners(value)
+
+
+def state_dict(root: object) -> dict[str, Any]:
+    """Every declared state value reachable from ``root``, by attribute path (cloned)."""
     out: dict[str, Any] = {}
     for path, _, _, value in _walk(root):
         if isinstance(value, torch.Generator):
@@ -68,7 +82,7 @@ def state_dict(root: Any) -> dict[str, Any]:
     return out
 
 
-def load_state_dict(root: Any, state: dict[str, Any]) -> None:
+def load_state_dict(root: object, state: dict[str, Any]) -> None:
     """Restore :func:`state_dict` into ``root`` (built with the same config); ``ValueError`` if the
     state does not belong to an object of that structure."""
     paths = {path: (owner, name, value) for path, owner, name, value in _walk(root)}
@@ -77,7 +91,7 @@ def load_state_dict(root: Any, state: dict[str, Any]) -> None:
     if missing or unknown:
         raise ValueError(
             f"engine state does not match this environment (missing {missing[:5]}, unknown {unknown[:5]}): "
-            "was it saved from an environment with another config?"
+            "was it saved from an environment with another config or another mazone version?"
         )
     for path, (owner, name, current) in paths.items():
         saved = state[path]
@@ -95,10 +109,13 @@ def load_state_dict(root: Any, state: dict[str, Any]) -> None:
             current.update({k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in saved.items()})
         else:
             setattr(owner, name, saved)
-    for _, owner, _, _ in list(_walk(root)):
+    for owner in list(_owners(root)):
         reset = getattr(owner, "reset_caches", None)
-        if callable(reset):  # derived values the walk does not see (e.g. a tuple of tensors)
+        if callable(reset):  # derived values (e.g. a flattened index) of the state just loaded
             reset()
         cache = getattr(owner, "_cache", None)
         if isinstance(cache, dict):
             cache.clear()
+
+
+__all__ = ["Stateful", "load_state_dict", "state_dict"]

@@ -100,4 +100,16 @@ class VehicleState:
                 raise ValueError(f"state field {fld.name} has non-finite values in alive slots")
 
     def clone(self) -> VehicleState:
+        """A copy of every field."""
         return VehicleState(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """Every field by name (copies)."""
+        return {f.name: getattr(self, f.name).clone() for f in fields(self)}
+
+    def restore(self, saved: dict[str, torch.Tensor]) -> None:
+        """Write :meth:`snapshot` back in place (``ValueError`` for a missing field or another shape)."""
+        for f in fields(self):
+            if f.name not in saved:
+                raise ValueError(f"state snapshot has no field {f.name!r}")
+            getattr(self, f.name).copy_(saved[f.name])

@@ -8,7 +8,7 @@ that every ``action_type`` / ``observation`` / ``reward`` combination works in b
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -28,6 +28,9 @@ class Variant:
         term_names: the reward terms reported (the engine's plus every weighted seed-paper term).
         kpis: the :class:`mazone.core.kpi.KpiTracker`.
     """
+
+    state_fields: ClassVar[tuple[str, ...]] = ("actions", "kpis", "obs_set", "last_kpis")
+    """The variant's state (:mod:`mazone.core.snapshot`)."""
 
     def __init__(self, world: Any) -> None:
         self.world = world

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -170,6 +170,26 @@ class World:
         scenario: the compiled scenario of ``cfg`` (:func:`mazone.scenarios.registry.build_scenario`),
             on any device.
     """
+
+    state_fields: ClassVar[tuple[str, ...]] = (
+        "state",
+        "ctl",
+        "nb",
+        "next_vid",
+        "must_yield",
+        "hit",
+        "stats",
+        "gen",
+        "_tick",
+        "_lc_phase",
+    )
+    """The world's state (:mod:`mazone.core.snapshot`): the cars (:attr:`state`), the scripted
+    commands of the next step (``ctl``) and the control neighbour lists they were computed from
+    (``nb``), each world's next vehicle id (``next_vid [W]``), the right-of-way decision
+    (``must_yield [W, V]``), the last step's overlaps (``hit [W, V]``), the counters ``stats``, the
+    random generator ``gen``, the step count ``_tick`` and each world's lane-change phase
+    (``_lc_phase [W]``, the step offset of its MOBIL decisions). Everything else is derived from
+    the config and the scenario."""
 
     def __init__(
         self,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import replace
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -50,6 +50,8 @@ class ActionAdapter:
 
     name = ""
     discrete = False
+    state_fields: ClassVar[tuple[str, ...]] = ("vid", "last", "changed")
+    """The adapter's per-slot state (:mod:`mazone.core.snapshot`)."""
 
     def __init__(self, world: Any) -> None:
         self.world = world

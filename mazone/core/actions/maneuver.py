@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import torch
@@ -38,6 +38,8 @@ class ManeuverActions(LaneActions):
     distances to the leader and follower in the origin lane hold. A masked action that is sent anyway
     is executed as ``follow_lane``.
     """
+
+    state_fields: ClassVar[tuple[str, ...]] = (*LaneActions.state_fields, "executed")
 
     name = "maneuver"
     discrete = True

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import torch
@@ -23,6 +23,8 @@ META_KP = 1 / 0.6
 
 class LaneActions(ActionAdapter):
     """Shared state of the lane-controlled action types: a target route per slot."""
+
+    state_fields: ClassVar[tuple[str, ...]] = (*ActionAdapter.state_fields, "target", "origin")
 
     def __init__(self, world: Any) -> None:
         super().__init__(world)
@@ -55,6 +57,8 @@ class MetaActions(LaneActions):
     """highway-env's ``DiscreteMetaAction``: a target lane (LANE_LEFT / LANE_RIGHT) and a target
     speed index (FASTER / SLOWER) over :data:`META_SPEED_FRACTIONS` of the top speed limit, tracked by
     the lane controller and the proportional speed controller ``accel = KP_A (v_target - v)``."""
+
+    state_fields: ClassVar[tuple[str, ...]] = (*LaneActions.state_fields, "speed_idx")
 
     name = "meta"
     discrete = True

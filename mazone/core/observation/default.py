@@ -3,7 +3,7 @@ and the base class of the other sets."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -36,6 +36,8 @@ class ObservationSet:
     """
 
     kind = "vector"
+    state_fields: ClassVar[tuple[str, ...]] = ()
+    """No state: an observation is a function of the world's state."""
 
     def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
         self.cfg = cfg
