@@ -15,11 +15,14 @@ Per car, from its entry to its last step:
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
 from mazone.core.geometry.road import wrap_to_pi
+
+if TYPE_CHECKING:
+    from mazone.core.world import World
 
 STATIONARY_SPEED = 0.5
 """Speed below which a car counts as stationary [m/s]."""
@@ -51,7 +54,7 @@ class KpiTracker:
     state_fields: ClassVar[tuple[str, ...]] = ("vid", "sums")
     """The tracker's state (:mod:`mazone.core.snapshot`)."""
 
-    def __init__(self, world: Any) -> None:
+    def __init__(self, world: World) -> None:
         self.world = world
         self.n_l = world.num_learned
         shape = (world.num_worlds, world.num_learned)

@@ -8,15 +8,19 @@ that every ``action_type`` / ``observation`` / ``reward`` combination works in b
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
+from mazone.core.observation.default import Observation
 from mazone.core.observation.sets import make_observation_set
 from mazone.core.rewards import paper_terms
 from mazone.core.rewards.presets import BASE_TERMS, EXTRA_TERMS, combine
+
+if TYPE_CHECKING:
+    from mazone.core.world import StepResult, World
 
 
 class Variant:
@@ -32,7 +36,7 @@ class Variant:
     state_fields: ClassVar[tuple[str, ...]] = ("actions", "kpis", "obs_set", "last_kpis")
     """The variant's state (:mod:`mazone.core.snapshot`)."""
 
-    def __init__(self, world: Any) -> None:
+    def __init__(self, world: World) -> None:
         self.world = world
         cfg = world.cfg
         if cfg.traffic_params:
@@ -60,7 +64,7 @@ class Variant:
         self.kpis.reset()
         self.obs_set.reset()
 
-    def step(self, actions: torch.Tensor) -> Any:
+    def step(self, actions: torch.Tensor) -> StepResult:
         """Step the world with ``actions`` (``[W, L, dim]`` float or ``[W, L]`` long, validated).
 
         Returns the world's :class:`mazone.core.world.StepResult` with the seed-paper terms added
@@ -77,7 +81,7 @@ class Variant:
         self.obs_set.after_step()
         return res
 
-    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[Observation, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(obs, raw, critic_extra, neighbor_ids)`` of the learned slots (see the observation set)."""
         return self.obs_set.observe()
 

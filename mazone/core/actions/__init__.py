@@ -22,7 +22,7 @@ speed, current maneuver) is reset whenever a new car enters a slot.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 from mazone.core.actions.base import ActionAdapter
 from mazone.core.actions.continuous import AccActions, ContinuousActions, SteerGasBrakeActions
@@ -35,6 +35,9 @@ from mazone.core.actions.discrete import (
 )
 from mazone.core.actions.maneuver import MANEUVER_NAMES, ManeuverActions
 from mazone.core.actions.meta import META_NAMES, MetaActions
+
+if TYPE_CHECKING:
+    from mazone.core.world import World
 
 ADAPTERS: dict[str, type[ActionAdapter]] = {
     "continuous": ContinuousActions,
@@ -59,7 +62,7 @@ ACTION_NAMES: dict[str, tuple[str, ...]] = {
 """Names of the action components (continuous) or of the actions (discrete)."""
 
 
-def make_adapter(action_type: str, world: Any) -> ActionAdapter:
+def make_adapter(action_type: str, world: World) -> ActionAdapter:
     """The adapter of ``action_type`` for ``world``."""
     if action_type not in ADAPTERS:
         raise ValueError(f"action_type {action_type!r} is not valid; choose one of {sorted(ADAPTERS)}")

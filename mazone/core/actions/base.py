@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import replace
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -13,6 +13,9 @@ import torch
 
 from mazone.core import traffic
 from mazone.core.state import VehicleState
+
+if TYPE_CHECKING:
+    from mazone.core.world import World
 
 ACCEL_MAX = 5.0
 """Acceleration of a full continuous / gas / throttle command [m/s^2] (highway-env ``ContinuousAction``)."""
@@ -53,12 +56,12 @@ class ActionAdapter:
     state_fields: ClassVar[tuple[str, ...]] = ("vid", "last", "changed")
     """The adapter's per-slot state (:mod:`mazone.core.snapshot`)."""
 
-    def __init__(self, world: Any) -> None:
+    def __init__(self, world: World) -> None:
         self.world = world
         self.num_learned = world.num_learned
         self.device = world.device
         self.space = self._make_space()
-        self.num_actions: int | None = int(self.space.n) if self.discrete else None  # type: ignore[attr-defined]
+        self.num_actions: int | None = int(self.space.n) if isinstance(self.space, gymnasium.spaces.Discrete) else None
         self.action_dim = 1 if self.discrete else int(self.space.shape[0])
         self.vid = torch.full((world.num_worlds, world.num_learned), -2, dtype=torch.long, device=self.device)
         self.last = torch.zeros(world.num_worlds, world.num_learned, device=self.device)
@@ -68,13 +71,20 @@ class ActionAdapter:
         self._cache: dict[str, Any] = {}
         """Transient (not engine state): whether the clipping warning was given, the Box bounds."""
 
+    @property
+    def box(self) -> gymnasium.spaces.Box:
+        """The ``Box`` space of a continuous action type."""
+        if not isinstance(self.space, gymnasium.spaces.Box):
+            raise TypeError(f"action type {self.name!r} is discrete: it has no Box")
+        return self.space
+
     def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The Box's ``(low, high)`` as tensors on the engine's device (cached)."""
         if "bounds" not in self._cache:
-            space = self.space
+            space = self.box
             self._cache["bounds"] = (
-                torch.as_tensor(space.low, device=self.device),  # type: ignore[attr-defined]
-                torch.as_tensor(space.high, device=self.device),  # type: ignore[attr-defined]
+                torch.as_tensor(space.low, device=self.device),
+                torch.as_tensor(space.high, device=self.device),
             )
         return self._cache["bounds"]
 
@@ -85,7 +95,7 @@ class ActionAdapter:
         if self._cache.get("clip_warned"):
             return
         self._cache["clip_warned"] = True
-        low, high = self.space.low.tolist(), self.space.high.tolist()  # type: ignore[attr-defined]
+        low, high = self.box.low.tolist(), self.box.high.tolist()
         warnings.warn(
             f"{where} outside the action space's bounds {low} .. {high}: clipped to them, as highway-env "
             "does (shown once per env; clip the actions yourself to silence it)",
@@ -168,7 +178,7 @@ class ActionAdapter:
             v = a.reshape(()).item()
             if isinstance(v, float) and (not math.isfinite(v) or not float(v).is_integer()):
                 raise ValueError(f"action of {agent} must be an integer index, got {v!r}")
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= int(v) < self.num_actions:  # type: ignore[operator]
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= int(v) < (self.num_actions or 0):
                 raise ValueError(f"action of {agent} = {v!r} is out of range [0, {self.num_actions - 1}]")
             return np.array([int(v)], dtype=np.int64)
         if a.dtype.kind not in "iuf":
@@ -179,7 +189,7 @@ class ActionAdapter:
             f = a.astype(np.float32)
         if not np.isfinite(f).all():  # after the cast: 1e300 is inf in float32
             raise ValueError(f"action of {agent} contains NaN or inf (or values beyond float32): {a.tolist()}")
-        if not self._cache.get("clip_warned") and ((f < self.space.low) | (f > self.space.high)).any():  # type: ignore[attr-defined]
+        if not self._cache.get("clip_warned") and ((f < self.box.low) | (f > self.box.high)).any():
             self._warn_clipped(f"action of {agent} = {a.tolist()} is", stacklevel=5)
         return f
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import gymnasium
 import torch
@@ -10,6 +10,9 @@ import torch
 from mazone.core import rss, traffic
 from mazone.core.actions.base import learned_view
 from mazone.core.actions.meta import LaneActions
+
+if TYPE_CHECKING:
+    from mazone.core.world import World
 
 MANEUVER_NAMES = (
     "follow_lane",
@@ -44,7 +47,7 @@ class ManeuverActions(LaneActions):
     name = "maneuver"
     discrete = True
 
-    def __init__(self, world: Any, params: rss.RSSParams | None = None) -> None:
+    def __init__(self, world: World, params: rss.RSSParams | None = None) -> None:
         super().__init__(world)
         self.rss = params or rss.RSSParams()
         self.executed = torch.zeros_like(self.target)

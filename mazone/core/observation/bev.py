@@ -10,11 +10,16 @@ the route centreline and the car bodies. Everything runs on the world's device.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING
 
 import torch
 
-from mazone.core.observation.default import ObservationSet, set_spec
+from mazone.core.observation.default import Observation, ObservationSet, set_spec
+
+if TYPE_CHECKING:
+    from mazone.core.actions.base import ActionAdapter
+    from mazone.core.config import ScenarioConfig
+    from mazone.core.world import World
 
 BEV_CHANNELS = ("bev_road", "bev_route", "bev_vehicles", "bev_ego")
 BEV_EGO_ROW = 0.75
@@ -26,7 +31,7 @@ STATIC_RESOLUTION = 0.5
 class StaticRoad:
     """A raster of every route's lane area over the road's extent (1 on the road), on the device."""
 
-    def __init__(self, world: Any, resolution: float = STATIC_RESOLUTION, margin: float = 10.0) -> None:
+    def __init__(self, world: World, resolution: float = STATIC_RESOLUTION, margin: float = 10.0) -> None:
         routes = world.routes
         xmin, xmax, ymin, ymax = world.scenario.extent
         self.x0, self.y0 = xmin - margin, ymin - margin
@@ -62,7 +67,7 @@ class StaticRoad:
 class BevRaster:
     """The ego-centred top-down raster ``[W, L, 4, H, W]`` (channels :data:`BEV_CHANNELS`)."""
 
-    def __init__(self, world: Any, size: int, resolution: float) -> None:
+    def __init__(self, world: World, size: int, resolution: float) -> None:
         self.world = world
         self.n_l = world.num_learned
         self.size = size
@@ -158,7 +163,7 @@ class BevSet(ObservationSet):
 
     kind = "image"
 
-    def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         self.raster = BevRaster(world, cfg.bev_size, cfg.bev_resolution)
         self.image_shape = self.raster.shape
@@ -166,7 +171,7 @@ class BevSet(ObservationSet):
         feats = [(c, 0.0, 1.0) for c in BEV_CHANNELS]
         self.spec = set_spec(feats, {"bev": slice(0, len(BEV_CHANNELS))}, self._critic_extra_names)
 
-    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[Observation, torch.Tensor, torch.Tensor, torch.Tensor]:
         obs, raw, extra, ids = self.world.observe()
         return self.raster.render(), raw, torch.cat([obs, extra], -1), ids
 
@@ -176,11 +181,11 @@ class VectorBevSet(BevSet):
 
     kind = "dict"
 
-    def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         self.spec = self._with_command(world.spec)
 
-    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[Observation, torch.Tensor, torch.Tensor, torch.Tensor]:
         obs, raw, extra, ids = self.world.observe()
         obs, raw = self._add_command(obs, raw)
         return {"vector": obs, "bev": self.raster.render()}, raw, torch.cat([obs, extra], -1), ids

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING
 
 import torch
 
 from mazone.core.observation.bev import StaticRoad
 from mazone.core.observation.default import VectorSet
+
+if TYPE_CHECKING:
+    from mazone.core.actions.base import ActionAdapter
+    from mazone.core.config import ScenarioConfig
+    from mazone.core.world import World
 
 CARINTERSECT_FEATURES = (
     "hull_position",
@@ -51,7 +56,7 @@ class CarIntersectSet(VectorSet):
     angle between the velocity vectors); ``time``: sin t, sin 2t, sin 3t of the car's age in steps.
     """
 
-    def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         groups = tuple(cfg.carintersect_features)
         self.groups = groups

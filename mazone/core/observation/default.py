@@ -3,12 +3,21 @@ and the base class of the other sets."""
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
 
 from mazone.core.observation.observer import ObservationSpec
+
+if TYPE_CHECKING:
+    from mazone.core.actions.base import ActionAdapter
+    from mazone.core.config import ScenarioConfig
+    from mazone.core.world import World
+
+
+Observation = torch.Tensor | dict[str, torch.Tensor]
+"""What an observation set returns per step: ``[W, L, F]``, ``[W, L, C, H, W]`` or a dict of both."""
 
 
 def set_spec(
@@ -39,7 +48,7 @@ class ObservationSet:
     state_fields: ClassVar[tuple[str, ...]] = ()
     """No state: an observation is a function of the world's state."""
 
-    def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
         self.cfg = cfg
         self.world = world
         self.actions = actions
@@ -97,7 +106,7 @@ class ObservationSet:
     def after_step(self) -> None:
         """Called after every world step."""
 
-    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[Observation, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(obs, raw [W, L, F], critic [W, L, Fc], neighbor_ids [W, L, K])``.
 
         ``obs`` is ``[W, L, F]`` (vector), ``[W, L, C, H, W]`` (image) or a dict of both; ``critic``
@@ -115,7 +124,7 @@ class ObservationSet:
 class VectorSet(ObservationSet):
     """A vector set computed from the state (:meth:`_vector` returns raw ``[W, L, F]``)."""
 
-    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[Observation, torch.Tensor, torch.Tensor, torch.Tensor]:
         _, _, extra, ids = self.world.observe()
         raw = self._vector()
         obs = self.normalize(raw)
@@ -137,4 +146,4 @@ class VectorSet(ObservationSet):
         return t.gather(1, idx.flatten(1)).view_as(idx)
 
 
-__all__ = ["ObservationSet", "VectorSet", "set_spec"]
+__all__ = ["Observation", "ObservationSet", "VectorSet", "set_spec"]

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING
 
 import torch
 
 from mazone.core import rss
 from mazone.core.observation.default import VectorSet
 from mazone.core.observation.observer import feature_table
+
+if TYPE_CHECKING:
+    from mazone.core.actions.base import ActionAdapter
+    from mazone.core.config import ScenarioConfig
+    from mazone.core.world import World
 
 MARKERS = 4
 """Lane markers in the highway-paper observation: two on each side of the ego's lane centre."""
@@ -34,7 +39,7 @@ class HighwayPaperSet(VectorSet):
       positive right).
     """
 
-    def __init__(self, cfg: Any, world: Any, actions: Any) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         sd = world.scenario
         v_top = float(world.routes.speed_limit.max())

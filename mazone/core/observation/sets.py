@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 from mazone.core.observation.bev import BevSet, VectorBevSet
 from mazone.core.observation.carintersect import CarIntersectSet
 from mazone.core.observation.default import ObservationSet
 from mazone.core.observation.highway_paper import HighwayPaperSet
+
+if TYPE_CHECKING:
+    from mazone.core.actions.base import ActionAdapter
+    from mazone.core.config import ScenarioConfig
+    from mazone.core.world import World
 
 SETS: dict[str, type[ObservationSet]] = {
     "default": ObservationSet,
@@ -19,7 +24,7 @@ SETS: dict[str, type[ObservationSet]] = {
 """``observation`` -> observation set class."""
 
 
-def make_observation_set(cfg: Any, world: Any, actions: Any) -> ObservationSet:
+def make_observation_set(cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> ObservationSet:
     """The observation set of ``cfg.observation``."""
     if cfg.observation not in SETS:
         raise ValueError(f"observation {cfg.observation!r} is not valid; choose one of {sorted(SETS)}")
