@@ -8,7 +8,7 @@ scenario declares (:class:`ScenarioRule`) to its scripted commands.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from mazone.core.traffic import IDMParams
 
 
+@runtime_checkable
 class ScenarioRule(Protocol):
     """A traffic rule of one scenario that the generic controllers do not know (the roundabout's
     entry gap acceptance). The world applies it whenever it has computed its scripted commands for

@@ -53,15 +53,15 @@ class StepResult:
 
 COMPILE_OPTIONS = {"cpp.simdlen": 1, "size_asserts": False}
 """Inductor options of the ``compile`` key. Scalar C++ loops: for the small batches compile is
-for, the vectorized build measured no faster (1 to 256 worlds), and it only builds because the
-eager code's byte views of bool masks are off under compile (inductor 2.13's vectorized bool
-casts do not compile). No size asserts in the generated code: dynamo's guards already check every
-input's shape and strides (``dynamic=False``)."""
+for, vectorized loops do not pay, and they only build because the eager code's byte views of
+bool masks are off under compile (inductor 2.13's vectorized bool casts do not compile). No
+size asserts in the generated code: dynamo's guards already check every input's shape and
+strides (``dynamic=False``)."""
 
 
 MAX_WORLDS = 2**20
-"""The most worlds an engine holds (about 75 GiB of state at the intersection's 20 slots; 4,096
-measured 300 MiB): more is a mistake (an allocator traceback otherwise)."""
+"""The most worlds an engine holds (tens of GiB of state at the intersection's 20 slots): more is
+a mistake (an allocator traceback otherwise)."""
 
 LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
 """MOBIL makes no lane change into a route with conflict zones (a merge) from
@@ -155,7 +155,7 @@ def _raise_recompile_limits() -> None:
 def compile_fn(fn: Any) -> Any:
     """``torch.compile(fn)`` with inductor and :data:`COMPILE_OPTIONS` (fixed shapes). The options
     are applied while compiling only: passed as ``options=``, dynamo patches inductor's config
-    around every call of the compiled function (about 16 us each, 3-4 calls per step)."""
+    around every call of the compiled function (several calls per step)."""
     return torch.compile(fn, dynamic=False, backend=_inductor_backend)
 
 
