@@ -42,6 +42,7 @@ class Variant:
         if cfg.traffic_params:
             world.params = replace(world.params, **{k: float(v) for k, v in cfg.traffic_params.items()})
             world._refresh_control()
+            world.apply_rules()  # (after every refresh of the commands)
         self.actions = make_adapter(cfg.action_type, world)
         self.action_names = ACTION_NAMES[cfg.action_type]
         self.weights = dict(world.weights)

@@ -284,7 +284,7 @@ class World:
             self._refresh_control()
         else:
             self._build_compiled()
-        self._apply_rules()
+        self.apply_rules()
 
     def _build_compiled(self) -> None:
         """``compile``: the graphs, built now: a machine without a working C++ compiler fails here."""
@@ -302,7 +302,7 @@ class World:
                 "without one, run the eager engine: compile=False (mazone train: --no-compile)"
             ) from exc
 
-    def _apply_rules(self) -> None:
+    def apply_rules(self) -> None:
         """The scenario's own rules (:class:`mazone.core.scenario.ScenarioRule`) on the scripted
         commands just computed."""
         for rule in self.scenario.rules:
@@ -350,7 +350,7 @@ class World:
         if spawn_learned:
             self.spawner.learned_at_reset()
         self._refresh_control()
-        self._apply_rules()
+        self.apply_rules()
 
     # ------------------------------------------------------------------ control
     def scripted_control(self, dense: bool = False) -> traffic.Control:
@@ -667,7 +667,7 @@ class World:
         if changes:
             self.stats["lane_changes"] += changes[0]
         self.spawner.scripted()
-        self._apply_rules()
+        self.apply_rules()
         return result
 
     def _outcome(self, s_before: torch.Tensor, hit: torch.Tensor) -> tuple[dict[str, Any], torch.Tensor]:
