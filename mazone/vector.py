@@ -10,17 +10,19 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
 import torch
 
-from mazone.core.observation_sets import HighwayPaperSet
+from mazone.core.config import ScenarioConfig
+from mazone.core.observation.highway_paper import HighwayPaperSet
+from mazone.core.outcome import EVENT_NAMES
 from mazone.core.variant import Variant
-from mazone.core.world import EVENT_NAMES, World
-from mazone.scenarios.config import ScenarioConfig, load_toml
-from mazone.scenarios.registry import get
+from mazone.core.world import World
+from mazone.scenarios.config import load_toml
+from mazone.scenarios.registry import build_scenario, get
 
 
 def resolve_config(scenario: str | os.PathLike | ScenarioConfig, **config: Any) -> ScenarioConfig:
@@ -104,6 +106,9 @@ class VectorEnv:
         **config: scenario config keys (see :mod:`mazone.scenarios.config`).
     """
 
+    state_fields: ClassVar[tuple[str, ...]] = ("world", "variant", "_critic", "_ids", "_raw", "_ready", "_seed")
+    """The engine state :meth:`state_dict` saves (:mod:`mazone.core.snapshot`)."""
+
     def __init__(
         self,
         scenario: str | ScenarioConfig,
@@ -117,7 +122,9 @@ class VectorEnv:
         if self.config.num_learned < 0:
             raise ValueError("num_learned must be >= 0")
         self.scenario = self.config.scenario
-        self.world = World(self.config, num_worlds, device, seed=0 if seed is None else seed)
+        self.world = World(
+            self.config, num_worlds, device, seed=0 if seed is None else seed, scenario=build_scenario(self.config)
+        )
         self.variant = Variant(self.world)
         self._seed = seed
         self.device = self.world.device
@@ -224,7 +231,7 @@ class VectorEnv:
     def scripted_actions(self) -> torch.Tensor:
         """The scripted controller's decision as actions of this env for every row (the
         ``scripted`` baseline and the imitation expert): ``[N, 2]`` for ``continuous``, ``[N]``
-        meta-action indices for ``meta`` (:meth:`mazone.core.actions.MetaActions.expert`)."""
+        meta-action indices for ``meta`` (:meth:`mazone.core.actions.meta.MetaActions.expert`)."""
         self._require_reset()
         if self.action_type == "meta":
             return self._flat(self.variant.actions.expert())

@@ -15,11 +15,14 @@ Per car, from its entry to its last step:
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
-from mazone.core.road import wrap_to_pi
+from mazone.core.geometry.road import wrap_to_pi
+
+if TYPE_CHECKING:
+    from mazone.core.world import World
 
 STATIONARY_SPEED = 0.5
 """Speed below which a car counts as stationary [m/s]."""
@@ -48,7 +51,10 @@ FLAG_NAMES = ("standing_still", "circling")
 class KpiTracker:
     """Running sums per learned slot; reset whenever a new car enters the slot."""
 
-    def __init__(self, world: Any) -> None:
+    state_fields: ClassVar[tuple[str, ...]] = ("vid", "sums")
+    """The tracker's state (:mod:`mazone.core.snapshot`)."""
+
+    def __init__(self, world: World) -> None:
         self.world = world
         self.n_l = world.num_learned
         shape = (world.num_worlds, world.num_learned)

@@ -8,48 +8,51 @@ that every ``action_type`` / ``observation`` / ``reward`` combination works in b
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
-from mazone.core import reward as reward_mod
-from mazone.core import reward_terms
 from mazone.core.actions import ACTION_NAMES, make_adapter
 from mazone.core.kpi import KpiTracker
-from mazone.core.observation_sets import make_observation_set
-from mazone.scenarios.roundabout import RingYield
+from mazone.core.observation.default import Observation
+from mazone.core.observation.sets import make_observation_set
+from mazone.core.rewards import paper_terms
+from mazone.core.rewards.presets import BASE_TERMS, EXTRA_TERMS, combine
+
+if TYPE_CHECKING:
+    from mazone.core.world import StepResult, World
 
 
 class Variant:
     """Adapters of ``world.cfg``'s variant keys around one :class:`mazone.core.world.World`.
 
     Attributes:
-        actions: the :class:`mazone.core.actions.ActionAdapter` of ``action_type``.
-        obs_set: the observation set of ``observation`` (:mod:`mazone.core.observation_sets`).
+        actions: the :class:`mazone.core.actions.base.ActionAdapter` of ``action_type``.
+        obs_set: the observation set of ``observation`` (:mod:`mazone.core.observation`).
         term_names: the reward terms reported (the engine's plus every weighted seed-paper term).
         kpis: the :class:`mazone.core.kpi.KpiTracker`.
     """
 
-    def __init__(self, world: Any) -> None:
+    state_fields: ClassVar[tuple[str, ...]] = ("actions", "kpis", "obs_set", "last_kpis")
+    """The variant's state (:mod:`mazone.core.snapshot`)."""
+
+    def __init__(self, world: World) -> None:
         self.world = world
         cfg = world.cfg
         if cfg.traffic_params:
             world.params = replace(world.params, **{k: float(v) for k, v in cfg.traffic_params.items()})
             world._refresh_control()
+            world.apply_rules()  # (after every refresh of the commands)
         self.actions = make_adapter(cfg.action_type, world)
         self.action_names = ACTION_NAMES[cfg.action_type]
         self.weights = dict(world.weights)
-        self.extra = tuple(t for t in reward_mod.EXTRA_TERMS if self.weights.get(t, 0.0) != 0.0)
-        self.term_names = reward_mod.BASE_TERMS + self.extra
+        self.extra = tuple(t for t in EXTRA_TERMS if self.weights.get(t, 0.0) != 0.0)
+        self.term_names = BASE_TERMS + self.extra
         self._need_rss = "overtaking" in self.extra
         self.kpis = KpiTracker(world)
         """Stepped inside the world's step (the compiled core: no graph call of its own)."""
         self.obs_set = make_observation_set(cfg, world, self.actions)
         self.last_kpis: dict[str, torch.Tensor] = {}
-        self.ring = RingYield(world) if world.scenario.name == "roundabout" else None
-        """The roundabout's entry gap acceptance (applied to the world's commands every step)."""
-        if self.ring is not None:
-            self.ring.apply()
 
     @property
     def masked(self) -> bool:
@@ -58,13 +61,11 @@ class Variant:
 
     def reset(self) -> None:
         """Forget every car (after ``world.reset``)."""
-        if self.ring is not None:
-            self.ring.apply()
         self.actions.reset()
         self.kpis.reset()
         self.obs_set.reset()
 
-    def step(self, actions: torch.Tensor) -> Any:
+    def step(self, actions: torch.Tensor) -> StepResult:
         """Step the world with ``actions`` (``[W, L, dim]`` float or ``[W, L]`` long, validated).
 
         Returns the world's :class:`mazone.core.world.StepResult` with the seed-paper terms added
@@ -72,18 +73,16 @@ class Variant:
         """
         w = self.world
         accel, steer = self.actions.command(actions)
-        before = reward_terms.snapshot(w, self._need_rss) if self.extra else None
+        before = paper_terms.snapshot(w, self._need_rss) if self.extra else None
         res = w.step(accel, steer, kpi=self.kpis)
         if before is not None:
-            res.terms.update(reward_terms.extra_terms(w, before, self.extra, self.actions.changed))
-            res.reward = reward_mod.combine(res.terms, self.weights)
-        if self.ring is not None:
-            self.ring.apply()
+            res.terms.update(paper_terms.extra_terms(w, before, self.extra, self.actions.changed))
+            res.reward = combine(res.terms, self.weights)
         self.last_kpis = res.kpis
         self.obs_set.after_step()
         return res
 
-    def observe(self) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[Observation, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(obs, raw, critic_extra, neighbor_ids)`` of the learned slots (see the observation set)."""
         return self.obs_set.observe()
 

@@ -18,9 +18,11 @@ import numpy as np
 import torch
 from pettingzoo import ParallelEnv
 
+from mazone.core.config import ScenarioConfig
+from mazone.core.outcome import EVENT_NAMES
 from mazone.core.variant import Variant
-from mazone.core.world import EVENT_NAMES, World, check_seed
-from mazone.scenarios.config import ScenarioConfig
+from mazone.core.world import World, check_seed
+from mazone.scenarios.registry import build_scenario
 from mazone.vector import resolve_config
 
 if TYPE_CHECKING:
@@ -84,7 +86,7 @@ class DrivingParallelEnv(ParallelEnv):
             config["render_mode"] = render_mode
         self.config = resolve_config(scenario, num_learned=num_learned, **config)
         self.render_mode = self.config.render_mode
-        self.world = World(self.config, 1, "cpu", seed=0)
+        self.world = World(self.config, 1, "cpu", seed=0, scenario=build_scenario(self.config))
         self.variant = Variant(self.world)
         spec = self.variant.obs_set.spec
         self.feature_names = spec.names
@@ -330,7 +332,7 @@ class DrivingParallelEnv(ParallelEnv):
     def scripted_actions(self) -> dict[str, int | np.ndarray]:
         """The scripted controller's action for every alive agent (the ``scripted`` baseline):
         ``[accel, steer]`` for ``continuous``, a meta-action index for ``meta``
-        (:meth:`mazone.core.actions.MetaActions.expert`)."""
+        (:meth:`mazone.core.actions.meta.MetaActions.expert`)."""
         if self.config.action_type == "meta":
             labels = self.variant.actions.expert()[0].numpy()
             return {n: int(labels[s]) for s, n in enumerate(self._slot_agent) if n in self.agents}
