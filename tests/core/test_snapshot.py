@@ -21,6 +21,7 @@ def _roll(env, actions):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("scenario", "config"),
     [("intersection", {}), ("highway", {"action_type": "meta"}), ("highway", {"action_type": "maneuver"})],
@@ -79,6 +80,7 @@ def test_state_of_another_config_is_refused():
         b.load_state_dict(a.state_dict())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "other",
     [{"dt": 0.05}, {"max_steps": 7}, {"num_worlds": 3}, {"num_learned": 3}, {"lanes": 4}, {"action_type": "acc"}],

@@ -13,6 +13,7 @@ ACTION_TYPES = ["steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "ma
 OBSERVATIONS = ["carintersect", "highway_paper", "bev", "vector+bev"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "mod,action_type",
     [(highway_v0, a) for a in ACTION_TYPES] + [(intersection_v0, "discrete5"), (intersection_v0, "maneuver")],
@@ -22,6 +23,7 @@ def test_parallel_api_action_types(mod, action_type):
     parallel_api_test(env, num_cycles=60)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("observation", OBSERVATIONS)
 def test_parallel_api_observations(observation):
     env = intersection_v0.parallel_env(num_learned=2, observation=observation, max_steps=40, bev_size=32)
@@ -31,6 +33,7 @@ def test_parallel_api_observations(observation):
     assert all(space.contains(o) for o in obs.values())
 
 
+@pytest.mark.slow
 def test_parallel_api_maneuver_with_bev_and_paper_reward():
     env = highway_v0.parallel_env(
         num_learned=2, action_type="maneuver", observation="vector+bev", reward="maneuver_paper", bev_size=24

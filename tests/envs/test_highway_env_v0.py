@@ -35,11 +35,13 @@ def quiet(fn, *args, **kwargs):
         return fn(*args, **kwargs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", sorted(CONFIGS))
 def test_parallel_api(env_id):
     quiet(parallel_api_test, highway_env_v0.parallel_env(env_id, **CONFIGS[env_id]), num_cycles=30)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", sorted(CONFIGS))
 def test_parallel_seed(env_id):
     quiet(
@@ -49,11 +51,13 @@ def test_parallel_seed(env_id):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", sorted(CONFIGS))
 def test_aec_api(env_id):
     quiet(api_test, highway_env_v0.env(env_id, **CONFIGS[env_id]), num_cycles=30)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", sorted(OTHER_IDS))
 def test_other_ids_parallel_api(env_id):
     env = highway_env_v0.parallel_env(env_id, **OTHER_IDS[env_id])
@@ -77,6 +81,7 @@ def random_episode(env, seed):
     return history
 
 
+@pytest.mark.slow
 def test_whole_episode_is_deterministic():
     make = lambda: highway_env_v0.parallel_env("intersection-v1", num_learned=4, duration=6)  # noqa: E731
     first, second = random_episode(make(), 3), random_episode(make(), 3)
@@ -86,6 +91,7 @@ def test_whole_episode_is_deterministic():
     assert not data_equivalence(first[0][0], other_seed[0][0])
 
 
+@pytest.mark.slow
 def test_intersection_episode_matches_highway_env_own_per_agent_numbers():
     """Step highway-env's own env beside the wrapper; compare with its info["agents_*"]."""
     wrapped = highway_env_v0.parallel_env("intersection-v1", num_learned=4, duration=10)
@@ -129,6 +135,7 @@ def test_intersection_episode_matches_highway_env_own_per_agent_numbers():
     assert finished_early >= 1  # the episode exercises removal of a finished agent
 
 
+@pytest.mark.slow
 def test_highway_v0_gives_every_car_its_own_reward_and_crash():
     """highway-v0 reports car 0 only; the wrapper scores each car as highway-env scores car 0."""
     wrapped = highway_env_v0.parallel_env(
@@ -174,6 +181,7 @@ def test_idm_class_attributes_are_shielded():
     assert data_equivalence(alone, beside)
 
 
+@pytest.mark.slow
 def test_env_keeps_its_own_class_attributes_when_the_process_changes_them():
     make = lambda: highway_env_v0.parallel_env("intersection-v1", num_learned=2, duration=5)  # noqa: E731
     reference = random_episode(make(), 2)
@@ -232,6 +240,7 @@ def test_step_rejects_missing_and_unknown_agents():
         env.step({a: np.zeros(2, np.float32) for a in [*env.agents, "learned_9"]})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("env_id", "bad", "match"),
     [

@@ -16,11 +16,13 @@ def checked(env):
         check_env(env, skip_render_check=env.render_mode is None)
 
 
+@pytest.mark.slow
 def test_highway_env_backend_passes_gymnasium_check_env():
     checked(single_agent("highway_env:intersection-v1", duration=3))
     checked(single_agent("highway_env:intersection-v1", duration=3, render_mode="rgb_array"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["intersection", "highway"])
 def test_mazone_scenarios_pass_gymnasium_check_env(scenario):
     env = single_agent(scenario, max_steps=50)

@@ -27,6 +27,7 @@ def module_weights(algo, name):
     return {k: np.array(v, copy=True) for k, v in algo.get_module(name).get_state().items()}
 
 
+@pytest.mark.slow
 def test_one_training_iteration_with_two_env_runners_and_one_shared_policy():
     example = load_example()
     args = example.Args(

@@ -56,6 +56,7 @@ def test_rows_are_fixed_agents_and_finished_cars_get_black_death(example):
     assert saw_black_death and saw_reset
 
 
+@pytest.mark.slow
 def test_sb3_ppo_trains_a_few_thousand_steps(example, tmp_path):
     torch.set_num_threads(1)
     args = example.Args(

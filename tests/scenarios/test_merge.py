@@ -1,10 +1,12 @@
 """The merge layout: the ramp joins the right lane, scripted traffic merges without collisions."""
 
+import pytest
 import torch
 
 import mazone
 
 
+@pytest.mark.slow
 def test_merge_ramp_joins_the_right_lane():
     venv = mazone.vector_env("merge", num_worlds=4, num_learned=3)
     conf = venv.world.scenario.conflicts
@@ -19,6 +21,7 @@ def test_merge_ramp_joins_the_right_lane():
     assert venv.world.stats["scripted_exited"] > 20
 
 
+@pytest.mark.slow
 def test_merge_scripted_traffic_has_no_collisions():
     """Right-lane cars follow a ramp car they yield to (their lane has no stop line to hold at),
     and MOBIL does not change into the right lane along the merge section (it cannot see the
