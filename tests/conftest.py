@@ -13,6 +13,7 @@ TESTS = Path(__file__).resolve().parent
 SLOW_TESTS: dict[str, tuple[str, ...]] = {
     "core/test_collision.py": ("test_compiled_collision_list_matches_the_eager_test",),
     "core/test_native.py": (
+        "test_collision_kernel_on_a_crashing_rollout",
         "test_compiled_engine_calls_the_kernels_and_matches_the_compiled_torch_engine",
         "test_kernels_make_the_torch_decisions_on_engine_states",
         "test_native_rollouts_are_the_torch_rollouts",
@@ -34,12 +35,17 @@ SLOW_TESTS: dict[str, tuple[str, ...]] = {
         "test_compiled_engine_state_has_the_eager_layout",
         "test_compiled_engine_with_realized_pair_inputs_matches_eager",
         "test_compiled_engines_of_other_shapes_stay_compiled",
+        "test_compiled_engines_share_their_graphs",
         "test_compiled_env_passes_the_parallel_api_test",
         "test_compiled_highway_makes_the_eager_lane_changes",
         "test_compiled_spawns_place_the_eager_cars",
+        "test_realize_computes_a_buffer_only_under_compile",
         "test_shared_graphs_keep_each_engines_constants",
     ),
-    "envs/test_pettingzoo.py": ("test_seed_and_aec_api",),
+    "envs/test_pettingzoo.py": (
+        "test_seed_and_aec_api",
+        "test_whole_episodes_are_bit_identical_for_a_seed",
+    ),
     "explain/test_explain_report.py": (
         "test_cli_end_to_end_with_fake_env",
         "test_cli_real_engine",
@@ -73,6 +79,7 @@ SLOW_TESTS: dict[str, tuple[str, ...]] = {
         "test_pretrained_highway_policy_drives_dense_traffic_without_crashing",
         "test_pretrained_intersection_policy_crosses_without_crashing",
     ),
+    "policies/test_policy_training.py": ("test_pool_run_extended_by_resume_draws_what_an_unbroken_run_draws",),
     "test_bench.py": (
         "test_bench_memory_in_a_fresh_process",
         "test_bench_pettingzoo_in_a_fresh_process",

@@ -7,6 +7,7 @@ import pytest
 from mazone.bench_reference import measure_highway_env
 
 
+@pytest.mark.slow
 def test_measure_highway_env_reports_consistent_figures():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -126,6 +126,7 @@ def test_bad_config_values_name_the_key():
         mazone.vector_env("highway", reward={"speed_ex": 1.0, "fun": 2.0})
 
 
+@pytest.mark.slow
 def test_meta_target_speeds_are_configurable_and_validated():
     env = mazone.vector_env("highway", num_worlds=2, num_learned=2, action_type="meta", meta_target_speeds=[10, 15, 20])
     env.reset(seed=0)

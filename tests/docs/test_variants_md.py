@@ -14,6 +14,7 @@ def _blocks(lang):
     return re.findall(rf"```{lang}\n(.*?)```", DOC.read_text(), flags=re.S)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("code", _blocks("python"), ids=["carintersect", "carla", "highway_paper"])
 def test_doc_examples_run(code):
     exec(compile(code, str(DOC), "exec"), {"__name__": "doc_example"})
