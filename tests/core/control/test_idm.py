@@ -56,8 +56,10 @@ FOLLOW_CASES = [
 
 
 def _tiled(values: list[float], shape: tuple[int, int], seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """The cases ``values`` spread over a ``[W, V]`` batch (random case per slot), and the case index."""
-    idx = torch.randint(len(values), shape, generator=torch.Generator().manual_seed(seed))
+    """The cases ``values`` spread over a ``[W, V]`` batch in a random order (every case once at
+    least when the batch is as large), and each slot's case index."""
+    n = shape[0] * shape[1]
+    idx = (torch.randperm(n, generator=torch.Generator().manual_seed(seed)) % len(values)).view(shape)
     return torch.tensor(values, dtype=torch.float32)[idx], idx
 
 
@@ -115,12 +117,12 @@ def test_matches_highway_env_idm_acceleration():
     n = 200
     ego_v, v_des = rng.uniform(0, 35, n), rng.uniform(5, V0, n)
     front_v, front_h, d = rng.uniform(0, 35, n), rng.uniform(-0.3, 0.3, n), rng.uniform(5, 120, n)
-    ref = []
+    ref_follow, ref_free = np.zeros(n), np.zeros(n)
     for i in range(n):
         ego = IDMVehicle(road, [100.0, 0.0], heading=0.0, speed=ego_v[i], target_speed=v_des[i])
         front = Vehicle(road, [100.0 + d[i], 0.0], heading=front_h[i], speed=front_v[i])
-        ref.append(ego.acceleration(ego, front_vehicle=front))
-        ref.append(ego.acceleration(ego, front_vehicle=None))
+        ref_follow[i] = ego.acceleration(ego, front_vehicle=front)
+        ref_free[i] = ego.acceleration(ego, front_vehicle=None)
 
     def t(x: np.ndarray) -> torch.Tensor:
         return torch.tensor(x, dtype=torch.float64).view(20, 10)  # a [W, V] batch
@@ -128,15 +130,15 @@ def test_matches_highway_env_idm_acceleration():
     v = t(ego_v)
     free = idm_free(v, t(v_des), P)
     dv = v - t(front_v) * torch.cos(t(front_h))
-    follow = free - idm_interaction(v, dv, t(d), T, P.distance_wanted, P)
-    got = torch.stack([follow.flatten(), free.flatten()], 1).flatten().numpy()
+    follow = (free - idm_interaction(v, dv, t(d), T, P.distance_wanted, P)).flatten().numpy()
+    np.testing.assert_allclose(free.flatten().numpy(), ref_free, rtol=1e-9, atol=1e-9)
     # highway-env squares a negative desired gap (a leader pulling away fast) into braking; mazone
     # clamps s* at 0 (no interaction then): the two agree wherever s* >= 0.
     s_star = (P.distance_wanted + v * T + v * dv / (2 * SQRT_AB)).flatten().numpy()
-    agree = np.stack([s_star >= 0, np.ones(n, dtype=bool)], 1).flatten()
-    assert agree.sum() > 1.9 * n  # nearly every pair is compared
-    np.testing.assert_allclose(got[agree], np.array(ref)[agree], rtol=1e-9, atol=1e-9)
-    np.testing.assert_array_equal(got[~agree], np.array(ref)[np.roll(~agree, 1)])  # = the free term
+    ok = s_star >= 0
+    assert ok.sum() > 0.9 * n  # nearly every pair is compared
+    np.testing.assert_allclose(follow[ok], ref_follow[ok], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(follow[~ok], free.flatten().numpy()[~ok])
 
 
 FPS = 15
@@ -167,7 +169,7 @@ def test_stop_before_obstacle_like_highway_env():
         assert float(x) == pytest.approx(car.position[0], abs=1e-6)
         assert float(v) == pytest.approx(car.speed, abs=1e-6)
     assert not car.crashed
-    assert min_d > 5.0  # never touched: centre distance above one car length
+    assert min_d > (car.LENGTH + obstacle.LENGTH) / 2  # never touched
     assert float(x) == pytest.approx(80.0 - P.distance_wanted, abs=1)
     assert float(y) == 0.0 and float(h) == 0.0
     assert float(v) == pytest.approx(0, abs=1)

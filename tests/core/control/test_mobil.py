@@ -9,7 +9,11 @@ centre distance ``d`` it loses ``3 (47.5 / d)^2`` to the interaction (``s* = 10 
 
 MOBIL changes lane iff the new follower is not made to brake harder than
 ``lane_change_max_braking = 2`` [m/s^2] (safety) and ``a_new - a_old + p (dn + do)`` reaches
-``lane_change_min_gain = 0.2`` [m/s^2] (incentive; ``p``: politeness, 0 by default).
+``lane_change_min_gain = 0.2`` [m/s^2] (incentive; ``p``: politeness, 0 by default; a gain
+equal to the threshold changes, as highway-env refuses only ``jerk < LANE_CHANGE_MIN_ACC_GAIN``).
+mazone also refuses a gap shorter than a car length + 2 m before or behind and a gap a car two
+lanes over could merge into; the scenes here keep clear of both, so that highway-env's
+``IDMVehicle.mobil`` on the same cars takes the same decisions.
 """
 
 import pytest
@@ -48,10 +52,14 @@ def _decide(cars: list[tuple[int, float, float]], p: IDMParams | None = None) ->
         torch.full((n,), 1.5),
         None,
     )
+    st = w.state  # the scene highway-env is given: x = s, y = lane * LANE_WIDTH, heading 0
+    torch.testing.assert_close(st.x[0], torch.tensor([c[1] for c in cars]))
+    torch.testing.assert_close(st.y[0], torch.tensor([c[0] * LANE_WIDTH for c in cars]))
+    assert not st.heading.any()
     active = torch.zeros(1, n, dtype=torch.bool)
     active[0, 0] = True
-    nb = find_neighbors(w.state, n - 1, k_first=True)
-    choice = mobil(w.state, w.routes, w.scenario.lane_neighbors, p or w.params, nb, active)
+    nb = find_neighbors(st, n - 1, k_first=True)
+    choice = mobil(st, w.routes, w.scenario.lane_neighbors, p or w.params, nb, active)
     return int(choice[0, 0])
 
 
