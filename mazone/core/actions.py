@@ -16,7 +16,7 @@ and turns it into ``(accel [W, L] m/s^2, steer [W, L] rad)`` for :meth:`mazone.c
 
 Steering is positive to the right (``y`` down, highway-env's frame). The lane and speed
 controllers of ``meta``, ``acc`` and ``maneuver`` are the scripted cars' own
-(:func:`mazone.core.traffic.steering_control`, IDM); per-slot controller state (target lane, target
+(:func:`mazone.core.control.steering.steering_control`, IDM); per-slot controller state (target lane, target
 speed, current maneuver) is reset whenever a new car enters a slot.
 """
 
@@ -31,8 +31,12 @@ import gymnasium
 import numpy as np
 import torch
 
-from mazone.core import rss, traffic
+from mazone.core import rss
+from mazone.core.control.idm import idm_free, idm_interaction
+from mazone.core.control.mobil import mobil
+from mazone.core.control.steering import steering_control
 from mazone.core.state import VehicleState
+from mazone.core.tensor_ops import INF
 
 ACCEL_MAX = 5.0
 """Acceleration of a full continuous / gas / throttle command [m/s^2] (highway-env ``ContinuousAction``)."""
@@ -274,7 +278,7 @@ class ActionAdapter:
         sub = learned_view(w.state, self.num_learned)
         pos, head = w.routes.sample(target_route, sub.s)
         lat = -(sub.x - pos[..., 0]) * torch.sin(head) + (sub.y - pos[..., 1]) * torch.cos(head)
-        return traffic.steering_control(replace(sub, route=target_route), w.routes, lat, w.params)
+        return steering_control(replace(sub, route=target_route), w.routes, lat, w.params)
 
 
 class ContinuousActions(ActionAdapter):
@@ -462,7 +466,7 @@ class MetaActions(_LaneActions):
         steady = (route == self.target) & (st.lateral[:, :n_l].abs() < 1.0) & st.alive[:, :n_l]
         active = torch.zeros_like(st.alive)
         active[:, :n_l] = steady
-        choice = traffic.mobil(st, w.routes, self.lane_neighbors, p, w.nb, active)[:, :n_l]
+        choice = mobil(st, w.routes, self.lane_neighbors, p, w.nb, active)[:, :n_l]
         brake = label == 4
         label = torch.where((choice == self.lane_neighbors[route, 0]) & ~brake, 0, label)
         label = torch.where((choice == self.lane_neighbors[route, 1]) & ~brake, 2, label)
@@ -561,10 +565,10 @@ class ManeuverActions(_LaneActions):
             sub = learned_view(w.state, n_l)
             v_des = sub.v0 * w.routes.gather(w.routes.speed_limit, sub.route, w.routes.point_index(sub.s))
             d = gaps.gap_front + sub.length  # centre distance for IDM (two half lengths)
-            a_gap = traffic.idm_free(sub.speed, v_des, w.params) - traffic.idm_interaction(
+            a_gap = idm_free(sub.speed, v_des, w.params) - idm_interaction(
                 sub.speed, sub.speed - gaps.v_front, d, sub.time_wanted, w.params.distance_wanted, w.params
             )
-            a_gap = torch.where(gaps.gap_front < traffic.INF / 2, a_gap, accel)
+            a_gap = torch.where(gaps.gap_front < INF / 2, a_gap, accel)
             a_gap = torch.maximum(a_gap.clamp(-w.params.brake_max, w.params.acc_max), -sub.speed.clamp(min=0) / w.dt)
             accel = torch.where(prep & (side_route >= 0), torch.minimum(accel, a_gap), accel)
         self.executed = actions

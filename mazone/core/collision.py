@@ -2,21 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
-
-from mazone.core.road import realize
-
-if TYPE_CHECKING:
-    from mazone.core.traffic import PairCompaction
-
-COLLISION_ROWS = 1 / 32
-"""Rows of a compiled engine's list of the candidate pairs of the exact collision test (those whose
-bounding circles overlap), as a fraction of the neighbour pairs
-(:class:`mazone.core.traffic.PairCompaction`). Measured at 1,024 intersection worlds x 8 learned
-cars over 300 steps: 0.27 % of the pairs on average and 0.54 % at most with random learned
-actions, 0.76 % and 1.08 % with scripted ones."""
 
 
 def box_corners(
@@ -139,92 +125,36 @@ def neighbor_collisions(
     idx: torch.Tensor,
     valid: torch.Tensor,
     k_first: bool = False,
-    compaction: PairCompaction | None = None,
-    native: bool = False,
 ) -> torch.Tensor:
     """Like :func:`pairwise_collisions` but only over candidate pairs ``(i, idx[w, i, k])``.
+
+    Every pair goes through the broad phase and the exact test (fixed shapes: the same code eager
+    and compiled; :mod:`mazone.accel`'s native kernel tests the candidates only).
 
     Args:
         x, y, heading, length, width: ``[W, V]`` boxes.
         idx: ``[W, V, K]`` candidate partner of each slot; valid: ``[W, V, K]`` which are real.
         k_first: ``idx`` and ``valid`` are ``[K, W, V]`` (the control neighbour layout; the same
             pairs, so the same result: a slot's flag does not depend on the order of its pairs).
-        compaction: compiled, the exact test runs on a list of :data:`COLLISION_ROWS` of the pairs
-            (the pairs whose bounding circles overlap, the first ones; ``compaction`` records
-            whether there were more, and then the caller tests every pair again).
-        native: test the pairs in :mod:`mazone.core.native`'s kernel (the caller checks that it is
-            loaded and the tensors are on the CPU; the headings' cos / sin per car, as compiled).
 
     Returns:
         ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
     """
     if not k_first:
-        # The same pairs in the [K, W, V] layout (views): a slot's flag does not depend on their order.
         idx, valid = idx.permute(2, 0, 1), valid.permute(2, 0, 1)
-    if native:
-        k, w_n, v_n = idx.shape
-        c, s = realize(torch.cos(heading)), realize(torch.sin(heading))
-        hit = torch.ops.mazone_native.collide_pairs(
-            idx.reshape(k, -1).contiguous(),
-            valid.reshape(k, -1).contiguous(),
-            *(t.reshape(-1).contiguous() for t in (x, y, c, s, length, width)),
-            v_n,
-        )
-        return hit.view(w_n, v_n)
-    return _neighbor_collisions_k_first(x, y, heading, length, width, idx, valid, compaction)
-
-
-def _neighbor_collisions_k_first(
-    x: torch.Tensor,
-    y: torch.Tensor,
-    heading: torch.Tensor,
-    length: torch.Tensor,
-    width: torch.Tensor,
-    idx: torch.Tensor,
-    valid: torch.Tensor,
-    compaction: PairCompaction | None = None,
-) -> torch.Tensor:
     k, w_n, v_n = idx.shape
     flat = (idx + torch.arange(w_n, device=idx.device).view(1, w_n, 1) * v_n).reshape(-1)
 
-    def take(t: torch.Tensor) -> torch.Tensor:
+    def at_j(t: torch.Tensor) -> torch.Tensor:
         return t.reshape(-1).index_select(0, flat).view(k, w_n, v_n)
 
     radius = 0.5 * torch.sqrt(length * length + width * width)
-    dx, dy = take(x) - x, take(y) - y
-    reach = take(radius) + radius
+    dx, dy = at_j(x) - x, at_j(y) - y
+    reach = at_j(radius) + radius
     cand = valid & (dx * dx + dy * dy < reach * reach)
-    compiling = torch.compiler.is_compiling()
-    rows = compaction.rows(cand.numel(), COLLISION_ROWS) if compaction is not None and compiling else None
-    if rows is not None:
-        # The candidates first, in a list of a fixed size: the same predicate on the same values
-        # per pair; each hit marks both cars.
-        n = w_n * v_n
-        sel, ok = compaction.select(cand, rows)  # type: ignore[union-attr]
-        p_i, p_j = sel % n, flat.index_select(0, sel)
-        box = torch.stack([x, y, heading, length, width], -1).reshape(n, 5)
-        c, s = realize(torch.cos(heading)).reshape(n), realize(torch.sin(heading)).reshape(n)
-        hit_p = ok & _overlap(box[p_i], box[p_j], c[p_i], s[p_i], c[p_j], s[p_j])
-        hit = compaction.mark(n, torch.cat([p_i, p_j]), torch.cat([hit_p, hit_p]))  # type: ignore[union-attr]
-        return hit.view(w_n, v_n)
-    if compiling:
-        # A compiled engine tests every pair (fixed shapes; the same predicate per pair).
-        box = torch.stack([x, y, heading, length, width], -1)
-        partners = box.reshape(-1, 5).index_select(0, flat).view(k, w_n, v_n, 5)
-        c, s = realize(torch.cos(heading)), realize(torch.sin(heading))
-        hit_ij = cand & _overlap(
-            box.expand(k, w_n, v_n, 5), partners, c.expand(k, w_n, v_n), s.expand(k, w_n, v_n), take(c), take(s)
-        )
-        hit_f = hit_ij.float()
-        partner = torch.zeros(w_n * v_n, device=x.device).index_add_(0, flat, hit_f.reshape(-1))
-        return (hit_f.amax(0) > 0) | (partner.view(w_n, v_n) > 0)
-    kk, wi, i = cand.nonzero(as_tuple=True)
-    hit = torch.zeros(w_n, v_n, dtype=torch.bool, device=x.device)
-    if wi.numel() == 0:
-        return hit
-    j = idx[kk, wi, i]
-    box = torch.stack([x, y, heading, length, width], -1)
-    overlap = boxes_overlap(box[wi, i], box[wi, j])
-    hit[wi[overlap], i[overlap]] = True
-    hit[wi[overlap], j[overlap]] = True
-    return hit
+    c, s = torch.cos(heading), torch.sin(heading)
+    half_l, half_w = length / 2, width / 2
+    hit = cand & overlap_parts(dx, dy, half_l, half_w, at_j(half_l), at_j(half_w), c, s, at_j(c), at_j(s))
+    hit_f = hit.float()
+    partner = torch.zeros(w_n * v_n, device=x.device).index_add_(0, flat, hit_f.reshape(-1))
+    return (hit_f.amax(0) > 0) | (partner.view(w_n, v_n) > 0)

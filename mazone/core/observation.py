@@ -17,19 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mazone.core.road import RouteSet, realize
+from mazone.core.neighbors import self_infinity, smallest_for
+from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
-from mazone.core.traffic import as_float, fmask, self_infinity, smallest
-
-
-def stack_into(tensors: list[torch.Tensor], out: torch.Tensor) -> torch.Tensor:
-    """``torch.stack(tensors, -1)`` written into ``out`` (a view of a larger buffer; no
-    concatenation copy in eager mode). ``torch.compile`` cannot trace ``out=`` into a
-    non-contiguous view, so a compiled engine stacks and copies (the same values)."""
-    if torch.compiler.is_compiling():
-        return out.copy_(torch.stack(tensors, -1))
-    return torch.stack(tensors, -1, out=out)
-
+from mazone.core.tensor_ops import as_float, fmask
 
 NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
 """Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
@@ -148,8 +139,14 @@ class Observer:
         extent: tuple[float, float, float, float],
         lane_neighbors: torch.Tensor | None,
         device: torch.device,
+        compiled: bool = False,
     ) -> None:
         self.spec = spec
+        self.compiled = compiled
+        """The observation runs compiled: blocks are concatenated, not written into one buffer
+        (``torch.compile`` cannot trace ``out=`` into a non-contiguous view; inductor turns writes
+        into slices of one buffer into a chain of selects evaluated at every element)."""
+        self.select = smallest_for(compiled)
         self.routes = routes
         self.num_learned = num_learned
         self.k = num_neighbors
@@ -161,6 +158,13 @@ class Observer:
         self.scale = torch.as_tensor(2.0 / (spec.high - spec.low), device=device)
         self.empty_neighbor = torch.zeros(len(NEIGHBOR_FEATURES), device=device)
         self.empty_neighbor[0] = -1.0
+
+    def stack_into(self, tensors: list[torch.Tensor], out: torch.Tensor) -> torch.Tensor:
+        """``torch.stack(tensors, -1)`` written into ``out`` (a view of a larger buffer); compiled,
+        stacked and copied (the same values)."""
+        if self.compiled:
+            return out.copy_(torch.stack(tensors, -1))
+        return torch.stack(tensors, -1, out=out)
 
     def normalize(self, raw: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
         """Raw features ``[..., F]`` -> ``[-1, 1]`` (clipped), into ``out`` if given (eager)."""
@@ -184,7 +188,7 @@ class Observer:
         # Beyond the radius: d2 / 0 = inf (d2 > 0 there), else d2 / 1 (exact; no torch.where).
         d2 = d2 / fmask(torch.lt, d2, self.radius**2, d2)
         k = min(self.k, d2.shape[-1])
-        dist, idx = smallest(d2, k, sorted=True)
+        dist, idx = self.select(d2, k, sorted=True)
         valid = torch.isfinite(dist)
         if k < self.k:
             pad = self.k - k
@@ -207,16 +211,14 @@ class Observer:
         x, y, v = st.x[:, sl], st.y[:, sl], st.speed[:, sl]
         route, s = st.route[:, sl], st.s[:, sl]
         # cos / sin of every slot's heading (the neighbours' are gathered from them below).
-        cos_all, sin_all = realize(torch.cos(st.heading)), realize(torch.sin(st.heading))
+        cos_all, sin_all = torch.cos(st.heading), torch.sin(st.heading)
         c, sn = cos_all[:, sl], sin_all[:, sl]
         routes = self.routes
         limit = routes.gather(routes.speed_limit, route, routes.point_index(s))
         # The raw vector is written block by block into one buffer (no concatenation copies);
-        # a compiled engine concatenates the blocks instead (inductor turns writes into slices of
-        # one buffer into a chain of selects evaluated at every element).
+        # a compiled engine concatenates the blocks instead (see :attr:`compiled`).
         lay = self.spec.layout
-        compiling = torch.compiler.is_compiling()
-        raw = None if compiling else torch.empty(*x.shape, self.spec.size, device=x.device)
+        raw = None if self.compiled else torch.empty(*x.shape, self.spec.size, device=x.device)
         blocks: list[torch.Tensor] = []
 
         def put(tensors: list[torch.Tensor], where: slice, shape: tuple[int, ...] = ()) -> torch.Tensor:
@@ -227,7 +229,7 @@ class Observer:
                 blocks.append(torch.stack(tensors, -1).flatten(x.dim()))
                 return blocks[-1].unflatten(-1, shape) if shape else blocks[-1]
             out = raw[..., where]
-            return stack_into(tensors, out.unflatten(-1, shape) if shape else out)
+            return self.stack_into(tensors, out.unflatten(-1, shape) if shape else out)
 
         put(
             [
@@ -278,9 +280,7 @@ class Observer:
         cos_rel = gc * ce + gsn * se
         sin_rel = gsn * ce - gc * se
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
-        # Realized: compiled, the flag is otherwise recomputed from the selection's packed keys at
-        # every feature that reads it (0.8 of 6.6 ms for 1,024 worlds on 1 thread; the same values).
-        valid_f = realize(as_float(valid))
+        valid_f = as_float(valid)
         keep = valid_f.unsqueeze(-1)
         # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
         # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the
@@ -314,9 +314,8 @@ class Observer:
         g_to_stop = torch.where(torch.isfinite(g_stop), (g_stop - gs) / 100.0, torch.ones_like(gs)).clamp(-1, 1)
         g_yield = must_yield.gather(1, idx.flatten(1)).view_as(idx).float()
         g_kind = routes.kind[st.route.gather(1, idx.flatten(1)).view_as(idx)].float() / 3.0
-        # Two blocks only: concatenated under compile they measured no faster (1024 worlds).
         critic = torch.empty(*x.shape, n_extra, device=x.device) if joint is None else joint[..., n_obs:]
-        stack_into(
+        self.stack_into(
             [
                 2 * (x - xmin) / (xmax - xmin) - 1,
                 2 * (y - ymin) / (ymax - ymin) - 1,
@@ -326,8 +325,8 @@ class Observer:
             ],
             critic[..., :5],
         )
-        stack_into([g_to_stop, g_yield, g_kind], critic[..., 5:].unflatten(-1, (self.k, 3))).mul_(keep)
+        self.stack_into([g_to_stop, g_yield, g_kind], critic[..., 5:].unflatten(-1, (self.k, 3))).mul_(keep)
         critic.clamp_(-1, 1)
-        if joint is None:  # compiled: one concatenation (0.8 ms faster at 1,024 worlds than two)
+        if joint is None:  # compiled: one concatenation
             joint = torch.cat([head, nb_flat, critic], -1)
         return joint, raw, ids

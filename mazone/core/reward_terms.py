@@ -12,7 +12,7 @@ Highway paper (Eq. 2, Eq. 3), speeds relative to the lane's speed limit ``v_lim`
 - ``terminal``: 1 on a collision, leaving the road, or speeding above
   :data:`TERMINAL_SPEED_FACTOR` ``v_lim`` (speeding is penalised, it does not end the episode).
 - ``yield_violation`` (mazone): 1 on the step a car that the right-of-way logic
-  (:func:`mazone.core.traffic.right_of_way`: the rule the scripted cars obey, observed as
+  (:func:`mazone.core.control.right_of_way.right_of_way`: the rule the scripted cars obey, observed as
   ``road_must_yield``) held at its stop line gets too close or too fast to stop there: it runs the
   hold instead of waiting for its turn (a car whose conflict clears is still able to stop).
 - ``maneuver_change``: 1 when the action differs from the previous one (discrete: the index;
@@ -103,8 +103,8 @@ def snapshot(world: Any, need_rss: bool) -> Before:
 def _right_lane_rel(world: Any, nb: Any) -> torch.Tensor:
     st, n_l = world.state, world.num_learned
     right = world.scenario.lane_neighbors[st.route[:, :n_l], 1]
-    on_right = nb.valid & (nb.take(st.route) == right.unsqueeze(2)) & (right >= 0).unsqueeze(2)
-    ds = nb.take(st.s) - st.s[:, :n_l].unsqueeze(2)
+    on_right = nb.valid & (nb.gather(st.route) == right.unsqueeze(2)) & (right >= 0).unsqueeze(2)
+    ds = nb.gather(st.s) - st.s[:, :n_l].unsqueeze(2)
     return torch.where(on_right, ds, float("nan"))
 
 
@@ -188,7 +188,7 @@ def _rss_terms(
         return out
     rel = _right_lane_rel(world, nb)
     if "overtaken_right" in need:
-        v_j = nb.take(st.speed)
+        v_j = nb.gather(st.speed)
         fast = (rel.abs() < rss.INF) & (rel.abs() <= SIDE_RANGE) & (v_j > v.unsqueeze(2) + FASTER_MARGIN)
         out["overtaken_right"] = torch.where(alive, fast.any(-1).float(), zero)
     if "overtaking" in need:

@@ -20,44 +20,12 @@ import numpy as np
 import torch
 from highway_env.road.road import RoadNetwork
 
+from mazone.core.tensor_ops import take
+
 LaneKey = tuple[str, str, int]
 
 ROUTE_KINDS = ("straight", "right", "left", "u_turn")
 """Turn classification of a route, from its total heading change."""
-
-
-def realize(x: torch.Tensor) -> torch.Tensor:
-    """``x`` itself; inside a compiled graph, ``x`` computed once into a buffer.
-
-    Inductor inlines a pointwise producer into every load of it: a per-car tensor read by a
-    gather at the ``K`` neighbours of every car (or broadcast over them) is recomputed for each
-    pair, ``cos(heading)`` included. The engine realizes the per-car tensors its pair code reads
-    with inductor's ``force_stride_order`` prim: its lowering stores the producer into a buffer
-    of ``x``'s strides, inside the fused kernel (no op call, no copy; an opaque custom op measured
-    0.35 ms a step slower at 1,024 worlds: 30 calls from Python and their copies). Small tensors
-    stay inlined: there a buffer costs more than the recomputation."""
-    if torch.compiler.is_compiling() and x.numel() >= REALIZE_MIN_NUMEL:
-        from torch._inductor import inductor_prims  # (imported by the compile already: ~1 s cold)
-
-        return inductor_prims.force_stride_order(x, x.stride())
-    return x
-
-
-REALIZE_MIN_NUMEL = 1024
-"""The smallest tensor :func:`realize` computes into a buffer (shapes are fixed under compile).
-With an op call per realized tensor, realizing measured 2-3 % faster at 64 worlds (1,280 slots)
-and 5-15 % slower at 16 (320 slots); inside the kernels, 0 and 1,024 measure the same at 16 and 32
-worlds (2.52 / 2.48 and 2.66 / 2.71 ms a step on 2 threads)."""
-
-
-def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``torch.take(table, index)`` (``table`` read as flat); large lookups go through
-    ``index_select``, about 3x faster on CPU for the engine's ``[W, V, K]`` lookups (small ones
-    stay with ``take``, one op instead of four; int32 indices always go through ``index_select``).
-    Same values either way."""
-    if index.numel() < 4096 and index.dtype == torch.int64:
-        return torch.take(table, index)
-    return table.reshape(-1).index_select(0, index.reshape(-1)).view(index.shape)
 
 
 def wrap_to_pi(x: torch.Tensor) -> torch.Tensor:

@@ -31,8 +31,10 @@ from dataclasses import dataclass
 
 import torch
 
+from mazone.core.neighbors import NeighborLanes, Neighbors, leaders, neighbor_lanes, path_positions, pick, smallest
+from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
-from mazone.core.traffic import INF, Neighbors, lane_coordinates, leaders, path_positions, pick, smallest
+from mazone.core.tensor_ops import INF
 
 NEIGHBORS = 10
 """Nearest vehicles considered per learned car."""
@@ -117,11 +119,18 @@ class LaneGaps:
         return ok_f & ok_r
 
 
-def lane_gaps(st: VehicleState, routes: object, route: torch.Tensor, nb: Neighbors, num_learned: int) -> LaneGaps:
-    """Leader / follower of every learned car on ``route [W, L]`` (the car's own arc length is used)."""
+def lane_gaps(
+    st: VehicleState,
+    routes: RouteSet,
+    route: torch.Tensor,
+    nb: Neighbors,
+    num_learned: int,
+    lanes: NeighborLanes | None = None,
+) -> LaneGaps:
+    """Leader / follower of every learned car on ``route [W, L]`` (the car's own arc length is used;
+    ``lanes``: :func:`mazone.core.neighbors.neighbor_lanes` of ``nb``, computed when not given)."""
     n_l = num_learned
-    coords = lane_coordinates(st, routes)  # type: ignore[arg-type]
-    s_q = path_positions(st, routes, route.clamp(min=0), nb, coords)  # type: ignore[arg-type]
+    s_q = path_positions(st, routes, route.clamp(min=0), nb, lanes)
     s_i = st.s[:, :n_l]
     d_f, k_f, d_r, k_r = leaders(nb.valid, s_q, s_i)
     j_f, j_r = pick(nb, k_f), pick(nb, k_r)
@@ -137,7 +146,7 @@ def lane_gaps(st: VehicleState, routes: object, route: torch.Tensor, nb: Neighbo
 
 def side_safety(
     st: VehicleState,
-    routes: object,
+    routes: RouteSet,
     lane_neighbors: torch.Tensor | None,
     nb: Neighbors,
     num_learned: int,
@@ -156,18 +165,21 @@ def side_safety(
         no = torch.zeros_like(st.alive[:, :n_l])
         return no, no.clone()
     route = st.route[:, :n_l]
-    rh = routes.gather(routes.heading, route, routes.point_index(st.s[:, :n_l]))  # type: ignore[attr-defined]
+    rh = routes.gather(routes.heading, route, routes.point_index(st.s[:, :n_l]))
     c, s = torch.cos(rh).unsqueeze(2), torch.sin(rh).unsqueeze(2)
-    dx = nb.take(st.x) - st.x[:, :n_l].unsqueeze(2)
-    dy = nb.take(st.y) - st.y[:, :n_l].unsqueeze(2)
+    dx = nb.gather(st.x) - st.x[:, :n_l].unsqueeze(2)
+    dy = nb.gather(st.y) - st.y[:, :n_l].unsqueeze(2)
     lon = dx * c + dy * s
     lat = -dx * s + dy * c
     v_i = st.speed[:, :n_l] * torch.cos(st.heading[:, :n_l] - rh)
-    hj = nb.take(st.heading) - rh.unsqueeze(2)
-    v_j = nb.take(st.speed) * torch.cos(hj)
-    vlat_j = nb.take(st.speed) * torch.sin(hj)
-    len_i, len_j = st.length[:, :n_l].unsqueeze(2), nb.take(st.length)
-    w_i, w_j = st.width[:, :n_l].unsqueeze(2), nb.take(st.width)
+    hj = nb.gather(st.heading) - rh.unsqueeze(2)
+    speed_j = nb.gather(st.speed)
+    v_j = speed_j * torch.cos(hj)
+    vlat_j = speed_j * torch.sin(hj)
+    len_i, len_j = st.length[:, :n_l].unsqueeze(2), nb.gather(st.length)
+    w_i, w_j = st.width[:, :n_l].unsqueeze(2), nb.gather(st.width)
+    route_j, prev_route_j = nb.gather(st.route), nb.gather(st.prev_route)
+    lanes = neighbor_lanes(st, routes, nb)
     gap_lon = lon.abs() - (len_i + len_j) / 2
     vi = v_i.unsqueeze(2).expand_as(v_j)
     need_lon = torch.where(lon > 0, safe_longitudinal_distance(vi, v_j, p), safe_longitudinal_distance(v_j, vi, p))
@@ -183,9 +195,9 @@ def side_safety(
         danger = (nb.valid & on_side & lon_unsafe & lat_unsafe).any(-1)
         # Every car in the target lane (or leaving it) counts, not only the nearest two.
         c_q = cand.unsqueeze(2)
-        in_target = (nb.take(st.route) == c_q) | (nb.take(st.prev_route) == c_q)
+        in_target = (route_j == c_q) | (prev_route_j == c_q)
         danger |= (nb.valid & in_target & lon_unsafe & exists.unsqueeze(2)).any(-1)
-        gaps = lane_gaps(st, routes, cand, nb, n_l)
+        gaps = lane_gaps(st, routes, cand, nb, n_l, lanes)
         out.append(exists & ~danger & gaps.safe(v_i, p))
     return out[0], out[1]
 

@@ -15,10 +15,13 @@ from typing import Any
 
 import torch
 
-from mazone.core import native, traffic
+from mazone.accel import select_pair_ops
 from mazone.core import reward as reward_mod
-from mazone.core.collision import neighbor_collisions
+from mazone.core.control.idm import IDMParams
+from mazone.core.control.mobil import mobil
+from mazone.core.control.scripted import Control, ScriptedController
 from mazone.core.dynamics import bicycle_step, clip_acceleration
+from mazone.core.neighbors import Neighbors, path_positions, smallest_for
 from mazone.core.observation import Observer, make_spec
 from mazone.core.road import wrap_to_pi
 from mazone.core.state import VehicleState
@@ -56,10 +59,9 @@ class StepResult:
 
 COMPILE_OPTIONS = {"cpp.simdlen": 1, "size_asserts": False}
 """Inductor options of the ``compile`` key. Scalar C++ loops: for the small batches compile is
-for, the vectorized build measured no faster (1 to 256 worlds), and it only builds because the
-eager code's byte views of bool masks are off under compile (inductor 2.13's vectorized bool
-casts do not compile). No size asserts in the generated code: dynamo's guards already check every
-input's shape and strides (``dynamic=False``)."""
+for, the vectorized build is no faster, and inductor's vectorized casts of bool masks (the byte
+views of :func:`mazone.core.tensor_ops.as_float`) do not compile. No size asserts in the
+generated code: dynamo's guards already check every input's shape and strides (``dynamic=False``)."""
 
 
 MAX_WORLDS = 2**20
@@ -105,7 +107,7 @@ length and the IDM's minimum gap): the arrival's speed is at most
 ``sqrt(v_lead^2 + 2 b (d_lead - SPAWN_STOP_ROOM))`` with ``b`` the IDM's comfortable deceleration."""
 
 _SPAWN_FIELDS = ("alive", "x", "y", "speed", "length", "route", "prev_route", "s")
-"""The state fields the spawn checks read (:func:`mazone.core.traffic.path_positions` and the gaps)."""
+"""The state fields the spawn checks read (:func:`mazone.core.neighbors.path_positions` and the gaps)."""
 
 
 def flagged_first(flags: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -241,7 +243,7 @@ class World:
             raise ValueError("num_learned + num_scripted must be >= 1")
         self.scenario = build_scenario(cfg).to(self.device)
         self.routes = self.scenario.routes
-        self.params = traffic.IDMParams()
+        self.params = IDMParams()
         self.dt = float(cfg.dt)
         self.weights = reward_mod.resolve_weights(cfg.reward)
         self.spec = make_spec(
@@ -263,6 +265,7 @@ class World:
             self.scenario.extent,
             self.scenario.lane_neighbors,
             self.device,
+            compiled=cfg.compile,
         )
         self.proj_ahead = int(math.ceil(45.0 * self.dt / self.routes.ds)) + 2
         self.gen = torch.Generator(device=self.device)
@@ -285,14 +288,16 @@ class World:
         self._learned_count = (self.scenario.learned_routes >= 0).sum(1)
         self._tick = 0
         self._lc_phase = torch.zeros(num_worlds, dtype=torch.long, device=self.device)
-        self._collisions = neighbor_collisions
-        # Routes without a stop line in a world with conflict zones (a merge's through lane): a car
-        # there that must yield follows the car it yields to (see traffic.right_of_way).
-        self._follow_yields = self.scenario.conflicts is not None and bool(torch.isinf(self.routes.stop_s).any())
-        self.native = native.usable(self.state.x)
-        """The scripted controller's pair loops (path leader, right of way, emergency brake) and the
-        collision test run in :mod:`mazone.core.native`'s kernels (CPU, the library built; else the
-        torch code: the same decisions)."""
+        self.pair_ops = select_pair_ops(self.device)
+        """The pair part of the controllers and of the collision test: the native kernels where they
+        build, else the torch reference (the same decisions)."""
+        self.controller = ScriptedController(
+            self.routes,
+            self.scenario.conflicts,
+            self.scenario.control_neighbors,
+            self.pair_ops,
+            smallest_for(cfg.compile),
+        )
         # No MOBIL lane change into a route from 30 m plus 3 s of driving before to the end of its
         # conflict zones (a merge section: MOBIL does not see the merging cars, whose lane is not
         # on the route; a car changing lanes 30 m before it at 24 m/s met a ramp car already merging).
@@ -304,8 +309,6 @@ class World:
                 torch.where(conf.exists, conf.s_in, inf).amin(1) - LC_BLOCK_BEFORE_M,
                 torch.where(conf.exists, conf.s_out, -inf).amax(1),
             )
-        # Transient values of a step (not engine state: the snapshot skips ``_cache``).
-        self._cache: dict[str, Any] = {"pair_overflow": None, "yield_before": self.must_yield}
         if not cfg.compile:
             self._refresh_control()
             return
@@ -334,7 +337,6 @@ class World:
         self.scripted_control = compile_fn(self.scripted_control)  # type: ignore[method-assign]
         self.observer.observe = compile_fn(self.observer.observe)  # type: ignore[method-assign]
         self._move = compile_fn(self._move)  # type: ignore[method-assign]
-        self._collisions = compile_fn(neighbor_collisions)
         self._learned_lanes = compile_fn(self._learned_lanes)  # type: ignore[method-assign]
         self._outcome = compile_fn(self._outcome)  # type: ignore[method-assign]
         self._core = compile_fn(self._core)  # type: ignore[method-assign]
@@ -373,69 +375,18 @@ class World:
         self._refresh_control()
 
     # ------------------------------------------------------------------ control
-    def scripted_control(self, dense: bool = False) -> traffic.Control:
+    def scripted_control(self) -> Control:
         """Scripted commands for every slot in the current state (learned slots included).
 
-        Also refreshes :attr:`must_yield` (the right-of-way decision, observed by learned cars).
-        Compiled on a large batch, the costly pair tests run on fixed-size lists of the pairs that
-        need them (:class:`mazone.core.traffic.PairCompaction`), unless ``dense``; whether a list
-        was too short is kept for :meth:`_refresh_control`.
-        """
-        st, routes, p = self.state, self.routes, self.params
-        compaction = None if dense else traffic.PairCompaction()
-        nb = traffic.find_neighbors(st, self.scenario.control_neighbors, k_first=True)
-        self.nb = nb
-        d_front, k_front = traffic.path_leader(st, routes, nb, native=self.native)
-        j_front = traffic.pick(nb, k_front)
-        conf = self.scenario.conflicts
-        if conf is None:
-            self.must_yield = torch.zeros_like(st.alive)
-            hold = torch.full_like(st.s, traffic.INF)
-        else:
-            if self._follow_yields:
-                self.must_yield, hold, (d_lead, j_lead) = traffic.right_of_way(
-                    st, routes, conf, p, nb, d_front, self.must_yield, follow=True
-                )  # (the torch code: the native kernel has no follow-the-yielded-to output)
-                # A car without a stop line that yields follows the car it yields to.
-                nearer = d_lead < d_front
-                d_front = torch.where(nearer, d_lead, d_front)
-                j_front = torch.where(nearer, j_lead, j_front)
-            else:
-                self.must_yield, hold = traffic.right_of_way(
-                    st, routes, conf, p, nb, d_front, self.must_yield, native=self.native
-                )
-        accel = traffic.longitudinal(st, routes, p, d_front, j_front, hold)
-        # Crossing cars that must yield are trusted to hold at their line, learned ones too: for a
-        # learned car entering out of turn the scripted cars keep only the centre check, as before
-        # the crossing check existed (braking harder for it would make barging in pay in training).
-        emergency = traffic.emergency_brake(st, p, nb, conf, self.must_yield, compaction=compaction, native=self.native)
-        self._cache["pair_overflow"] = None if compaction is None else compaction.overflow()
-        accel = torch.where(emergency, -p.brake_max, accel)
-        accel = accel.clamp(-p.brake_max, p.acc_max)
-        # Scripted cars brake to a standstill, never into reverse.
-        accel = torch.maximum(accel, -st.speed.clamp(min=0) / self.dt)
-        steer = traffic.steering_control(st, routes, st.lateral, p)
-        return traffic.Control(accel=accel, steer=steer, must_yield=self.must_yield)
+        Also refreshes :attr:`must_yield` (the right-of-way decision, observed by learned cars)
+        and :attr:`nb` (the control neighbour lists, which the collision test reuses)."""
+        ctl, self.nb = self.controller(self.state, self.must_yield, self.params, self.dt)
+        self.must_yield = ctl.must_yield
+        return ctl
 
     def _refresh_control(self) -> None:
-        """Compute the scripted commands for the next step on the current state (cached).
-
-        A compiled engine's pair lists can be too short for a step; then the commands are
-        computed again on every pair (:meth:`_redo_dense_control`: for eager callers here, after
-        the compiled core in :meth:`step`). The flag and the previous decision are transient
-        (``_cache``: not engine state)."""
-        self._cache["yield_before"] = self.must_yield
+        """Compute the scripted commands for the next step on the current state."""
         self.ctl = self.scripted_control()
-        if not torch.compiler.is_compiling():
-            self._redo_dense_control(self._cache["pair_overflow"])
-
-    def _redo_dense_control(self, overflow: torch.Tensor | None) -> None:
-        """If ``overflow``: the scripted commands of :meth:`_refresh_control` again, on every pair
-        (the decisions the lists would have made with enough rows)."""
-        if overflow is None or not bool(overflow):
-            return
-        self.must_yield = self._cache["yield_before"]
-        self.ctl = self.scripted_control(dense=True)
 
     def _zero_control(self, mask: torch.Tensor) -> None:
         """Cars placed after the control was computed coast for their first step (they enter on
@@ -456,34 +407,26 @@ class World:
 
     # ------------------------------------------------------------------ step
     def _advance(
-        self,
-        learned_cmd: tuple[torch.Tensor, torch.Tensor] | None,
-        tick: torch.Tensor | None = None,
-        compaction: traffic.PairCompaction | None = None,
+        self, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None, tick: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Controls, dynamics, projection, lane changes, collisions. Returns ``hit [W, V]`` and
         the number of lane changes when :meth:`_lane_changes` did not count them itself.
 
         The caller advances ``_tick`` (a Python int: inside a compiled :meth:`_core` it would be a
-        guard that fails every step; there the tick comes as the tensor ``tick``); ``compaction``
-        as in :meth:`_hits`."""
+        guard that fails every step; there the tick comes as the tensor ``tick``)."""
         self._move(self.ctl.accel, self.ctl.steer, learned_cmd)
         changes = None
         if self.scenario.lane_neighbors is not None:
             changes = self._lane_changes(tick)
-        self.hit = self._hits(compaction)
+        self.hit = self._hits()
         return self.hit, changes
 
-    def _hits(self, compaction: traffic.PairCompaction | None = None) -> torch.Tensor:
-        """``[W, V]`` slots overlapping one of their (alive) control neighbours. With a
-        ``compaction`` (the compiled :meth:`_core` on a large batch), the exact test runs on a list
-        of the candidate pairs, and ``compaction`` records whether it was too short."""
+    def _hits(self) -> torch.Tensor:
+        """``[W, V]`` slots overlapping one of their (alive) control neighbours."""
         st, nb = self.state, self.nb
         alive_j = nb.gather(st.alive)  # fresh: spawns happened since
         valid = nb.valid & nb.row(st.alive) & alive_j
-        return self._collisions(
-            st.x, st.y, st.heading, st.length, st.width, nb.idx, valid, nb.k_first, compaction, native=self.native
-        )
+        return self.pair_ops.collisions(st.x, st.y, st.heading, st.length, st.width, nb.idx, valid)
 
     def _core(
         self,
@@ -492,44 +435,23 @@ class World:
         s_before: torch.Tensor,
         tick: torch.Tensor | None,
         kpi: Any = None,
-    ) -> tuple[dict[str, Any], torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
+    ) -> tuple[dict[str, Any], torch.Tensor]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
         commands and, with a ``kpi`` tracker, the learned cars' KPIs (with ``compile``, one
-        compiled graph). Returns the :class:`StepResult` fields, the step's counts (scripted
-        collisions, exits, exits within 60 s[, lane changes]), whether the commands' pair lists
-        overflowed (see :meth:`_refresh_control`) and, where the collision test ran on a list of
-        pairs, ``(overflowed, alive before the outcome)`` for :meth:`_redo_outcome`."""
+        compiled graph). Returns the :class:`StepResult` fields and the step's counts (scripted
+        collisions, exits, exits within 60 s[, lane changes])."""
         n_l = self.num_learned
         if kpi is not None:  # the KPIs read the learned slots only, which the spawns after it leave
             kpi.sync(dense=True)
             heading0, alive0 = self.state.heading[:, :n_l].clone(), self.state.alive[:, :n_l].clone()
-        compaction = traffic.PairCompaction()
-        hit, changes = self._advance((accel, steer), tick, compaction)
-        hit_overflow = compaction.overflow()
-        redo = None if hit_overflow is None else (hit_overflow, self.state.alive.clone())
+        hit, changes = self._advance((accel, steer), tick)
         fields, counts = self._outcome(s_before, hit)
         if kpi is not None:
             fields["kpis"] = kpi.step(heading0, alive0)
         self._refresh_control()
         if changes is not None:
             counts = torch.cat([counts, changes.view(1).to(counts.dtype)])
-        return fields, counts, self._cache["pair_overflow"], redo
-
-    def _redo_outcome(
-        self, s_before: torch.Tensor, alive: torch.Tensor, nb: traffic.Neighbors, counts: torch.Tensor
-    ) -> tuple[dict[str, Any], torch.Tensor]:
-        """The compiled core's collision list was too short: the step from its collisions on,
-        again with the test on every pair (the same per-pair arithmetic, so the same hits): the
-        cars ``alive`` before the outcome, the neighbour lists ``nb`` the test used, the previous
-        right-of-way decision. Returns the fields and counts (the lane changes kept from
-        ``counts``); the next commands are refreshed (eagerly callable compiled parts)."""
-        self.state.alive.copy_(alive)
-        self.must_yield = self._cache["yield_before"]
-        self.nb = nb
-        self.hit = self._hits()
-        fields, new_counts = self._outcome(s_before, self.hit)
-        self._refresh_control()
-        return fields, torch.cat([new_counts, counts[new_counts.numel() :]])
+        return fields, counts
 
     def _move(
         self, accel: torch.Tensor, steer: torch.Tensor, learned_cmd: tuple[torch.Tensor, torch.Tensor] | None
@@ -578,7 +500,7 @@ class World:
             # The window only needs to cover the distance driven in one step (a compiled engine
             # takes the widest window, a fixed shape, instead of reading the top speed back).
             ahead = self.proj_ahead
-            if not torch.compiler.is_compiling():
+            if not self.cfg.compile:
                 v_max = float(st.speed.abs().max()) if st.speed.numel() else 0.0
                 ahead = min(ahead, int(math.ceil(v_max * self.dt / routes.ds)) + 2)
             s, lat, rh = routes.project(st.route, pos, st.s, back=2, ahead=ahead)
@@ -606,11 +528,11 @@ class World:
         # that one step only runs MOBIL on a fraction of the worlds.
         period = max(1, int(round(p.lane_change_delay / self.dt)))
         active &= (((self._tick if tick is None else tick) + self._lc_phase) % period == 0).unsqueeze(1)
-        compiling = torch.compiler.is_compiling()
-        if compiling:
+        compiled = tick is not None  # inside the compiled core
+        if compiled:
             # Every world; a fresh Neighbors: the state moved since the lists were made.
-            cand = traffic.Neighbors(idx=self.nb.idx, valid=self.nb.valid, k_first=self.nb.k_first)
-            choice = traffic.mobil(st, routes, nb, p, cand, active, dense=True)
+            cand = Neighbors(idx=self.nb.idx, valid=self.nb.valid, k_first=self.nb.k_first)
+            choice = mobil(st, routes, nb, p, cand, active, dense=True)
         else:
             wsel = active.any(1).nonzero().flatten()
             if not wsel.numel():
@@ -620,7 +542,7 @@ class World:
             # The state moved since the neighbour lists were made: gather afresh (no cache).
             cand = self.nb.select(wsel)
             choice = st.route.clone()
-            choice[wsel] = traffic.mobil(sub, routes, nb, p, cand, active[wsel])
+            choice[wsel] = mobil(sub, routes, nb, p, cand, active[wsel])
         if self._lc_block is not None:
             b_in, b_out = self._lc_block
             start = b_in[choice] - LC_BLOCK_BEFORE_S * st.speed
@@ -631,7 +553,7 @@ class World:
         st.prev_route.copy_(torch.where(changed, st.route, st.prev_route))
         st.route.copy_(choice)
         self._learned_lanes()
-        if compiling:
+        if compiled:
             return changed.sum()
         self.stats["lane_changes"] += int(changed.sum())
         return None
@@ -670,15 +592,7 @@ class World:
         s_before = self.state.s[:, :n_l].clone()
         self._tick += 1
         tick = torch.tensor(self._tick, device=self.device) if self.cfg.compile else None
-        nb_before = self.nb
-        fields, counts, overflow, redo = self._core(accel, steer, s_before, tick, kpi)
-        if redo is not None and bool(redo[0]):
-            kpis = fields.get("kpis")
-            fields, counts = self._redo_outcome(s_before, redo[1], nb_before, counts)
-            if kpis is not None:
-                fields["kpis"] = kpis
-            overflow = None  # (the refresh made its own commands again if needed)
-        self._redo_dense_control(overflow)
+        fields, counts = self._core(accel, steer, s_before, tick, kpi)
         result = StepResult(**fields)
         collided_s, exited, exited_60, *changes = counts.tolist()
         self.stats["scripted_collisions"] += collided_s
@@ -789,7 +703,7 @@ class World:
         pick = (u[1] * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
         route = sd.entry_routes[torch.arange(e_n, device=self.device).expand_as(pick), pick]
         s0 = routes.spawn_s[route]
-        gap = traffic.path_positions(sub, routes, route) - s0.unsqueeze(-1)  # [A, E, V]
+        gap = path_positions(sub, routes, route) - s0.unsqueeze(-1)  # [A, E, V]
         alive = sub.alive.unsqueeze(1) & ~torch.isnan(gap)
         v_lim = routes.gather(routes.speed_limit, route, routes.point_index(s0))
         near = alive & (gap > -12.0) & (gap < 12.0 + 1.5 * v_lim.unsqueeze(-1))
@@ -1056,7 +970,7 @@ class World:
         # Clearance against the cars on the road (excluding the slots being refilled).
         sub = _select_worlds(st, w_idx)
         sub.alive[torch.arange(len(w_idx), device=self.device), l_idx] = False
-        s_j = traffic.path_positions(sub, routes, route)  # [P, M, V]
+        s_j = path_positions(sub, routes, route)  # [P, M, V]
         gap = s_j - s0.unsqueeze(-1)
         # A car behind needs room to brake from its speed down to the new car's (which enters at
         # 0.7 of the speed limit, or its leader's speed).

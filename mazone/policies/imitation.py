@@ -1,6 +1,6 @@
 """DAgger warm start: the shared policy imitates the scripted controller before PPO takes over.
 
-The scripted controller (IDM, route following and the right-of-way logic of :mod:`mazone.core.traffic`)
+The scripted controller (IDM, route following and the right-of-way logic of :mod:`mazone.core.control`)
 is an expert that is available in every state: the engine computes its command for every learned
 slot each step (:meth:`mazone.vector.VectorEnv.scripted_actions`). DAgger (Ross et al., 2011) uses
 that: in iteration 0 the expert drives; from then on the *policy* drives (continuous: its mean action

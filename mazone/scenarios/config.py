@@ -147,7 +147,7 @@ class ScenarioConfig:
     traffic_params: dict = _f(
         {},
         "overrides of the scripted cars' IDM / MOBIL / lane-control constants, name -> value "
-        "(fields of mazone.core.traffic.IDMParams, e.g. politeness, comfort_acc_max, distance_wanted)",
+        "(fields of mazone.core.control.idm.IDMParams, e.g. politeness, comfort_acc_max, distance_wanted)",
     )
     meta_target_speeds: tuple = _f(
         (),
@@ -294,7 +294,7 @@ def _check_target_speeds(value: Any) -> tuple[float, ...]:
 def _check_traffic_params(value: Any) -> None:
     from dataclasses import fields as dc_fields
 
-    from mazone.core.traffic import IDMParams
+    from mazone.core.control.idm import IDMParams
 
     valid = sorted(f.name for f in dc_fields(IDMParams))
     if not isinstance(value, dict):
@@ -334,7 +334,7 @@ TRAFFIC_PARAM_RANGES: dict[str, tuple[float, float]] = {
     "emergency_margin": (0.0, 20.0),
     "emergency_min_speed": (0.0, 50.0),
 }
-"""Valid ``traffic_params`` values (:class:`mazone.core.traffic.IDMParams`; SI units): physical
+"""Valid ``traffic_params`` values (:class:`mazone.core.control.idm.IDMParams`; SI units): physical
 bounds, generous around highway-env's values (an acceleration of 1e300 or a delay of 1e30 s
 failed only inside the step)."""
 

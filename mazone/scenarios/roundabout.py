@@ -23,7 +23,7 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from mazone.core import traffic
+from mazone.core.control.idm import idm_free, idm_interaction
 from mazone.core.road import RouteSpec, compile_routes
 from mazone.scenarios.base import ScenarioDef, pad_rows
 from mazone.scenarios.config import RoundaboutConfig
@@ -206,7 +206,7 @@ class RingYield:
             stop = routes.stop_s[st.route]
             d = (stop - st.s).clamp(min=0.05)
             v_des = st.v0 * routes.gather(routes.speed_profile, st.route, routes.point_index(st.s + 2.0))
-            a_stop = traffic.idm_free(st.speed, v_des, p) - traffic.idm_interaction(
+            a_stop = idm_free(st.speed, v_des, p) - idm_interaction(
                 st.speed, st.speed, d, st.time_wanted, st.length / 2 + p.stop_margin, p
             )
             a_stop = torch.maximum(a_stop.clamp(-p.brake_max, p.acc_max), -st.speed.clamp(min=0) / w.dt)

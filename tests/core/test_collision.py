@@ -1,7 +1,6 @@
 """Oriented-box overlap against an independent polygon-clipping reference."""
 
 import numpy as np
-import pytest
 import torch
 
 from mazone.core.collision import box_corners, boxes_overlap, neighbor_collisions, pairwise_collisions
@@ -90,15 +89,9 @@ def test_pairwise_and_neighbor_collisions_agree():
     assert not (full & ~alive).any()
 
 
-@pytest.mark.parametrize("fraction", [1.0, 0.0])
-def test_compiled_collision_list_matches_the_eager_test(monkeypatch, fraction):
-    """Compiled with a pair compaction, the exact test runs on a list of the candidate pairs;
-    one-sided candidate lists (car ``j`` in ``i``'s list, not ``i`` in ``j``'s) must mark both
-    cars. Where the list is long enough the hits are the eager ones; a shorter list records the
-    overflow (the caller then tests every pair)."""
-    from mazone.core import collision, traffic
-
-    monkeypatch.setattr(collision, "COLLISION_ROWS", fraction)
+def test_compiled_neighbor_collisions_match_the_eager_test():
+    """Compiled, the neighbour collision test makes the eager hits; one-sided candidate lists (car
+    ``j`` in ``i``'s list, not ``i`` in ``j``'s) must mark both cars."""
     rng = np.random.default_rng(2)
     w, v, k = 16, 12, 3
     x = torch.tensor(rng.uniform(0, 15, (w, v)), dtype=torch.float32)
@@ -108,22 +101,11 @@ def test_compiled_collision_list_matches_the_eager_test(monkeypatch, fraction):
     idx = torch.tensor(rng.integers(0, v, (w, v, k)))
     valid = idx != torch.arange(v).view(1, v, 1)
     want = neighbor_collisions(x, y, h, length, width, idx, valid)
-    flags = []
-
-    def listed(*args):
-        comp = traffic.PairCompaction(min_pairs=1)
-        out = neighbor_collisions(*args, compaction=comp)
-        flags.append(comp.overflow())
-        return out
-
-    got = torch.compile(listed, dynamic=False)(x, y, h, length, width, idx, valid)
-    # One-sided pairs with a hit exist, so a list marking only its row cars would fail.
+    got = torch.compile(neighbor_collisions, dynamic=False)(x, y, h, length, width, idx, valid)
+    # One-sided pairs with a hit exist, so a test marking only its row cars would fail.
     hit_pairs = [(wi, i, int(j)) for wi in range(w) for i in range(v) for j in idx[wi, i] if want[wi, i]]
     assert any(int(i) not in idx[wi, j].tolist() for wi, i, j in hit_pairs if want[wi, j])
-    if fraction == 1.0:
-        assert torch.equal(got, want) and not bool(flags[0])
-    else:
-        assert bool(flags[0]) and not (got & ~want).any()  # too short: a subset, flagged
+    assert torch.equal(got, want)
 
 
 def test_touching_boxes_do_not_overlap_and_nested_boxes_do():

@@ -58,27 +58,17 @@ def test_compiled_engine_matches_eager_and_is_deterministic(mod):
         assert all(np.array_equal(o_a[k], o_b[k]) for k in o_b)
 
 
-def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
-    """With every per-car tensor of the pair code realized (``REALIZE_MIN_NUMEL`` 0: what large
-    batches do), the compiled engine's graphs store them into buffers (inductor's
-    ``force_stride_order`` prim) and it still follows the eager one over an episode. (The torch
-    pair code: the native kernels take the per-car tensors as they are.)"""
-    from mazone.core import native, road, world
+def test_compiled_engine_with_the_reference_pair_ops_matches_eager(monkeypatch):
+    """With the torch reference of the pair operations inside its graphs (no native kernels), the
+    compiled engine follows the eager one over an episode."""
+    from mazone.accel import ReferencePairOps
+    from mazone.core import world
 
-    monkeypatch.setattr(native, "usable", lambda x: False)
-    monkeypatch.setattr(road, "REALIZE_MIN_NUMEL", 0)
-    traced: list[int] = []
-    inductor = world._inductor_backend
-
-    def counting(gm, example_inputs):
-        traced.append(sum("inductor_force_stride_order" in str(n.target) for n in gm.graph.nodes))
-        return inductor(gm, example_inputs)
-
-    monkeypatch.setattr(world, "_inductor_backend", counting)
+    monkeypatch.setattr(world, "select_pair_ops", lambda device: ReferencePairOps())
     compiled = intersection_v0.parallel_env(num_learned=3, compile=True)
     eager = intersection_v0.parallel_env(num_learned=3)
     # The seed of the test above: with others the rounding differences grow to about 2e-4 by the
-    # 40th step (seed 3, realized or not: the controllers amplify them), past its tolerance.
+    # 40th step (seed 3: the controllers amplify them), past its tolerance.
     got, want = _trace(compiled, 7, 60), _trace(eager, 7, 60)
     assert len(got) == len(want) > 20
     for (o_c, r_c, e_c), (o_e, r_e, e_e) in zip(got, want, strict=True):
@@ -87,7 +77,6 @@ def test_compiled_engine_with_realized_pair_inputs_matches_eager(monkeypatch):
             np.testing.assert_allclose(o_c[agent], o_e[agent], atol=1e-4)
         for agent in r_e:
             assert r_c[agent] == pytest.approx(r_e[agent], abs=1e-4)
-    assert max(traced) >= 10, traced
 
 
 def test_compiled_env_passes_the_parallel_api_test():
@@ -150,8 +139,7 @@ def test_compiled_highway_makes_the_eager_lane_changes():
 
 @pytest.mark.parametrize("scenario", ["intersection", "highway", "merge"])
 def test_compiled_engine_compiles_once_on_large_batches(scenario):
-    """Batches big enough for the eager engine's compact pair lists (nonzero: data-dependent sizes)
-    and its cached constants must not break the compiled graphs or recompile them step by step."""
+    """Large batches must not break the compiled graphs or recompile them step by step."""
     import torch
     from torch._dynamo.utils import counters
 
@@ -294,51 +282,10 @@ def test_compiled_engines_of_other_shapes_stay_compiled():
     assert dynamo_config.recompile_limit == before
 
 
-def test_realize_computes_a_buffer_only_under_compile():
-    """``realize`` is the identity eagerly; in a traced graph large tensors go through inductor's
-    ``force_stride_order`` prim (inductor would otherwise recompute their producer at every pair
-    that reads them), small ones stay inlined; the values are the same. Compiled with inductor,
-    the realized tensor is a buffer of its own, the inlined one is not."""
-    import torch
-
-    from mazone.core.road import REALIZE_MIN_NUMEL, realize
-
-    x = torch.randn(4, REALIZE_MIN_NUMEL // 4)
-    assert realize(x) is x
-    seen = []
-
-    def backend(gm, example_inputs):
-        seen.append({str(n.target) for n in gm.graph.nodes if n.op == "call_function"})
-        return gm.forward
-
-    f = torch.compile(lambda a: realize(torch.cos(a)) * 2, backend=backend, dynamic=False)
-    for t, traced in ((x, True), (x[:, :3], False)):  # the second shape is a second graph
-        seen.clear()
-        torch.testing.assert_close(f(t), torch.cos(t) * 2, rtol=0, atol=0)
-        assert any("inductor_force_stride_order" in op for op in seen[0]) == traced, seen
-    from torch._inductor.utils import run_and_get_code
-
-    from mazone.core.world import compile_fn
-
-    index = torch.randint(0, x.numel(), (x.numel(), 8), generator=torch.Generator().manual_seed(0))
-
-    def pairs(realized):
-        def f(a, i):
-            c = torch.cos(a)
-            return (realize(c) if realized else c).reshape(-1)[i]
-
-        out, code = run_and_get_code(compile_fn(f), x, index)
-        torch.testing.assert_close(out, torch.cos(x).reshape(-1)[index])
-        return f"empty_strided_cpu({tuple(x.shape)}" in "".join(code)
-
-    assert pairs(True) and not pairs(False)
-
-
 def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
     """32 worlds x 8 learned cars: large enough for the compiled engine's selection networks
-    (control and observation neighbours) and the eager engine's compact pair lists. Same events,
-    scripted-traffic counts, observations and KPIs (stepped inside the compiled core) over 50
-    steps."""
+    (control and observation neighbours). Same events, scripted-traffic counts, observations and
+    KPIs (stepped inside the compiled core) over 50 steps."""
     import torch
 
     (stats_e, steps_e), (stats_c, steps_c) = _vector_rollouts("intersection", 32, 8, 50)
@@ -349,105 +296,3 @@ def test_compiled_engine_on_a_large_batch_follows_the_eager_one():
         torch.testing.assert_close(r_c, r_e, atol=1e-4, rtol=0)
         torch.testing.assert_close(k_c, k_e, atol=1e-4, rtol=1e-5)
     assert sum(bool(step[3].any()) for step in steps_e) > 5  # cars finished (and respawned)
-
-
-@pytest.mark.parametrize(("fraction", "swap"), [(1.0, False), (0.0, False), (1.0, True)])
-def test_compiled_crossing_list_makes_the_dense_decisions(monkeypatch, fraction, swap):
-    """A compiled engine on enough pairs runs the emergency brake's crossing test on a fixed-size
-    list of the candidate pairs. The scene of the crossing check's own test (a car standing in the
-    junction, a long car crossing in front: without the check it pulls away into its side) with
-    the lists from one pair on: a list as long as the pairs (``fraction`` 1) takes the decisions
-    of the test on every pair; with no rows (0) the steps with a candidate overflow and are
-    computed again on every pair. Both leave exactly the dense engine's states, step by step, and
-    both cars leave without a crash. ``swap``: the two cars in the other slots, so that the pair
-    that needs the check is the last one, where the list's unused rows point (they must not
-    overwrite its decision)."""
-    import torch
-
-    from mazone.core import native, traffic
-    from mazone.core.world import World
-    from mazone.scenarios.config import make_config
-
-    monkeypatch.setattr(native, "usable", lambda x: False)  # the torch code's lists (the kernel has none)
-    monkeypatch.setattr(traffic, "CROSSING_ROWS", fraction)
-    cfg = make_config(
-        "intersection", num_learned=0, num_scripted=2, traffic_density=0.0, right_of_way="right_hand", compile=True
-    )
-
-    def run(fn, dense):
-        with monkeypatch.context() as m:  # the lists from 1 pair on, or never
-            m.setattr(traffic, "COMPACT_MIN_PAIRS", 10**9 if dense else 1)
-            return fn()
-
-    def scene(dense):  # tests/core/test_traffic.py::test_a_car_stopped_in_the_junction_waits_for_a_crossing_car
-        w = run(lambda: World(cfg, 1, seed=0), dense)
-        run(lambda: w.reset(seed=0, warmup_s=0.0), dense)
-        args = ([[6, 10]], [[104.4, 111.0]], [[0.0, 3.64]], [[10.0, 10.0]], [[1.5, 1.5]])
-        args = tuple([a[0][::-1]] if swap else a for a in args)
-        rows = (torch.tensor([0, 0]), torch.tensor([0, 1]), torch.ones(2, dtype=torch.bool))  # world 0, slots 0, 1
-        w._place_rows(*rows, *(torch.tensor(a[0]) for a in args), None)
-        run(w._refresh_control, dense)
-        return w
-
-    listed, dense = scene(False), scene(True)
-    redone = []
-    redo = listed._redo_dense_control
-    monkeypatch.setattr(listed, "_redo_dense_control", lambda o: redone.append(o is not None and bool(o)) or redo(o))
-    for _ in range(300):
-        run(lambda: listed.step(torch.zeros(1, 0), torch.zeros(1, 0)), dense=False)
-        run(lambda: dense.step(torch.zeros(1, 0), torch.zeros(1, 0)), dense=True)
-        for name, value in vars(dense.state).items():
-            assert torch.equal(value, getattr(listed.state, name)), name
-        assert torch.equal(dense.ctl.accel, listed.ctl.accel)
-    assert dense.stats == listed.stats
-    assert (listed.stats["scripted_collisions"], listed.stats["scripted_exited"]) == (0, 2)
-    assert len(redone) == 300 and any(redone) == (fraction == 0.0)
-
-
-def test_compiled_collision_list_finds_the_dense_hits(monkeypatch):
-    """A compiled engine on enough pairs runs the exact collision test on a fixed-size list of the
-    pairs whose bounding circles overlap. Learned cars driving at random crash into each other and
-    into scripted cars: a list as long as the pairs gives exactly the dense engine's states,
-    events and rewards, step by step; with no rows, every step with a candidate overflows, is
-    computed again from its collisions on (:meth:`World._redo_outcome`), and gives them too."""
-    import torch
-
-    import mazone
-    from mazone.core import collision, native, traffic
-    from mazone.core.world import EVENT_COLLISION
-
-    monkeypatch.setattr(native, "usable", lambda x: False)  # the torch code's lists (the kernel has none)
-
-    def run(fn, dense, fraction=1.0):
-        with monkeypatch.context() as m:  # the lists from 1 pair on, or never
-            m.setattr(traffic, "COMPACT_MIN_PAIRS", 10**9 if dense else 1)
-            m.setattr(collision, "COLLISION_ROWS", fraction)
-            return fn()
-
-    def make(dense, fraction=1.0):
-        env = run(lambda: mazone.vector_env("intersection", num_worlds=4, num_learned=8, compile=True), dense, fraction)
-        run(lambda: env.reset(seed=5), dense, fraction)
-        redone = []
-        redo = env.world._redo_outcome
-        env.world._redo_outcome = lambda *a: redone.append(True) or redo(*a)
-        return env, redone
-
-    ref, _ = make(dense=True)
-    runs = {f: make(dense=False, fraction=f) for f in (1.0, 0.0)}
-    gen = torch.Generator().manual_seed(1)
-    crashes = 0
-    for _ in range(250):
-        act = torch.rand(ref.num_envs, 2, generator=gen) * 2 - 1
-        want = run(lambda act=act: ref.step(act), dense=True)
-        crashes += int((want[4]["event"] == EVENT_COLLISION).sum())
-        for f, (env, _) in runs.items():
-            got = run(lambda env=env, act=act: env.step(act), dense=False, fraction=f)
-            for name, value in vars(ref.world.state).items():
-                assert torch.equal(value, getattr(env.world.state, name)), (f, name)
-            assert torch.equal(ref.world.hit, env.world.hit), f
-            for a, b in zip(want[:4], got[:4], strict=True):
-                assert torch.equal(a, b), f
-            assert torch.equal(want[4]["event"], got[4]["event"]), f
-    assert crashes > 10, crashes
-    assert all(env.world.stats == ref.world.stats for env, _ in runs.values())
-    assert not runs[1.0][1] and len(runs[0.0][1]) > 5, (len(runs[1.0][1]), len(runs[0.0][1]))

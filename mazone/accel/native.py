@@ -1,22 +1,19 @@
-"""Native pair kernels of the scripted controller and the collision test (``pairs.cpp``), built
-on first use.
+"""The native pair kernels (``pairs.cpp``) behind :class:`mazone.accel.base.PairOps`, built on
+first use.
 
-The path leader, the right of way, the emergency brake and the collision test look at every car's
-``K`` control neighbours: at 1,024 worlds that is 204,800 pairs, up to about 150 operations each;
-the right of way and the brake alone were a quarter of a step in torch (one ``[K, W, V]`` tensor per
-intermediate) and a fifth compiled (inductor's fused loop over the pairs is scalar and its
-indirect loads do not vectorize). ``pairs.cpp`` computes the same values, with the same float32
-operations in the same order (bit for bit: the tests compare them with the torch code on engine
-states and whole rollouts), in one vectorized pass over the pairs, as four torch operators
-(``torch.ops.mazone_native.path_leader`` / ``row_pairs`` / ``brake_pairs`` / ``collide_pairs``)
-that eager and compiled engines both call (inductor calls them as external kernels).
+``pairs.cpp`` computes the reference's values (:mod:`mazone.accel.reference`) with the same float32
+operations in the same order (bit for bit), in one vectorized pass over the pairs with every
+intermediate in registers, as four torch operators (``torch.ops.mazone_native.path_leader`` /
+``row_pairs`` / ``brake_pairs`` / ``collide_pairs``) that eager and compiled engines both call
+(inductor calls them as external kernels).
 
 The library is compiled with the C++ compiler inductor uses too (``$CXX``, else ``g++``), against
 the installed torch, for this machine's CPU (``-march=native``), once: it is cached under
 ``$MAZONE_CACHE_DIR`` (default ``~/.cache/mazone``), keyed by the source, torch's version, the
 compiler, the flags and the CPU's feature flags, and written atomically (a temporary file renamed
 into place), so concurrent processes never load a partial file. Without a working compiler, on a
-non-CPU device, or with ``MAZONE_NATIVE=0``, the engine runs the torch code (the same decisions).
+non-CPU device, or with ``MAZONE_NATIVE=0``, :func:`available` is False and the engine runs the
+reference (the same decisions).
 """
 
 from __future__ import annotations
@@ -31,6 +28,12 @@ import threading
 from pathlib import Path
 
 import torch
+
+from mazone.accel.base import BrakeCars, YieldCars
+from mazone.accel.reference import ReferencePairOps
+from mazone.core.neighbors import Neighbors, lane_coordinates
+from mazone.core.road import ConflictTable, RouteSet
+from mazone.core.state import VehicleState
 
 SOURCE = Path(__file__).with_name("pairs.cpp")
 FLAGS = [
@@ -170,6 +173,87 @@ def reason() -> str:
     return str(_state.get("why", ""))
 
 
-def usable(x: torch.Tensor) -> bool:
-    """The native kernels can take this engine's tensors (CPU, and the library loaded)."""
-    return x.device.type == "cpu" and available()
+def _pairs(nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
+    """``nb``'s ``(idx [K, N], valid [K, N])`` as the kernels take them (``N = W * V``)."""
+    k_n = nb.idx.shape[0]
+    return nb.idx.reshape(k_n, -1).contiguous(), nb.valid.reshape(k_n, -1).contiguous()
+
+
+def _flat(*tensors: torch.Tensor) -> list[torch.Tensor]:
+    """Per-car ``[W, V]`` tensors as the kernels take them (``[N]``, contiguous)."""
+    return [t.reshape(-1).contiguous() for t in tensors]
+
+
+class NativePairOps(ReferencePairOps):
+    """:class:`mazone.accel.base.PairOps` through the kernels (CPU tensors; :func:`available`
+    must be True). The right of way's leaders to follow have no kernel: the reference's."""
+
+    def path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
+        w_n, v_n = st.s.shape
+        lane, local, lane_p, local_p = lane_coordinates(st, routes)
+        per_car = _flat(lane, local, lane_p, local_p, st.prev_route != st.route, st.route, st.route, st.s, st.length)
+        d_front, k_front = torch.ops.mazone_native.path_leader(
+            *_pairs(nb), *per_car, routes.lane_offset, routes.shared_until, v_n
+        )
+        return d_front.view(w_n, v_n), k_front.view(w_n, v_n)
+
+    def yield_pairs(
+        self, nb: Neighbors, cars: YieldCars, conf: ConflictTable, gap_margin: float, yield_horizon: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        w_n, v_n = cars.s.shape
+        c = cars
+        yields, zone = torch.ops.mazone_native.row_pairs(
+            *_pairs(nb),
+            *_flat(c.route, c.s, c.half, c.v_go, c.v_fast, c.v_slow, c.d_front, c.wait),
+            *_flat(c.vid, c.waiting, c.committed, c.can_stop),
+            conf.exists,
+            conf.s_in,
+            conf.s_out,
+            conf.tie,
+            conf.b_has_priority,
+            v_n,
+            float(gap_margin),
+            float(yield_horizon),
+        )
+        return yields.view(w_n, v_n), zone.view(w_n, v_n)
+
+    def brake_pairs(
+        self,
+        nb: Neighbors,
+        cars: BrakeCars,
+        conflicts: torch.Tensor | None,
+        margin: float,
+        horizon: float,
+    ) -> torch.Tensor:
+        w_n, v_n = cars.x.shape
+        c = cars
+        exists = conflicts if conflicts is not None else torch.zeros((1, 1), dtype=torch.bool, device=c.x.device)
+        out = torch.ops.mazone_native.brake_pairs(
+            *_pairs(nb),
+            *_flat(c.x, c.y, c.c, c.s, c.speed, c.v_self, c.width, c.radius, c.half_l, c.half_w, c.route, c.yielding),
+            exists,
+            v_n,
+            float(margin),
+            float(horizon),
+            conflicts is not None,
+        )
+        return out.view(w_n, v_n)
+
+    def collisions(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        heading: torch.Tensor,
+        length: torch.Tensor,
+        width: torch.Tensor,
+        idx: torch.Tensor,
+        valid: torch.Tensor,
+    ) -> torch.Tensor:
+        k_n, w_n, v_n = idx.shape
+        hit = torch.ops.mazone_native.collide_pairs(
+            idx.reshape(k_n, -1).contiguous(),
+            valid.reshape(k_n, -1).contiguous(),
+            *_flat(x, y, torch.cos(heading), torch.sin(heading), length, width),
+            v_n,
+        )
+        return hit.view(w_n, v_n)
