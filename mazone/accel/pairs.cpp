@@ -1,8 +1,8 @@
-// mazone's native pair kernels: the scripted controller's right-of-way and emergency-brake tests
-// over every car's K control neighbours, as torch operators (``torch.ops.mazone.*``).
+// mazone's native pair kernels: the path leader, right-of-way, emergency-brake and collision tests
+// over every car's K control neighbours, as torch operators (``torch.ops.mazone_native.*``).
 //
-// They compute exactly what the torch code of ``mazone.core.traffic.right_of_way`` and
-// ``emergency_brake`` computes on its pair tensors, with the same IEEE single-precision operations
+// They compute exactly what the reference ``mazone.accel.reference.ReferencePairOps`` computes on
+// its pair tensors, with the same IEEE single-precision operations
 // in the same order (built with -ffp-contract=off and without -ffast-math: no fused multiply-adds,
 // no reassociation), so the decisions are bit for bit the torch code's. What differs is the loop:
 // one pass over the pairs, the neighbour's values gathered once and every intermediate kept in
@@ -30,7 +30,7 @@ namespace {
 
 using at::Tensor;
 
-constexpr float kInf = 1e6f;  // traffic.INF
+constexpr float kInf = 1e6f;  // mazone.core.tensor_ops.INF
 // Bit fields: the cars' flags (row: waiting | committed | can_stop; brake: yielding) and the
 // conflict table (exists | tie | the neighbour's route has priority).
 constexpr int32_t kWaiting = 1, kCommitted = 2, kCanStop = 4;

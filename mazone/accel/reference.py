@@ -29,6 +29,9 @@ PENDING_SLACK = 1.0
 WAIT_TIE = 1e-3
 """Waiting times [s] closer than this count as equal (then the older vehicle id goes first)."""
 
+MIN_REL_SPEED2 = 1e-6
+"""Floor [m^2/s^2] of the squared relative speed the time of closest approach divides by."""
+
 MIN_LEAD_DISTANCE = 0.1
 """Smallest centre distance [m] of a car yielded to as a leader (alongside counts as just ahead)."""
 
@@ -123,7 +126,7 @@ class ReferencePairOps(PairOps):
         rvx = nb.gather(vx).sub_(nb.row(cars.v_self * c))
         rvy = nb.gather(vy).sub_(nb.row(cars.v_self * s))
         dot = (px * rvx).add_(py * rvy)
-        t = torch.neg(dot).div_((rvx * rvx).add_(rvy * rvy).clamp_(min=1e-6)).clamp_(0.0, horizon)
+        t = torch.neg(dot).div_((rvx * rvx).add_(rvy * rvy).clamp_(min=MIN_REL_SPEED2)).clamp_(0.0, horizon)
         dx, dy = rvx.mul_(t).add_(px), rvy.mul_(t).add_(py)
         reach = nb.gather(cars.width).add_(nb.row(cars.width)).div_(2).add_(margin)
         ahead = (px * nb.row(c)).add_(py * nb.row(s)) > 0.0

@@ -512,8 +512,8 @@ class World:
         """MOBIL for scripted cars; learned cars are assigned the lane they are closest to.
 
         Eager: MOBIL runs on the worlds that decide this step and the lane changes are added to
-        ``stats``. Compiled: on every world, masked (no data-dependent selection), and the
-        number of lane changes is returned (the same decisions)."""
+        ``stats``. Inside the compiled core (``tick`` given): on every world, masked (no
+        data-dependent selection), and the number of lane changes is returned (the same decisions)."""
         st, routes, p = self.state, self.routes, self.params
         nb = self.scenario.lane_neighbors
         assert nb is not None

@@ -31,18 +31,21 @@ LEAVE_SPEED_SHARE = 0.25
 """Share of the speed limit a neighbour leaves a zone with at least [-]."""
 MIN_LEAVE_SPEED = 2.0
 """Lowest speed [m/s] at which a neighbour is assumed to leave a zone."""
+ENTERING_ROOM = 1.0
+"""[m] beyond the stop margin before its line within which a moving car that did not yield in
+the last step is pulling away from the line (committed)."""
 ENTERING_SPEED = 0.2
-"""A car within the stop margin plus 1 m of its line moving faster than this [m/s] that did not
-yield in the last step is pulling away: committed."""
+"""The speed [m/s] above which such a car counts as moving."""
 LINE_SLACK = 0.5
 """[m]: a front this far before the stop line counts as past it; the stopping distance may
 exceed the room by as much."""
 STOP_DECELERATION = 6.0
 """Deceleration [m/s^2] with which a car can still stop before its line."""
 WAITING_SPEED = 0.5
-"""A deciding car slower than this [m/s] ..."""
+"""A deciding car slower than this [m/s] with its front within :data:`WAITING_DISTANCE` of its
+line waits at it."""
 WAITING_DISTANCE = 6.0
-"""... whose front is within this [m] of its line waits at it."""
+"""See :data:`WAITING_SPEED` [m]."""
 
 
 def right_of_way(
@@ -80,7 +83,7 @@ def right_of_way(
     v_go = torch.maximum(v, 0.5 * (v + cap)).clamp(min=MIN_EFFECTIVE_SPEED)
     v_fast = torch.maximum(v, ARRIVE_SPEED_SHARE * cap).clamp(min=MIN_EFFECTIVE_SPEED)
     v_slow = torch.maximum(v, torch.clamp(LEAVE_SPEED_SHARE * cap, min=MIN_LEAVE_SPEED))
-    entering = (stop - front < p.stop_margin + 1.0) & ~prev_yield & (st.speed > ENTERING_SPEED)
+    entering = (stop - front < p.stop_margin + ENTERING_ROOM) & ~prev_yield & (st.speed > ENTERING_SPEED)
     committed = (front > stop - LINE_SLACK) | entering
     can_stop = (stop - p.stop_margin - front) > st.speed**2 / (2 * STOP_DECELERATION) - LINE_SLACK
     deciding = ~committed & can_stop & st.alive
