@@ -15,7 +15,7 @@ import torch
 
 from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
-from mazone.core.tensor_ops import INF, amin_first, as_float, fmask, take
+from mazone.core.tensor_ops import INF, amin_first, as_float, fmask, materialize, take
 
 Smallest = Callable[..., tuple[torch.Tensor, torch.Tensor]]
 """A k-smallest selection ``(d2 [..., N], k, sorted=False) -> (values [..., k], indices [..., k])``
@@ -161,7 +161,7 @@ def network_smallest(d2: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tens
             cols[a] = torch.minimum(lo, hi)
         if keep_max:
             cols[b] = torch.maximum(lo, hi)
-    out = torch.stack(cols[:k], -1)
+    out = materialize(torch.stack(cols[:k], -1))  # computed once, not inlined into every reader
     return out.bitwise_right_shift(16).to(torch.int32).view(torch.float32), out & 0xFFFF
 
 

@@ -20,7 +20,7 @@ import torch
 from mazone.core.neighbors import self_infinity, smallest_for
 from mazone.core.road import RouteSet
 from mazone.core.state import VehicleState
-from mazone.core.tensor_ops import as_float, fmask
+from mazone.core.tensor_ops import as_float, fmask, materialize
 
 NEIGHBOR_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "learned")
 """Per-neighbour features: presence flag, relative position [m], relative velocity [m/s] in the
@@ -159,6 +159,11 @@ class Observer:
         self.empty_neighbor = torch.zeros(len(NEIGHBOR_FEATURES), device=device)
         self.empty_neighbor[0] = -1.0
 
+    def per_car(self, x: torch.Tensor) -> torch.Tensor:
+        """``x``, read at many neighbours: compiled, computed once into a buffer
+        (:func:`mazone.core.tensor_ops.materialize`)."""
+        return materialize(x) if self.compiled else x
+
     def stack_into(self, tensors: list[torch.Tensor], out: torch.Tensor) -> torch.Tensor:
         """``torch.stack(tensors, -1)`` written into ``out`` (a view of a larger buffer); compiled,
         stacked and copied (the same values)."""
@@ -211,7 +216,7 @@ class Observer:
         x, y, v = st.x[:, sl], st.y[:, sl], st.speed[:, sl]
         route, s = st.route[:, sl], st.s[:, sl]
         # cos / sin of every slot's heading (the neighbours' are gathered from them below).
-        cos_all, sin_all = torch.cos(st.heading), torch.sin(st.heading)
+        cos_all, sin_all = self.per_car(torch.cos(st.heading)), self.per_car(torch.sin(st.heading))
         c, sn = cos_all[:, sl], sin_all[:, sl]
         routes = self.routes
         limit = routes.gather(routes.speed_limit, route, routes.point_index(s))
@@ -280,7 +285,9 @@ class Observer:
         cos_rel = gc * ce + gsn * se
         sin_rel = gsn * ce - gc * se
         learned = st.learned.gather(1, idx.flatten(1)).view_as(idx).float()
-        valid_f = as_float(valid)
+        # Compiled, the flag would otherwise be recomputed from the selection's keys by every
+        # feature that reads it.
+        valid_f = self.per_car(as_float(valid))
         keep = valid_f.unsqueeze(-1)
         # Empty neighbour slots: zeros, presence -1 (both raw and normalised forms say "nobody").
         # Every feature is finite, so the masks are products (x * 1 + e * 0 is exact), and the

@@ -64,3 +64,17 @@ def take(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 def not_zero(x: torch.Tensor, eps: float = 1e-2) -> torch.Tensor:
     """highway-env's ``utils.not_zero``: keep the sign, bound the magnitude away from zero."""
     return torch.where(x.abs() > eps, x, torch.where(x >= 0, torch.full_like(x, eps), torch.full_like(x, -eps)))
+
+
+@torch.library.custom_op("mazone::materialize", mutates_args=())
+def materialize(x: torch.Tensor) -> torch.Tensor:
+    """A copy of ``x`` that a compiled graph computes into a buffer of its own. Inductor inlines a
+    pointwise producer into every reader: a per-car ``cos(heading)`` gathered at every neighbour
+    would be recomputed for each pair. It cannot inline through an opaque operator, so ``x`` is
+    computed once (at the cost of one call and a copy). Eager code has no use for it."""
+    return x.clone()
+
+
+@materialize.register_fake
+def _materialize_fake(x: torch.Tensor) -> torch.Tensor:
+    return torch.empty_like(x)
