@@ -50,8 +50,8 @@ FLAGS = [
 ]
 """Compiler flags: no ``-ffast-math`` and no contraction into fused multiply-adds, so every
 operation rounds as torch's does (``-fno-trapping-math`` only lets gcc evaluate both sides of a
-select, which vectorizes the loops; no value changes); ``-fopenmp-simd`` honours the ``omp simd`` loops without an
-OpenMP runtime (threads come from ``at::parallel_for``, torch's own)."""
+select, which vectorizes the loops; no value changes); ``-fopenmp`` honours the ``omp simd``
+loops (threads come from ``at::parallel_for``, torch's own)."""
 
 _lock = threading.Lock()
 _state: dict[str, object] = {}

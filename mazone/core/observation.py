@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -125,7 +126,14 @@ def make_spec(
 
 
 class Observer:
-    """Computes observations of the learned slots from the world state."""
+    """Computes observations of the learned slots from the world state (eagerly; a compiled
+    engine's is a :class:`CompiledObserver`)."""
+
+    compiled: ClassVar[bool] = False
+    """The observation runs compiled: blocks are concatenated, not written into one buffer
+    (``torch.compile`` cannot trace ``out=`` into a non-contiguous view; inductor turns writes
+    into slices of one buffer into a chain of selects evaluated at every element), and per-car
+    tensors read at every neighbour are computed once into a buffer."""
 
     def __init__(
         self,
@@ -139,14 +147,9 @@ class Observer:
         extent: tuple[float, float, float, float],
         lane_neighbors: torch.Tensor | None,
         device: torch.device,
-        compiled: bool = False,
     ) -> None:
         self.spec = spec
-        self.compiled = compiled
-        """The observation runs compiled: blocks are concatenated, not written into one buffer
-        (``torch.compile`` cannot trace ``out=`` into a non-contiguous view; inductor turns writes
-        into slices of one buffer into a chain of selects evaluated at every element)."""
-        self.select = smallest_for(compiled)
+        self.select = smallest_for(self.compiled)
         self.routes = routes
         self.num_learned = num_learned
         self.k = num_neighbors
@@ -337,3 +340,9 @@ class Observer:
         if joint is None:  # compiled: one concatenation
             joint = torch.cat([head, nb_flat, critic], -1)
         return joint, raw, ids
+
+
+class CompiledObserver(Observer):
+    """The :class:`Observer` of a compiled engine (the same values)."""
+
+    compiled = True

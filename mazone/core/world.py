@@ -22,7 +22,7 @@ from mazone.core.control.mobil import mobil
 from mazone.core.control.scripted import Control, ScriptedController
 from mazone.core.dynamics import bicycle_step, clip_acceleration
 from mazone.core.neighbors import Neighbors, path_positions, smallest_for
-from mazone.core.observation import Observer, make_spec
+from mazone.core.observation import CompiledObserver, Observer, make_spec
 from mazone.core.road import wrap_to_pi
 from mazone.core.state import VehicleState
 from mazone.scenarios.config import ScenarioConfig
@@ -254,7 +254,7 @@ class World:
             self.scenario.speed_scale,
             self.scenario.off_road_lateral,
         )
-        self.observer = Observer(
+        self.observer = (CompiledObserver if cfg.compile else Observer)(
             self.spec,
             self.routes,
             cfg.num_learned,
@@ -265,7 +265,6 @@ class World:
             self.scenario.extent,
             self.scenario.lane_neighbors,
             self.device,
-            compiled=cfg.compile,
         )
         self.proj_ahead = int(math.ceil(45.0 * self.dt / self.routes.ds)) + 2
         self.gen = torch.Generator(device=self.device)
