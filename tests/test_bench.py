@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from mazone import bench
 
 
@@ -19,6 +21,7 @@ def test_bench_pettingzoo_runs():
     assert len(blocks) == r["repeats"] == 3 and sorted(blocks)[1] == r["env_steps_per_s"]
 
 
+@pytest.mark.slow
 def test_bench_pettingzoo_in_a_fresh_process():
     r = bench.bench_pettingzoo_fresh("intersection", steps=3, compile=False, repeats=1, threads=1)
     assert r["scenario"] == "intersection" and not r["compile"] and r["env_steps_per_s"] > 0
@@ -43,6 +46,7 @@ def test_bench_training_reports_the_timed_iterations():
         bench.bench_training(iterations=1, imitation_iterations=3)
 
 
+@pytest.mark.slow
 def test_bench_training_in_a_fresh_process():
     r = bench.bench_training_fresh(1, 1, num_worlds=2, num_steps_per_env=2, compile=False)
     assert r["torch_threads"] == 1 and r["num_worlds"] == 2 and r["iterations"] == 1
@@ -60,6 +64,7 @@ def test_bench_json_is_one_line(monkeypatch, capsys):
     assert len(lines) == 1 and json.loads(lines[0]) == res
 
 
+@pytest.mark.slow
 def test_bench_memory_in_a_fresh_process():
     """The fresh process measures its own peak, not this one's (``ru_maxrss`` would carry this
     process's 1 GiB peak into it, and the growth would read 0)."""

@@ -8,6 +8,7 @@ import pytest
 from mazone.scenarios.registry import scenario_names
 
 
+@pytest.mark.slow
 def test_python_dash_m_mazone_is_the_mazone_command():
     """``python -m mazone`` runs the same command line as the ``mazone`` script (exit codes too)."""
     ok = subprocess.run([sys.executable, "-m", "mazone", "--help"], capture_output=True, text=True, timeout=120)
@@ -21,6 +22,7 @@ def test_python_dash_m_mazone_is_the_mazone_command():
     assert bad.returncode == 2 and "does not exist" in bad.stderr
 
 
+@pytest.mark.slow
 def test_demo_writes_its_recording(tmp_path, capsys):
     """``mazone demo`` (the README's main command) on a small budget: eval figures printed, a
     readable Rerun recording written."""
@@ -55,6 +57,7 @@ def test_threads_zero_is_a_usage_error_of_each_command(command, capsys, tmp_path
     assert f"mazone {command}: error: --threads must be >= 1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sigterm_ends_a_recording_like_ctrl_c(tmp_path):
     """A kill (a scheduler's, `timeout`'s) runs the interrupt handling: --out untouched, no
     temporary files left beside it, exit status 130."""

@@ -18,8 +18,8 @@ from mazone.core.geometry.conflicts import ConflictTable
 from mazone.core.geometry.road import RouteSet
 
 if TYPE_CHECKING:
+    from mazone.core.control.idm import IDMParams
     from mazone.core.state import VehicleState
-    from mazone.core.traffic import IDMParams
 
 
 @runtime_checkable

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from mazone.core import traffic
+from mazone.core.neighbors import path_positions
 from mazone.core.state import VehicleState
 
 if TYPE_CHECKING:
@@ -76,7 +76,7 @@ CAR_LENGTH = 5.0
 """Length of every car [m] (:meth:`mazone.core.state.VehicleState.empty`)."""
 
 _SPAWN_FIELDS = ("alive", "x", "y", "speed", "length", "route", "prev_route", "s")
-"""The state fields the spawn checks read (:func:`mazone.core.traffic.path_positions` and the gaps)."""
+"""The state fields the spawn checks read (:func:`mazone.core.neighbors.path_positions` and the gaps)."""
 
 
 def flagged_first(flags: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -187,7 +187,7 @@ class Spawner:
         pick = (u[1] * self._entry_count).long().clamp(max=sd.entry_routes.shape[1] - 1)
         route = sd.entry_routes[torch.arange(e_n, device=self.device).expand_as(pick), pick]
         s0 = routes.spawn_s[route]
-        gap = traffic.path_positions(sub, routes, route) - s0.unsqueeze(-1)  # [A, E, V]
+        gap = path_positions(sub, routes, route) - s0.unsqueeze(-1)  # [A, E, V]
         alive = sub.alive.unsqueeze(1) & ~torch.isnan(gap)
         v_lim = routes.gather(routes.speed_limit, route, routes.point_index(s0))
         near = (
@@ -468,7 +468,7 @@ class Spawner:
         # Clearance against the cars on the road (excluding the slots being refilled).
         sub = _select_worlds(st, w_idx)
         sub.alive[torch.arange(len(w_idx), device=self.device), l_idx] = False
-        s_j = traffic.path_positions(sub, routes, route)  # [P, M, V]
+        s_j = path_positions(sub, routes, route)  # [P, M, V]
         gap = s_j - s0.unsqueeze(-1)
         # A car behind needs room to brake from its speed down to the new car's (which enters at
         # 0.7 of the speed limit, or its leader's speed).

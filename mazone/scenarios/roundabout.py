@@ -26,7 +26,7 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from mazone.core import traffic
+from mazone.core.control.idm import IDMParams, idm_free, idm_interaction
 from mazone.core.geometry.road import RouteSet, RouteSpec, compile_routes
 from mazone.core.scenario import ScenarioDef, pad_rows
 from mazone.scenarios.config import RoundaboutConfig
@@ -194,7 +194,7 @@ class RingYield:
         """The rule with its tables on ``device``."""
         return RingYield(merge_s=self.merge_s.to(device), pass_s=self.pass_s.to(device))
 
-    def must_yield(self, st: VehicleState, routes: RouteSet, p: traffic.IDMParams) -> torch.Tensor:
+    def must_yield(self, st: VehicleState, routes: RouteSet, p: IDMParams) -> torch.Tensor:
         """``[W, V]`` cars that must hold at their stop line now."""
         half = st.length / 2
         front = st.s + half
@@ -218,7 +218,7 @@ class RingYield:
         return approaching & can_stop & conflict.any(-1)
 
     def apply(
-        self, st: VehicleState, routes: RouteSet, p: traffic.IDMParams, accel: torch.Tensor, dt: float
+        self, st: VehicleState, routes: RouteSet, p: IDMParams, accel: torch.Tensor, dt: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Hold the yielding cars: ``accel`` limited by IDM braking to the stop line, and the cars held."""
         yield_ = self.must_yield(st, routes, p)
@@ -226,7 +226,7 @@ class RingYield:
             stop = routes.stop_s[st.route]
             d = (stop - st.s).clamp(min=0.05)
             v_des = st.v0 * routes.gather(routes.speed_profile, st.route, routes.point_index(st.s + 2.0))
-            a_stop = traffic.idm_free(st.speed, v_des, p) - traffic.idm_interaction(
+            a_stop = idm_free(st.speed, v_des, p) - idm_interaction(
                 st.speed, st.speed, d, st.time_wanted, st.length / 2 + p.stop_margin, p
             )
             a_stop = torch.maximum(a_stop.clamp(-p.brake_max, p.acc_max), -st.speed.clamp(min=0) / dt)

@@ -14,6 +14,7 @@ def _world(scenario, num_worlds=1, seed=0, **config):
     return World(cfg, num_worlds, seed=seed, scenario=build_scenario(cfg))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["intersection", "highway"])
 def test_dense_learned_spawns_place_the_sparse_spawns_cars(scenario):
     """The compiled engine's respawn checks every learned slot (fixed shapes) and drops the rows

@@ -23,6 +23,7 @@ def test_parallel_api(mod, cfg):
     parallel_api_test(mod.parallel_env(**cfg), num_cycles=120)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mod,cfg", CONFIGS[:1] + CONFIGS[3:4])
 def test_seed_and_aec_api(mod, cfg):
     parallel_seed_test(lambda: mod.parallel_env(**cfg), num_cycles=40)
@@ -42,6 +43,7 @@ def _rollout(env, seed, steps=150):
     return trace
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mod", [intersection_v0, highway_v0])
 def test_whole_episodes_are_bit_identical_for_a_seed(mod):
     a = _rollout(mod.parallel_env(num_learned=3), seed=7)

@@ -36,6 +36,7 @@ def blocked_samples():
     return collect_samples(FakeVectorEnv(), policy, 240, steps=12, seed=0, progress=False)
 
 
+@pytest.mark.slow
 def test_report_files_and_content(tmp_path, blocked_samples):
     stats = analyze(blocked_samples)
     paths = write_report(blocked_samples, stats, tmp_path / "rep")
@@ -130,6 +131,7 @@ class _EnginePolicy:
             return self.actor(obs)
 
 
+@pytest.mark.slow
 def test_cli_end_to_end_with_fake_env(tmp_path, monkeypatch, capsys):
     import mazone.policies.loader as loader
 
@@ -152,6 +154,7 @@ def test_cli_end_to_end_with_fake_env(tmp_path, monkeypatch, capsys):
     assert stats["summary"]["ig_precision"] == "bfloat16"
 
 
+@pytest.mark.slow
 def test_cli_real_engine(tmp_path, monkeypatch, capsys):
     import mazone.policies.loader as loader
 
@@ -166,6 +169,7 @@ def test_cli_real_engine(tmp_path, monkeypatch, capsys):
     assert stats["misnormalized_inputs"] == [] and stats["dead_inputs"] == []
 
 
+@pytest.mark.slow
 def test_cli_shipped_highway_policy(tmp_path, capsys):
     """DESIGN's example: the shipped highway policy (``meta`` actions: the observation ends with
     the command group) with the default ``empty_road`` baseline."""
@@ -178,6 +182,7 @@ def test_cli_shipped_highway_policy(tmp_path, capsys):
     assert summary["delta_abs_mean"] < 0.05 * summary["target_abs_mean"]
 
 
+@pytest.mark.slow
 def test_cli_rejects_bad_arguments(tmp_path, monkeypatch, capsys):
     import mazone.policies.loader as loader
 
@@ -220,6 +225,7 @@ def test_dispatcher_knows_explain():
     assert args.samples == 5000 and args.baseline == "empty_road" and args.steps == 50
 
 
+@pytest.mark.slow
 def test_report_with_a_dead_neighbour_slot_writes_strict_json(tmp_path):
     """A dead neighbour slot makes the braking expectation compare two all-zero share sets (a
     NaN t statistic): the report is still written, as strict JSON (the statistic null)."""

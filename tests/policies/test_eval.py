@@ -48,6 +48,7 @@ def test_adapter_matches_the_vector_env():
     assert truncations > 0
 
 
+@pytest.mark.slow
 def test_training_smoke_resume_and_eval(tmp_path):
     lines = []
     runner = train(TrainConfig(**TINY, iterations=2), tmp_path, log=lines.append)
@@ -80,6 +81,7 @@ def test_training_smoke_resume_and_eval(tmp_path):
     assert pool["episodes"] == 4
 
 
+@pytest.mark.slow
 def test_compiled_training_engine_resumes_exactly(tmp_path):
     """``compile``: the training worlds run the compiled engine (not the env config that
     evaluation reads), and a resumed run continues the saved one exactly."""
@@ -109,6 +111,7 @@ def test_compiled_training_engine_resumes_exactly(tmp_path):
         train(cfg, tmp_path / "c", compile=False)
 
 
+@pytest.mark.slow
 def test_a_failing_compiler_is_a_clear_error(tmp_path):
     """Without a working C++ compiler the compiled default fails when the engine is built, with a
     message that names the way out (no traceback)."""
@@ -158,6 +161,7 @@ def test_loading_another_scenarios_training_checkpoint_is_refused(tmp_path):
         runner.load(tmp_path / "last.pt")
 
 
+@pytest.mark.slow
 def test_pettingzoo_eval_mean_speed_is_over_the_kept_trips():
     """Trips that finish beyond ``episodes`` are dropped from every figure, the speed included."""
     policy = load_policy("scripted", "intersection")

@@ -80,6 +80,7 @@ def test_dagger_refuses_action_types_without_an_expert():
         dagger(runner)
 
 
+@pytest.mark.slow
 def test_dagger_on_meta_actions_learns_the_expert_labels():
     cfg = TrainConfig(**TINY, imitation_iterations=3, scenario="highway", env={"action_type": "meta"})
     env = make_env(cfg)
@@ -106,6 +107,7 @@ def test_class_weights_balance_rare_expert_actions():
     assert torch.allclose(_bc_loss(logits, labels, w), (w[labels] * ce).sum() / w[labels].sum())
 
 
+@pytest.mark.slow
 def test_class_balanced_dagger_raises_the_rare_actions_probability():
     """The same DAgger run with ``imitation_class_balance`` 1 gives the lane changes the expert
     chose more probability on their states than plain cross-entropy does."""
@@ -135,6 +137,7 @@ def test_class_balanced_dagger_raises_the_rare_actions_probability():
     assert probs[1.0] > probs[0.0]
 
 
+@pytest.mark.slow
 def test_dagger_resets_the_worlds_every_n_policy_iterations():
     cfg = TrainConfig(
         **TINY, imitation_iterations=5, imitation_reset_interval=2, scenario="highway", env={"action_type": "meta"}
@@ -151,6 +154,7 @@ def test_dagger_resets_the_worlds_every_n_policy_iterations():
     assert runner.env.episode_length_buf.max() <= cfg.num_steps_per_env
 
 
+@pytest.mark.slow
 def test_training_with_imitation_is_recorded_and_not_repeated_on_resume(tmp_path):
     cfg = TrainConfig(**TINY, imitation_iterations=2, iterations=2, save_interval=1)
     lines = []
@@ -165,6 +169,7 @@ def test_training_with_imitation_is_recorded_and_not_repeated_on_resume(tmp_path
     assert sum(line.startswith("it ") for line in more) == 1
 
 
+@pytest.mark.slow
 def test_validation_keeps_the_best_policy_and_leaves_the_curve_alone(tmp_path):
     from mazone.policies.eval import evaluate_vector
     from mazone.policies.loader import load_policy
@@ -189,6 +194,7 @@ def test_validation_keeps_the_best_policy_and_leaves_the_curve_alone(tmp_path):
     assert read_checkpoint(tmp_path / "b" / LAST)["best_validation"] == best
 
 
+@pytest.mark.slow
 def test_same_seed_same_imitation():
     cfg = TrainConfig(**TINY, imitation_iterations=2)
     out = []
@@ -227,6 +233,7 @@ def test_anchor_regresses_after_each_ppo_update(tmp_path, monkeypatch):
     assert all(after < before and cleared == 0 for before, after, cleared in calls), calls
 
 
+@pytest.mark.slow
 def test_meta_expert_drives_the_highway_safely():
     import mazone
 
@@ -250,6 +257,7 @@ def test_meta_expert_drives_the_highway_safely():
     assert {1, 3}.issubset(seen)
 
 
+@pytest.mark.slow
 def test_meta_expert_brakes_before_it_changes_lanes():
     """Where the expert's speed decision is SLOWER it says SLOWER, even when MOBIL wants a lane
     change (a policy that misses the change still brakes); lane changes happen elsewhere. The cars
@@ -274,6 +282,7 @@ def test_meta_expert_brakes_before_it_changes_lanes():
     assert changes > 0 and brakes > 0, (changes, brakes)
 
 
+@pytest.mark.slow
 def test_yield_violation_counts_running_a_hold_and_never_the_scripted_driver():
     import mazone
 
@@ -297,6 +306,7 @@ def test_yield_violation_counts_running_a_hold_and_never_the_scripted_driver():
     assert ran > 0 and obeyed <= 0.05 * ran, (obeyed, ran)
 
 
+@pytest.mark.slow
 def test_resume_on_the_real_engine_continues_exactly(tmp_path):
     cfg = TrainConfig(**TINY, imitation_iterations=1, imitation_anchor_updates=3, iterations=4, save_interval=2)
     full = SelfPlayRunner(make_env(cfg), cfg, tmp_path / "a", log=lambda _: None)
@@ -310,6 +320,7 @@ def test_resume_on_the_real_engine_continues_exactly(tmp_path):
     assert [h["mean_return"] for h in full.history[2:]] == [h["mean_return"] for h in resumed.history[2:]]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("stop_after", "scenario"), [(1, "intersection"), (3, "intersection"), (2, "highway_meta")])
 def test_run_interrupted_during_dagger_resumes_exactly(tmp_path, monkeypatch, stop_after, scenario):
     """Ctrl-C in the DAgger phase loses at most the iteration in flight: last.pt is written after

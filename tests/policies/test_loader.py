@@ -26,6 +26,7 @@ def test_pretrained_policy_loads_and_acts(scenario, action_type):
     assert policy.actor(obs).shape == (4, 5 if policy.discrete else 2)
 
 
+@pytest.mark.slow
 def test_pretrained_intersection_policy_crosses_without_crashing():
     """The shipped intersection policy drives 160 trips (seeded) with few collisions (the README's
     500-trip figures: see docs/training.md)."""
@@ -36,6 +37,7 @@ def test_pretrained_intersection_policy_crosses_without_crashing():
     assert result["success_rate"] >= 0.85 and result["collision_rate"] <= 0.05, result
 
 
+@pytest.mark.slow
 def test_pretrained_highway_policy_drives_dense_traffic_without_crashing():
     """The shipped highway (``meta``) policy: 200 trips (seeded) with few collisions at the
     scripted cars' speed (the README's 500-trip figures: see docs/training.md)."""
@@ -131,6 +133,7 @@ def test_a_checkpoint_with_a_bad_entry_names_the_file_and_the_entry(tmp_path, en
         load_policy(str(path), "intersection")
 
 
+@pytest.mark.slow
 def test_evaluation_takes_a_numpy_seed():
     """A review found ``seed=np.int64(3)`` passing the argument check and failing in
     ``torch.Generator().manual_seed``."""

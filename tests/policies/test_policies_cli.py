@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 
 from mazone.cli import main as cli_main
@@ -62,6 +63,7 @@ def test_eval_cli_reports_bad_checkpoint(tmp_path, capsys):
     assert "could not be read safely" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_train_cli_and_resume_flags(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     argv = [

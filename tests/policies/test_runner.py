@@ -229,6 +229,7 @@ def test_history_json_is_strict_json():
     assert json.loads(text, parse_constant=refuse) == [{"iteration": 1, "mean_return": None, "loss": 0.5, "n": 3}]
 
 
+@pytest.mark.slow
 def test_pool_run_extended_by_resume_draws_what_an_unbroken_run_draws(tmp_path):
     """A run that ends at iteration 3 (off the save_interval 2) and is continued to 5 has the
     unbroken run's pool and weights (its end-of-run snapshot once entered the pool)."""

@@ -16,7 +16,7 @@ and turns it into ``(accel [W, L] m/s^2, steer [W, L] rad)`` for :meth:`mazone.c
 
 Steering is positive to the right (``y`` down, highway-env's frame). The lane and speed
 controllers of ``meta``, ``acc`` and ``maneuver`` are the scripted cars' own
-(:func:`mazone.core.traffic.steering_control`, IDM); per-slot controller state (target lane, target
+(:func:`mazone.core.control.steering.steering_control`, IDM); per-slot controller state (target lane, target
 speed, current maneuver) is reset whenever a new car enters a slot.
 """
 

@@ -11,7 +11,7 @@ import gymnasium
 import numpy as np
 import torch
 
-from mazone.core import traffic
+from mazone.core.control.steering import steering_control
 from mazone.core.state import VehicleState
 
 if TYPE_CHECKING:
@@ -239,7 +239,7 @@ class ActionAdapter:
         sub = learned_view(w.state, self.num_learned)
         pos, head = w.routes.sample(target_route, sub.s)
         lat = -(sub.x - pos[..., 0]) * torch.sin(head) + (sub.y - pos[..., 1]) * torch.cos(head)
-        return traffic.steering_control(replace(sub, route=target_route), w.routes, lat, w.params)
+        return steering_control(replace(sub, route=target_route), w.routes, lat, w.params)
 
 
 def pedals(steer: torch.Tensor, gas: torch.Tensor, brake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

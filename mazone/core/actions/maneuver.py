@@ -7,9 +7,11 @@ from typing import TYPE_CHECKING, ClassVar
 import gymnasium
 import torch
 
-from mazone.core import rss, traffic
+from mazone.core import rss
 from mazone.core.actions.base import learned_view
 from mazone.core.actions.meta import LaneActions
+from mazone.core.control.idm import idm_free, idm_interaction
+from mazone.core.tensor_ops import INF
 
 if TYPE_CHECKING:
     from mazone.core.world import World
@@ -105,10 +107,10 @@ class ManeuverActions(LaneActions):
             sub = learned_view(w.state, n_l)
             v_des = sub.v0 * w.routes.gather(w.routes.speed_limit, sub.route, w.routes.point_index(sub.s))
             d = gaps.gap_front + sub.length  # centre distance for IDM (two half lengths)
-            a_gap = traffic.idm_free(sub.speed, v_des, w.params) - traffic.idm_interaction(
+            a_gap = idm_free(sub.speed, v_des, w.params) - idm_interaction(
                 sub.speed, sub.speed - gaps.v_front, d, sub.time_wanted, w.params.distance_wanted, w.params
             )
-            a_gap = torch.where(gaps.gap_front < traffic.INF / 2, a_gap, accel)
+            a_gap = torch.where(gaps.gap_front < INF / 2, a_gap, accel)
             a_gap = torch.maximum(a_gap.clamp(-w.params.brake_max, w.params.acc_max), -sub.speed.clamp(min=0) / w.dt)
             accel = torch.where(prep & (side_route >= 0), torch.minimum(accel, a_gap), accel)
         self.executed = actions

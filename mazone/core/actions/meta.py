@@ -7,8 +7,8 @@ from typing import TYPE_CHECKING, ClassVar
 import gymnasium
 import torch
 
-from mazone.core import traffic
 from mazone.core.actions.base import ActionAdapter
+from mazone.core.control.mobil import mobil
 
 if TYPE_CHECKING:
     from mazone.core.world import World
@@ -143,7 +143,7 @@ class MetaActions(LaneActions):
         steady = (route == self.target) & (st.lateral[:, :n_l].abs() < 1.0) & st.alive[:, :n_l]
         active = torch.zeros_like(st.alive)
         active[:, :n_l] = steady
-        choice = traffic.mobil(st, w.routes, self.lane_neighbors, p, w.nb, active)[:, :n_l]
+        choice = mobil(st, w.routes, self.lane_neighbors, p, w.nb, active)[:, :n_l]
         brake = label == 4
         label = torch.where((choice == self.lane_neighbors[route, 0]) & ~brake, 0, label)
         label = torch.where((choice == self.lane_neighbors[route, 1]) & ~brake, 2, label)

@@ -18,10 +18,11 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
+from mazone.core.control.idm import IDMParams, idm_free, idm_interaction
 from mazone.core.dynamics import bicycle_step, clip_acceleration
-from mazone.core.traffic import IDMParams, idm_free, idm_interaction
 from mazone.core.world import World
 from mazone.scenarios.config import make_config
+from mazone.scenarios.registry import build_scenario
 
 P = IDMParams()
 T = 1.5
@@ -179,10 +180,10 @@ def test_scripted_car_stops_behind_a_standing_car():
     """mazone's scripted controller (IDM, emergency brake, no reversing) on a one-lane highway:
     a car at 20 m/s, 80 m behind a standing car, stops without touching it, about ``d0`` from it."""
     cfg = make_config("highway", num_learned=1, num_scripted=1, traffic_density=0.0, lanes=1)
-    w = World(cfg, num_worlds=1, seed=0)
+    w = World(cfg, num_worlds=1, seed=0, scenario=build_scenario(cfg))
     w.reset(seed=0, warmup_s=0.0, spawn_learned=False)
     # Slot 0 (learned, held at rest by zero commands) stands at s = 100 m; slot 1 (scripted) at 20 m.
-    w._place_rows(
+    w.spawner.place_rows(
         torch.tensor([0, 0]),
         torch.tensor([0, 1]),
         torch.ones(2, dtype=torch.bool),

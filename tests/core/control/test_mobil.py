@@ -1,4 +1,4 @@
-"""MOBIL lane changes (``mazone.core.traffic.mobil``) on hand-built two-lane highway scenes.
+"""MOBIL lane changes (``mazone.core.control.mobil.mobil``) on hand-built two-lane highway scenes.
 
 The scenes are mazone's ``highway`` world with ``lanes=2``: lane 0 (the left one, ``y = 0``) and
 lane 1 (``y = 4`` m), 30 m/s speed limit, cars placed by hand. Every car's desired speed is the
@@ -21,9 +21,12 @@ import torch
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 
-from mazone.core.traffic import IDMParams, find_neighbors, mobil
+from mazone.core.control.idm import IDMParams
+from mazone.core.control.mobil import mobil
+from mazone.core.neighbors import find_neighbors
 from mazone.core.world import World
 from mazone.scenarios.config import make_config
+from mazone.scenarios.registry import build_scenario
 
 EGO_S = 200.0
 """Arc length of the deciding car [m] (past the entry zone)."""
@@ -39,9 +42,9 @@ def _decide(cars: list[tuple[int, float, float]], p: IDMParams | None = None) ->
     """The lane car 0 of ``cars`` (``(lane, s [m], speed [m/s])`` each) chooses; the others do not decide."""
     n = len(cars)
     cfg = make_config("highway", num_learned=0, num_scripted=n, traffic_density=0.0, lanes=2)
-    w = World(cfg, num_worlds=1, seed=0)
+    w = World(cfg, num_worlds=1, seed=0, scenario=build_scenario(cfg))
     w.reset(seed=0, warmup_s=0.0)
-    w._place_rows(
+    w.spawner.place_rows(
         torch.zeros(n, dtype=torch.long),
         torch.arange(n),
         torch.ones(n, dtype=torch.bool),

@@ -51,6 +51,7 @@ def test_highway_routes_are_parallel_lanes():
     assert sd.lane_neighbors.tolist() == [[-1, 1], [0, 2], [1, 3], [2, -1]]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["intersection", "roundabout"])
 def test_projection_after_a_move_finds_the_nearest_point_of_the_wide_search(monkeypatch, scenario):
     """After a move the engine searches :data:`PROJECT_WINDOW` segments on each side of the
