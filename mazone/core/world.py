@@ -9,13 +9,14 @@ despawn and spawn. The world owns its random generator; front-ends own episode b
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import torch
 
 from mazone.accel import select_pair_ops
+from mazone.core.args import check_num_worlds, check_seed, resolve_device
+from mazone.core.compile import CompileError, compile_fn, is_compile_failure, raise_recompile_limits
 from mazone.core.config import ScenarioConfig
 from mazone.core.control.idm import IDMParams
 from mazone.core.control.mobil import mobil
@@ -54,17 +55,6 @@ class StepResult:
     :meth:`World.step` was given a tracker; else empty."""
 
 
-COMPILE_OPTIONS = {"cpp.simdlen": 1, "size_asserts": False}
-"""Inductor options of the ``compile`` key. Scalar C++ loops: for the small batches compile is
-for, the vectorized build is no faster, and inductor's vectorized casts of bool masks (the byte
-views of :func:`mazone.core.tensor_ops.as_float`) do not compile. No size asserts in the
-generated code: dynamo's guards already check every input's shape and strides (``dynamic=False``)."""
-
-
-MAX_WORLDS = 2**20
-"""The most worlds an engine holds (tens of GiB of state at the intersection's 20 slots): more is
-a mistake (an allocator traceback otherwise)."""
-
 LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
 """MOBIL makes no lane change into a route with conflict zones (a merge) from
 ``LC_BLOCK_BEFORE_M`` m plus ``LC_BLOCK_BEFORE_S`` s of driving at the car's speed before them to
@@ -76,89 +66,6 @@ PROJECT_WINDOW = 3
 the last projection; on a curve of radius ``R`` a car at lateral offset ``e`` (towards the centre)
 advances ``R / (R - e)`` times as fast along the centreline, which the window covers (1.5 m) for
 a step of 1.5 m up to ``e = R / 2``."""
-
-
-def check_seed(seed: Any, what: str = "seed") -> int | None:
-    """``None`` or a non-negative integer below 2**63 (numpy integers too) as ``int``; else
-    ``ValueError`` naming the value."""
-    if seed is None:
-        return None
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= int(seed) < 2**63:
-        raise ValueError(f"{what} must be None or an integer in [0, 2**63) (got {seed!r})")
-    return int(seed)
-
-
-def resolve_device(device: str | torch.device) -> torch.device:
-    """``torch.device(device)``; ``ValueError`` naming the value for an unknown or absent device
-    (and for ``meta``, which holds no data)."""
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda' (got {device!r}): {exc}") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device {device!r}: CUDA is not available on this machine (use 'cpu')")
-    if dev.type == "meta":
-        raise ValueError(f"device {device!r} holds no data: use 'cpu' or 'cuda'")
-    if dev.type not in ("cpu", "cuda"):
-        try:  # mps, xpu, ...: present in this build and on this machine?
-            torch.empty(1, device=dev)
-        except (RuntimeError, AssertionError, NotImplementedError):  # torch's text: a dispatcher dump
-            raise ValueError(f"device {device!r} is not available in this torch build or here; use 'cpu'") from None
-    return dev
-
-
-class CompileError(RuntimeError):
-    """``compile=True`` and torch.compile could not build the engine (e.g. no C++ compiler)."""
-
-
-def _is_compile_failure(exc: BaseException) -> bool:
-    """Whether ``exc`` comes from dynamo / inductor building a graph (not from the engine's code)."""
-    import torch._dynamo.exc as dynamo_exc
-
-    kinds: tuple[type, ...] = (dynamo_exc.BackendCompilerFailed,)
-    try:
-        from torch._inductor.exc import InductorError
-
-        kinds += (InductorError,)
-    except ImportError:  # pragma: no cover (older torch)
-        pass
-    return isinstance(exc, kinds)
-
-
-def _inductor_backend(gm: Any, example_inputs: Any) -> Any:
-    """Inductor with :data:`COMPILE_OPTIONS` (one module-level function: dynamo reuses compiled
-    graphs across engines only for the same backend object)."""
-    from torch._inductor.compile_fx import compile_fx
-
-    return compile_fx(gm, example_inputs, config_patches=COMPILE_OPTIONS)
-
-
-RECOMPILE_LIMIT = 64
-"""Dynamo's per-function graph limit while compiled engines exist (its default is 8). The engine's
-functions are shared code: every compiled engine of a process with other shapes (``num_worlds``,
-``num_learned``) or constants (reward weights, controller parameters) adds one graph to each, and
-past the limit dynamo silently runs the function eagerly. Building a compiled engine raises
-``torch._dynamo.config.recompile_limit`` to at least this (and the accumulated limit to 16 times it)."""
-
-
-def _raise_recompile_limits() -> None:
-    """:data:`RECOMPILE_LIMIT` (never lowers a limit the user set higher)."""
-    import torch._dynamo.config as dynamo_config
-
-    # torch before 2.7 names them cache_size_limit / accumulated_cache_size_limit.
-    for name, old, limit in (
-        ("recompile_limit", "cache_size_limit", RECOMPILE_LIMIT),
-        ("accumulated_recompile_limit", "accumulated_cache_size_limit", 16 * RECOMPILE_LIMIT),
-    ):
-        key = name if hasattr(dynamo_config, name) else old
-        setattr(dynamo_config, key, max(getattr(dynamo_config, key), limit))
-
-
-def compile_fn(fn: Any) -> Any:
-    """``torch.compile(fn)`` with inductor and :data:`COMPILE_OPTIONS` (fixed shapes). The options
-    are applied while compiling only: passed as ``options=``, dynamo patches inductor's config
-    around every call of the compiled function (several calls per step)."""
-    return torch.compile(fn, dynamic=False, backend=_inductor_backend)
 
 
 class World:
@@ -203,11 +110,7 @@ class World:
         scenario: ScenarioDef,
     ) -> None:
         seed = check_seed(seed)
-        if isinstance(num_worlds, bool) or not isinstance(num_worlds, numbers.Integral) or num_worlds < 1:
-            raise ValueError(f"num_worlds must be an integer >= 1 (got {num_worlds!r})")
-        num_worlds = int(num_worlds)
-        if num_worlds > MAX_WORLDS:
-            raise ValueError(f"num_worlds must be at most {MAX_WORLDS} (got {num_worlds})")
+        num_worlds = check_num_worlds(num_worlds)
         self.cfg = cfg
         self.device = resolve_device(device)
         self.num_worlds = num_worlds
@@ -295,7 +198,7 @@ class World:
             self._refresh_control()
             self.spawner.compile(compile_fn)
         except Exception as exc:  # dynamo / inductor wrap the cause in their own exception types
-            if not _is_compile_failure(exc):
+            if not is_compile_failure(exc):
                 raise
             lines = str(exc).strip().splitlines()
             raise CompileError(
@@ -319,7 +222,7 @@ class World:
         eager callers (reset's warm-up, spawns). Their inputs keep fixed shapes, so each compiles
         once per world. The compiled functions are instance attributes, which the engine's
         ``state_dict`` skips (they hold no state)."""
-        _raise_recompile_limits()
+        raise_recompile_limits()
         self.scripted_control = compile_fn(self.scripted_control)  # type: ignore[method-assign]
         self.observer.observe = compile_fn(self.observer.observe)  # type: ignore[method-assign]
         self._move = compile_fn(self._move)  # type: ignore[method-assign]

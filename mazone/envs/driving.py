@@ -18,10 +18,11 @@ import numpy as np
 import torch
 from pettingzoo import ParallelEnv
 
+from mazone.core.args import check_seed
 from mazone.core.config import ScenarioConfig
 from mazone.core.outcome import EVENT_NAMES
 from mazone.core.variant import Variant
-from mazone.core.world import World, check_seed
+from mazone.core.world import World
 from mazone.scenarios.registry import build_scenario
 from mazone.vector import resolve_config
 

@@ -16,7 +16,7 @@ import json
 import sys
 import time
 
-from mazone.core.world import CompileError
+from mazone.core.compile import CompileError
 from mazone.explain.attribution import BASELINES
 from mazone.explain.ig import PRECISIONS
 from mazone.scenarios.registry import scenario_names

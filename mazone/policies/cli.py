@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from mazone.core.world import CompileError
+from mazone.core.compile import CompileError
 from mazone.policies.checkpoint import Checkpoint, read_checkpoint
 from mazone.policies.config import SCENARIOS, TrainConfig, default_config, field_default, load_toml
 

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from mazone.core.args import check_seed
 from mazone.core.outcome import EVENT_NAMES
-from mazone.core.world import check_seed
 from mazone.envs import scenario_module
 from mazone.envs.driving import DrivingParallelEnv
 from mazone.policies.loader import Policy, load_policy

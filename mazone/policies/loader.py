@@ -23,7 +23,7 @@ import torch.nn as nn
 from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 
-from mazone.core.world import resolve_device
+from mazone.core.args import resolve_device
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.networks import ACTION_MASK_GROUP
 

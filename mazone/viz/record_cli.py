@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from mazone.core.world import CompileError
+from mazone.core.compile import CompileError
 from mazone.scenarios.registry import scenario_names
 from mazone.viz.rerun_logger import partial_path
 from mazone.viz.rollout import BASELINE_CHOICES, record_policy

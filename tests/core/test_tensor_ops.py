@@ -22,7 +22,7 @@ def test_masks_and_first_minimum_are_the_plain_torch_values():
 def test_materialize_is_a_copy_and_compiles_into_a_buffer_of_its_own():
     from torch._inductor.utils import run_and_get_code
 
-    from mazone.core.world import compile_fn
+    from mazone.core.compile import compile_fn
 
     x = torch.randn(64, 16)
     y = materialize(x)

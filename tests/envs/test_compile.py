@@ -282,7 +282,7 @@ def test_compiled_engines_of_other_shapes_stay_compiled():
     import torch._dynamo.config as dynamo_config
 
     import mazone
-    from mazone.core.world import RECOMPILE_LIMIT
+    from mazone.core.compile import RECOMPILE_LIMIT
 
     before = dynamo_config.recompile_limit
     with dynamo_config.patch(recompile_limit=1):
