@@ -14,13 +14,31 @@ import numbers
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
-from mazone.core.observation.carintersect import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES
 from mazone.core.rewards.presets import PRESETS, validate_reward_spec
 
 ACTION_TYPES = ("continuous", "steer_gas_brake", "discrete5", "discrete36", "meta", "acc", "maneuver")
 """``action_type`` choices (see :mod:`mazone.core.actions`)."""
 OBSERVATIONS = ("default", "carintersect", "highway_paper", "bev", "vector+bev")
 """``observation`` choices (see :mod:`mazone.core.observation`)."""
+CARINTERSECT_FEATURES = (
+    "hull_position",
+    "hull_angle",
+    "car_speed",
+    "wheels_positions",
+    "track_sensor",
+    "road_sensor",
+    "finish_sensor",
+    "cross_road_sensor",
+    "collide_sensor",
+    "checkpoint_sensor",
+    "car_radar_1",
+    "car_radar_2",
+    "car_radar_3",
+    "time",
+)
+"""Selectable feature groups of the ``carintersect`` observation (``carintersect_features``)."""
+CARINTERSECT_DEFAULT = tuple(g for g in CARINTERSECT_FEATURES if g not in ("car_radar_1", "car_radar_2"))
+"""Groups of the ``carintersect`` set when ``carintersect_features`` is not given (one radar)."""
 REWARD_PRESETS = tuple(PRESETS)
 """``reward`` preset names (see :mod:`mazone.core.rewards.presets`)."""
 

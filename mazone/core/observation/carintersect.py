@@ -7,33 +7,14 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from mazone.core.config import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES, ScenarioConfig
 from mazone.core.observation.bev import StaticRoad
 from mazone.core.observation.default import VectorSet
 
 if TYPE_CHECKING:
     from mazone.core.actions.base import ActionAdapter
-    from mazone.core.config import ScenarioConfig
     from mazone.core.world import World
 
-CARINTERSECT_FEATURES = (
-    "hull_position",
-    "hull_angle",
-    "car_speed",
-    "wheels_positions",
-    "track_sensor",
-    "road_sensor",
-    "finish_sensor",
-    "cross_road_sensor",
-    "collide_sensor",
-    "checkpoint_sensor",
-    "car_radar_1",
-    "car_radar_2",
-    "car_radar_3",
-    "time",
-)
-"""Selectable feature groups of the ``carintersect`` observation (``carintersect_features``)."""
-CARINTERSECT_DEFAULT = tuple(g for g in CARINTERSECT_FEATURES if g not in ("car_radar_1", "car_radar_2"))
-"""Groups of the ``carintersect`` set when ``carintersect_features`` is not given (one radar)."""
 FINISH_DISTANCE = 5.0
 """``finish_sensor``: a car point closer than this to the goal along the route [m]."""
 RADAR_RANGE = 60.0
@@ -168,4 +149,4 @@ class CarIntersectSet(VectorSet):
         return torch.cat([parts[g] for g in self.groups], -1)
 
 
-__all__ = ["CARINTERSECT_DEFAULT", "CARINTERSECT_FEATURES", "CarIntersectSet"]
+__all__ = ["CarIntersectSet"]
