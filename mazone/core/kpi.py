@@ -22,7 +22,7 @@ import torch
 from mazone.core.geometry.road import wrap_to_pi
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 STATIONARY_SPEED = 0.5
 """Speed below which a car counts as stationary [m/s]."""
@@ -54,7 +54,7 @@ class KpiTracker:
     state_fields: ClassVar[tuple[str, ...]] = ("vid", "sums")
     """The tracker's state (:mod:`mazone.core.snapshot`)."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         self.world = world
         self.n_l = world.num_learned
         shape = (world.num_worlds, world.num_learned)

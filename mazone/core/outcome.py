@@ -3,6 +3,7 @@ the scripted cars that leave the road (crashed, or past their route's end)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import torch
@@ -73,6 +74,23 @@ def scripted_leaving(
     return crash_s | exit_s, counts
 
 
+@dataclass
+class StepResult:
+    """What one world step reports for the learned slots, ``[W, L]`` tensors."""
+
+    event: torch.Tensor
+    terms: dict[str, torch.Tensor]
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    episode_length: torch.Tensor
+    vid: torch.Tensor
+    speed: torch.Tensor
+    kpis: dict[str, torch.Tensor] = field(default_factory=dict)
+    """The KPIs ``[W, L]`` of the cars of this step (:class:`mazone.core.kpi.KpiTracker`), when
+    :meth:`World.step` was given a tracker; else empty."""
+
+
 __all__ = [
     "EVENT_ARRIVED",
     "EVENT_COLLISION",
@@ -81,6 +99,7 @@ __all__ = [
     "EVENT_OFF_ROAD",
     "EVENT_TIMEOUT",
     "LearnedOutcome",
+    "StepResult",
     "learned_outcome",
     "scripted_leaving",
 ]

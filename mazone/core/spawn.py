@@ -18,7 +18,7 @@ from mazone.core.neighbors import path_positions
 from mazone.core.state import VehicleState
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 WARMUP_S = 8.0
 """Time [s] scripted traffic flows in at a reset before the learned cars are placed."""
@@ -112,7 +112,7 @@ class Spawner:
     only.
     """
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         self.world = world
         self.cfg = world.cfg
         self.scenario = world.scenario
@@ -305,7 +305,7 @@ class Spawner:
         put(st.alive, True)
         if phases:
             self.lane_change_phases(mask)
-        self.world._zero_control(mask)
+        self.world.zero_control(mask)
         return mask
 
     def learned(self, mask: torch.Tensor, candidates: int = SPAWN_CANDIDATES, dense: bool | None = None) -> None:

@@ -8,19 +8,35 @@ that every ``action_type`` / ``observation`` / ``reward`` combination works in b
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar, Protocol
 
 import torch
 
 from mazone.core.actions import ACTION_NAMES, make_adapter
+from mazone.core.control.idm import IDMParams
 from mazone.core.kpi import KpiTracker
 from mazone.core.observation.default import Observation
 from mazone.core.observation.sets import make_observation_set
+from mazone.core.outcome import StepResult
+from mazone.core.protocols import WorldView
 from mazone.core.rewards import paper_terms
 from mazone.core.rewards.presets import BASE_TERMS, EXTRA_TERMS, combine
 
-if TYPE_CHECKING:
-    from mazone.core.world import StepResult, World
+
+class SteppedWorld(WorldView, Protocol):
+    """The world a :class:`Variant` drives: a :class:`mazone.core.protocols.WorldView` it also
+    steps and configures (:class:`mazone.core.world.World`)."""
+
+    weights: dict[str, float]
+    """The engine's reward weights (``cfg.reward`` resolved)."""
+
+    def set_params(self, params: IDMParams) -> None:
+        """New scripted-controller parameters, the next commands computed with them."""
+        ...
+
+    def step(self, accel: torch.Tensor, steer: torch.Tensor, kpi: KpiTracker | None = None) -> StepResult:
+        """Advance every world by ``dt`` with the learned slots' commands (``[W, L]``, [m/s^2] and [rad])."""
+        ...
 
 
 class Variant:
@@ -36,13 +52,11 @@ class Variant:
     state_fields: ClassVar[tuple[str, ...]] = ("actions", "kpis", "obs_set", "last_kpis")
     """The variant's state (:mod:`mazone.core.snapshot`)."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: SteppedWorld) -> None:
         self.world = world
         cfg = world.cfg
         if cfg.traffic_params:
-            world.params = replace(world.params, **{k: float(v) for k, v in cfg.traffic_params.items()})
-            world._refresh_control()
-            world.apply_rules()  # (after every refresh of the commands)
+            world.set_params(replace(world.params, **{k: float(v) for k, v in cfg.traffic_params.items()}))
         self.actions = make_adapter(cfg.action_type, world)
         self.action_names = ACTION_NAMES[cfg.action_type]
         self.weights = dict(world.weights)
@@ -68,7 +82,7 @@ class Variant:
     def step(self, actions: torch.Tensor) -> StepResult:
         """Step the world with ``actions`` (``[W, L, dim]`` float or ``[W, L]`` long, validated).
 
-        Returns the world's :class:`mazone.core.world.StepResult` with the seed-paper terms added
+        Returns the world's :class:`mazone.core.outcome.StepResult` with the seed-paper terms added
         and the reward recombined; :attr:`last_kpis` holds the KPIs of the cars of this step.
         """
         w = self.world
@@ -91,4 +105,4 @@ class Variant:
         return self.actions.action_mask()
 
 
-__all__ = ["Variant"]
+__all__ = ["SteppedWorld", "Variant"]

@@ -9,7 +9,6 @@ despawn and spawn. The world owns its random generator; front-ends own episode b
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import torch
@@ -23,9 +22,10 @@ from mazone.core.control.mobil import mobil
 from mazone.core.control.scripted import Control, ScriptedController
 from mazone.core.dynamics import bicycle_step, clip_acceleration
 from mazone.core.geometry.road import wrap_to_pi
+from mazone.core.kpi import KpiTracker
 from mazone.core.neighbors import Neighbors, smallest_for
 from mazone.core.observation.observer import CompiledObserver, Observer, make_spec
-from mazone.core.outcome import learned_outcome, scripted_leaving
+from mazone.core.outcome import StepResult, learned_outcome, scripted_leaving
 from mazone.core.rewards.base import base_terms
 from mazone.core.rewards.presets import combine, resolve_weights
 from mazone.core.scenario import ScenarioDef
@@ -36,23 +36,6 @@ ACCEL_RANGE = (-5.0, 5.0)
 """Physical acceleration of a continuous action of -1 / +1 [m/s^2] (highway-env ``ContinuousAction``)."""
 STEER_RANGE = (-math.pi / 4, math.pi / 4)
 """Physical steering of a continuous action of -1 / +1 [rad] (highway-env ``ContinuousAction``)."""
-
-
-@dataclass
-class StepResult:
-    """What one world step reports for the learned slots, ``[W, L]`` tensors."""
-
-    event: torch.Tensor
-    terms: dict[str, torch.Tensor]
-    reward: torch.Tensor
-    terminated: torch.Tensor
-    truncated: torch.Tensor
-    episode_length: torch.Tensor
-    vid: torch.Tensor
-    speed: torch.Tensor
-    kpis: dict[str, torch.Tensor] = field(default_factory=dict)
-    """The KPIs ``[W, L]`` of the cars of this step (:class:`mazone.core.kpi.KpiTracker`), when
-    :meth:`World.step` was given a tracker; else empty."""
 
 
 LC_BLOCK_BEFORE_M, LC_BLOCK_BEFORE_S = 30.0, 3.0
@@ -266,11 +249,18 @@ class World:
         self.must_yield = ctl.must_yield
         return ctl
 
+    def set_params(self, params: IDMParams) -> None:
+        """New parameters of the scripted controllers: the next step's commands are computed again
+        with them (and the scenario's rules applied)."""
+        self.params = params
+        self._refresh_control()
+        self.apply_rules()
+
     def _refresh_control(self) -> None:
         """Compute the scripted commands for the next step on the current state."""
         self.ctl = self.scripted_control()
 
-    def _zero_control(self, mask: torch.Tensor) -> None:
+    def zero_control(self, mask: torch.Tensor) -> None:
         """Cars placed after the control was computed coast for their first step (they enter on
         the centreline at a safe speed) and yield to nobody yet."""
         ctl = self.ctl
@@ -316,7 +306,7 @@ class World:
         steer: torch.Tensor,
         s_before: torch.Tensor,
         tick: torch.Tensor | None,
-        kpi: Any = None,
+        kpi: KpiTracker | None = None,
     ) -> tuple[dict[str, Any], torch.Tensor]:
         """A step up to the spawns: dynamics, lane changes, collisions, outcome, the next scripted
         commands and, with a ``kpi`` tracker, the learned cars' KPIs (with ``compile``, one
@@ -458,7 +448,7 @@ class World:
         straddle = st.learned & (st.lateral.abs() > 1.0) & (other >= 0)
         st.prev_route.copy_(torch.where(straddle, other, torch.where(st.learned, st.route, st.prev_route)))
 
-    def step(self, accel: torch.Tensor, steer: torch.Tensor, kpi: Any = None) -> StepResult:
+    def step(self, accel: torch.Tensor, steer: torch.Tensor, kpi: KpiTracker | None = None) -> StepResult:
         """Advance every world by ``dt`` with the learned slots' physical commands.
 
         Args:

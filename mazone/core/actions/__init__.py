@@ -37,7 +37,7 @@ from mazone.core.actions.maneuver import MANEUVER_NAMES, ManeuverActions
 from mazone.core.actions.meta import META_NAMES, MetaActions
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 ADAPTERS: dict[str, type[ActionAdapter]] = {
     "continuous": ContinuousActions,
@@ -62,7 +62,7 @@ ACTION_NAMES: dict[str, tuple[str, ...]] = {
 """Names of the action components (continuous) or of the actions (discrete)."""
 
 
-def make_adapter(action_type: str, world: World) -> ActionAdapter:
+def make_adapter(action_type: str, world: WorldView) -> ActionAdapter:
     """The adapter of ``action_type`` for ``world``."""
     if action_type not in ADAPTERS:
         raise ValueError(f"action_type {action_type!r} is not valid; choose one of {sorted(ADAPTERS)}")

@@ -15,7 +15,7 @@ from mazone.core.control.steering import steering_control
 from mazone.core.state import VehicleState
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 ACCEL_MAX = 5.0
 """Acceleration of a full continuous / gas / throttle command [m/s^2] (highway-env ``ContinuousAction``)."""
@@ -56,7 +56,7 @@ class ActionAdapter:
     state_fields: ClassVar[tuple[str, ...]] = ("vid", "last", "changed")
     """The adapter's per-slot state (:mod:`mazone.core.snapshot`)."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         self.world = world
         self.num_learned = world.num_learned
         self.device = world.device

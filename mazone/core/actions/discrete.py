@@ -10,7 +10,7 @@ import torch
 from mazone.core.actions.base import ACCEL_MAX, STEER_MAX, ActionAdapter, pedals
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 COAST_DECEL = 1.0
 """discrete36 only: deceleration at zero throttle [m/s^2] (CARLA's engine braking; Algorithm 1 has no brake)."""
@@ -29,7 +29,7 @@ class Discrete5Actions(ActionAdapter):
     name = "discrete5"
     discrete = True
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         super().__init__(world)
         self.table = torch.tensor(DISCRETE5, dtype=torch.float32, device=self.device)
 
@@ -47,7 +47,7 @@ class Discrete36Actions(ActionAdapter):
     name = "discrete36"
     discrete = True
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         super().__init__(world)
         self.steer_values = torch.tensor(CARLA_STEER, dtype=torch.float32, device=self.device)
         self.throttle_values = torch.tensor(CARLA_THROTTLE, dtype=torch.float32, device=self.device)

@@ -14,7 +14,7 @@ from mazone.core.control.idm import idm_free, idm_interaction
 from mazone.core.tensor_ops import INF
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 MANEUVER_NAMES = (
     "follow_lane",
@@ -49,7 +49,7 @@ class ManeuverActions(LaneActions):
     name = "maneuver"
     discrete = True
 
-    def __init__(self, world: World, params: rss.RSSParams | None = None) -> None:
+    def __init__(self, world: WorldView, params: rss.RSSParams | None = None) -> None:
         super().__init__(world)
         self.rss = params or rss.RSSParams()
         self.executed = torch.zeros_like(self.target)

@@ -11,7 +11,7 @@ from mazone.core.actions.base import ActionAdapter
 from mazone.core.control.mobil import mobil
 
 if TYPE_CHECKING:
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 META_NAMES = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
 """highway-env ``DiscreteMetaAction.ACTIONS_ALL`` order."""
@@ -29,7 +29,7 @@ class LaneActions(ActionAdapter):
 
     state_fields: ClassVar[tuple[str, ...]] = (*ActionAdapter.state_fields, "target", "origin")
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         super().__init__(world)
         shape = (world.num_worlds, world.num_learned)
         self.target = torch.zeros(shape, dtype=torch.long, device=self.device)
@@ -66,7 +66,7 @@ class MetaActions(LaneActions):
     name = "meta"
     discrete = True
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: WorldView) -> None:
         super().__init__(world)
         if world.cfg.meta_target_speeds:
             self.speeds = torch.tensor(world.cfg.meta_target_speeds, dtype=torch.float32, device=self.device)

@@ -19,7 +19,7 @@ from mazone.core.observation.default import Observation, ObservationSet, set_spe
 if TYPE_CHECKING:
     from mazone.core.actions.base import ActionAdapter
     from mazone.core.config import ScenarioConfig
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 BEV_CHANNELS = ("bev_road", "bev_route", "bev_vehicles", "bev_ego")
 BEV_EGO_ROW = 0.75
@@ -31,7 +31,7 @@ STATIC_RESOLUTION = 0.5
 class StaticRoad:
     """A raster of every route's lane area over the road's extent (1 on the road), on the device."""
 
-    def __init__(self, world: World, resolution: float = STATIC_RESOLUTION, margin: float = 10.0) -> None:
+    def __init__(self, world: WorldView, resolution: float = STATIC_RESOLUTION, margin: float = 10.0) -> None:
         routes = world.routes
         xmin, xmax, ymin, ymax = world.scenario.extent
         self.x0, self.y0 = xmin - margin, ymin - margin
@@ -67,7 +67,7 @@ class StaticRoad:
 class BevRaster:
     """The ego-centred top-down raster ``[W, L, 4, H, W]`` (channels :data:`BEV_CHANNELS`)."""
 
-    def __init__(self, world: World, size: int, resolution: float) -> None:
+    def __init__(self, world: WorldView, size: int, resolution: float) -> None:
         self.world = world
         self.n_l = world.num_learned
         self.size = size
@@ -163,7 +163,7 @@ class BevSet(ObservationSet):
 
     kind = "image"
 
-    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: WorldView, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         self.raster = BevRaster(world, cfg.bev_size, cfg.bev_resolution)
         self.image_shape = self.raster.shape
@@ -181,7 +181,7 @@ class VectorBevSet(BevSet):
 
     kind = "dict"
 
-    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: WorldView, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         self.spec = self._with_command(world.spec)
 

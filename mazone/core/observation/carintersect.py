@@ -7,13 +7,13 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from mazone.core.config import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES, ScenarioConfig
+from mazone.core.config import ScenarioConfig
 from mazone.core.observation.bev import StaticRoad
 from mazone.core.observation.default import VectorSet
 
 if TYPE_CHECKING:
     from mazone.core.actions.base import ActionAdapter
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 FINISH_DISTANCE = 5.0
 """``finish_sensor``: a car point closer than this to the goal along the route [m]."""
@@ -37,7 +37,7 @@ class CarIntersectSet(VectorSet):
     angle between the velocity vectors); ``time``: sin t, sin 2t, sin 3t of the car's age in steps.
     """
 
-    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: WorldView, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         groups = tuple(cfg.carintersect_features)
         self.groups = groups

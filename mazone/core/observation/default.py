@@ -13,7 +13,7 @@ from mazone.core.observation.observer import ObservationSpec
 if TYPE_CHECKING:
     from mazone.core.actions.base import ActionAdapter
     from mazone.core.config import ScenarioConfig
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 
 Observation = torch.Tensor | dict[str, torch.Tensor]
@@ -48,7 +48,7 @@ class ObservationSet:
     state_fields: ClassVar[tuple[str, ...]] = ()
     """No state: an observation is a function of the world's state."""
 
-    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: WorldView, actions: ActionAdapter | None) -> None:
         self.cfg = cfg
         self.world = world
         self.actions = actions

@@ -14,7 +14,7 @@ from mazone.core.observation.observer import feature_table
 if TYPE_CHECKING:
     from mazone.core.actions.base import ActionAdapter
     from mazone.core.config import ScenarioConfig
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 MARKERS = 4
 """Lane markers in the highway-paper observation: two on each side of the ego's lane centre."""
@@ -39,7 +39,7 @@ class HighwayPaperSet(VectorSet):
       positive right).
     """
 
-    def __init__(self, cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> None:
+    def __init__(self, cfg: ScenarioConfig, world: WorldView, actions: ActionAdapter | None) -> None:
         super().__init__(cfg, world, actions)
         sd = world.scenario
         v_top = float(world.routes.speed_limit.max())

@@ -12,7 +12,7 @@ from mazone.core.observation.highway_paper import HighwayPaperSet
 if TYPE_CHECKING:
     from mazone.core.actions.base import ActionAdapter
     from mazone.core.config import ScenarioConfig
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 SETS: dict[str, type[ObservationSet]] = {
     "default": ObservationSet,
@@ -24,7 +24,7 @@ SETS: dict[str, type[ObservationSet]] = {
 """``observation`` -> observation set class."""
 
 
-def make_observation_set(cfg: ScenarioConfig, world: World, actions: ActionAdapter | None) -> ObservationSet:
+def make_observation_set(cfg: ScenarioConfig, world: WorldView, actions: ActionAdapter | None) -> ObservationSet:
     """The observation set of ``cfg.observation``."""
     if cfg.observation not in SETS:
         raise ValueError(f"observation {cfg.observation!r} is not valid; choose one of {sorted(SETS)}")

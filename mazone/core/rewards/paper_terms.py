@@ -54,7 +54,7 @@ from mazone.core import rss
 
 if TYPE_CHECKING:
     from mazone.core.neighbors import Neighbors
-    from mazone.core.world import World
+    from mazone.core.protocols import WorldView
 
 TERMINAL_SPEED_FACTOR = 1.2
 """``terminal`` counts speeding above this multiple of the speed limit [-]."""
@@ -88,7 +88,7 @@ class Before:
     """``[W, L]`` the right-of-way logic held the car at its stop line for this step."""
 
 
-def snapshot(world: World, need_rss: bool) -> Before:
+def snapshot(world: WorldView, need_rss: bool) -> Before:
     st, n_l = world.state, world.num_learned
     rel, idx = None, None
     if need_rss and world.scenario.lane_neighbors is not None:
@@ -104,7 +104,7 @@ def snapshot(world: World, need_rss: bool) -> Before:
     )
 
 
-def _right_lane_rel(world: World, nb: Neighbors) -> torch.Tensor:
+def _right_lane_rel(world: WorldView, nb: Neighbors) -> torch.Tensor:
     st, n_l = world.state, world.num_learned
     right = world.scenario.lane_neighbors[st.route[:, :n_l], 1]
     on_right = nb.valid & (nb.gather(st.route) == right.unsqueeze(2)) & (right >= 0).unsqueeze(2)
@@ -112,7 +112,9 @@ def _right_lane_rel(world: World, nb: Neighbors) -> torch.Tensor:
     return torch.where(on_right, ds, float("nan"))
 
 
-def extra_terms(world: World, before: Before, names: tuple[str, ...], changed: torch.Tensor) -> dict[str, torch.Tensor]:
+def extra_terms(
+    world: WorldView, before: Before, names: tuple[str, ...], changed: torch.Tensor
+) -> dict[str, torch.Tensor]:
     """The terms ``names`` (a subset of :data:`mazone.core.rewards.presets.EXTRA_TERMS`) for this step."""
     if not names:
         return {}
@@ -169,7 +171,7 @@ def extra_terms(world: World, before: Before, names: tuple[str, ...], changed: t
 
 
 def _rss_terms(
-    world: World, before: Before, need: set[str], alive: torch.Tensor, ratio: torch.Tensor
+    world: WorldView, before: Before, need: set[str], alive: torch.Tensor, ratio: torch.Tensor
 ) -> dict[str, torch.Tensor]:
     st, routes, n_l = world.state, world.routes, world.num_learned
     p = rss.RSSParams()
