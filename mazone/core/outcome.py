@@ -88,7 +88,7 @@ class StepResult:
     speed: torch.Tensor
     kpis: dict[str, torch.Tensor] = field(default_factory=dict)
     """The KPIs ``[W, L]`` of the cars of this step (:class:`mazone.core.kpi.KpiTracker`), when
-    :meth:`World.step` was given a tracker; else empty."""
+    :meth:`mazone.core.world.World.step` was given a tracker; else empty."""
 
 
 __all__ = [
