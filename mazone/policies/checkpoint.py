@@ -16,17 +16,13 @@ it loads with ``torch.load(..., weights_only=True)``: no pickled code is ever ex
 
 from __future__ import annotations
 
-import copy
 import pickle
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from mazone.atomic import write_atomic
-
-if TYPE_CHECKING:
-    from mazone.policies.runner import SelfPlayRunner
 
 Checkpoint = dict[str, Any]
 """A checkpoint's entries (the keys above); values are tensors and plain data of many shapes."""
@@ -165,118 +161,6 @@ def _check_entries(data: dict[str, Any], path: Path) -> None:
         if bad:
             rule = "a positive integer" if kind is int else f"a {kind.__name__}"
             raise CheckpointError(f"{where}: entry 'spaces.{key}' must be {rule} (got {value!r})")
-
-
-def runner_payload(
-    runner: SelfPlayRunner, training: bool = True, infos: dict[str, object] | None = None, store: Path | None = None
-) -> Checkpoint:
-    """The checkpoint of ``runner`` (plain data and tensors, the keys of the module docstring):
-    the full training state, or with ``training=False`` the inference policy only; ``store``:
-    where a DAgger phase in progress keeps its buffer (``None``: inline)."""
-    import mazone
-    from mazone.policies.networks import layout_to_ranges
-
-    env, venv = runner.env, runner.env.venv
-    spaces = {
-        "obs_dim": int(venv.obs_dim),
-        "critic_obs_dim": int(venv.critic_obs_dim),
-        "action_type": env.action_type,
-        "num_actions": env.num_actions,
-        "discrete": env.discrete,
-        "feature_names": [str(n) for n in venv.feature_names],
-        "observation_layout": layout_to_ranges(venv.observation_layout),
-    }
-    config = venv.config.to_dict() if hasattr(venv.config, "to_dict") else vars(venv.config)
-    payload: Checkpoint = {
-        "kind": "training" if training else "policy",
-        "mazone_version": mazone.__version__,
-        "scenario": runner.train_config.scenario,
-        "train_config": runner.train_config.to_dict(),
-        "env_config": plain_data({k: v for k, v in config.items() if k != "compile"}),  # (the training engine's)
-        "spaces": spaces,
-        "rsl_cfg": copy.deepcopy(runner.rsl_cfg),
-        "iteration": runner.iteration,
-        "actor_state_dict": runner.alg.get_policy().state_dict(),
-        "history": [dict(h) for h in runner.history],
-        "imitation_history": [dict(h) for h in runner.imitation_history],
-        "best_validation": dict(runner.best_validation) if runner.best_validation is not None else None,
-    }
-    if training:
-        payload.update(
-            critic_state_dict=runner.alg._raw_critic.state_dict(),
-            optimizer_state_dict=runner.alg.optimizer.state_dict(),
-            learning_rate=float(runner.alg.learning_rate),
-            rng_state=torch.get_rng_state(),
-            env_state=runner.env.state_dict(),
-            stats_state=runner.stats.state_dict(),
-            opponent_state=runner.pool.state_dict() if runner.pool is not None else None,
-            anchor_optimizer_state_dict=runner.anchor.optimizer.state_dict() if runner.anchor is not None else None,
-            imitation_state=(
-                runner.dagger.state_dict(store) if runner.dagger is not None and not runner.dagger.done else None
-            ),
-            infos=infos,
-        )
-    return payload
-
-
-def restore_runner(
-    runner: SelfPlayRunner,
-    data: Checkpoint,
-    path: str | Path,
-    load_cfg: dict[str, bool] | None = None,
-    strict: bool = True,
-) -> dict[str, object]:
-    """Restore ``runner`` from the training checkpoint ``data`` read from ``path`` (checks that it
-    is one, for the runner's scenario and network/PPO config); returns its ``infos``."""
-    from mazone.policies.imitation import BUFFER_DIR, Dagger
-    from mazone.policies.selfplay import as_opponent
-
-    if data.get("scenario") != runner.train_config.scenario:
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} was trained on scenario {data.get('scenario')!r}, "
-            f"not {runner.train_config.scenario!r}"
-        )
-    if data.get("kind") != "training":
-        raise CheckpointError(f"checkpoint {str(path)!r} holds no training state (kind {data.get('kind')!r})")
-    if data["rsl_cfg"] != runner.rsl_cfg:
-        raise CheckpointError(f"checkpoint {str(path)!r} was made with another network/PPO configuration")
-    runner.alg.load(data, load_cfg, strict)
-    runner.iteration = int(data["iteration"])
-    runner.current_learning_iteration = runner.iteration
-    runner.history = list(data["history"])
-    runner.imitation_history = list(data.get("imitation_history", []))
-    runner.best_validation = data.get("best_validation")
-    torch.set_rng_state(data["rng_state"])
-    if data["env_state"] is not None:
-        runner.env.load_state_dict(data["env_state"])
-    else:
-        # The engine could not save its state: continue from freshly reset worlds (seeded by
-        # the iteration), which is reproducible but not the run that would have continued.
-        runner.env.reset(seed=runner.train_config.seed + 1_000_003 * runner.iteration)
-        runner.log_fn(
-            f"resume: the engine has no state_dict(); worlds were reset at iteration "
-            f"{runner.iteration} (the continuation is reproducible, not bit-identical)"
-        )
-    runner.stats.load_state_dict(data["stats_state"])
-    imitation = data.get("imitation_state")
-    if imitation is not None:  # interrupted during DAgger: continue the phase where it was
-        if int(imitation["iteration"]) != len(runner.imitation_history):
-            raise CheckpointError(
-                f"checkpoint {str(path)!r}: its DAgger state ({imitation['iteration']} iterations) does "
-                f"not match its imitation history ({len(runner.imitation_history)} records)"
-            )
-        runner.dagger = Dagger(runner)
-        try:
-            runner.dagger.load_state_dict(imitation, store=Path(path).parent / BUFFER_DIR)
-        except ValueError as exc:
-            raise CheckpointError(f"checkpoint {str(path)!r}: {exc}") from None
-    if runner.anchor is not None and data.get("anchor_optimizer_state_dict") is not None:
-        runner.anchor.optimizer.load_state_dict(data["anchor_optimizer_state_dict"])
-    if runner.pool is not None:
-        runner.pool.load_state_dict(data["opponent_state"])
-        if runner.pool.current is not None:
-            runner.env.set_opponent(as_opponent(runner.pool.policy(runner.pool.current)))
-    return data.get("infos") or {}
 
 
 def plain_data(value: object) -> PlainData:

@@ -54,6 +54,17 @@ def _f(  # noqa: A002
     return field(default=default, metadata=meta)
 
 
+ENGINE_ARGS = {
+    "scenario": "use --scenario / scenario=",
+    "num_learned": "use --num-learned / num_learned=",
+    "num_worlds": "evaluation sizes the worlds from the number of trips",
+    "seed": "use --seed / seed=",
+    "device": "evaluation runs on the CPU",
+    "final_observation": "evaluation sets it",
+}
+"""Arguments of the env constructors that training and evaluation set themselves (not scenario config keys)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (stored inside every checkpoint)."""
@@ -171,8 +182,6 @@ class TrainConfig:
             _check_field(fld, value)
         if not isinstance(self.env, dict):
             raise ValueError(f"config key 'env' must be a table of scenario keys (got {self.env!r})")
-        from mazone.policies.eval import ENGINE_ARGS
-
         engine = sorted(k for k in self.env if k in ENGINE_ARGS)
         if engine:  # env constructor arguments, not scenario config keys
             top = sorted(k for k in engine if k in {f.name for f in fields(self)})

@@ -35,23 +35,13 @@ from mazone.core.args import check_seed
 from mazone.core.outcome import EVENT_NAMES
 from mazone.envs import scenario_module
 from mazone.envs.driving import DrivingParallelEnv
+from mazone.policies.config import ENGINE_ARGS
 from mazone.policies.loader import Policy, load_policy
 
 
 def make_parallel_env(scenario: str, num_learned: int, env_config: dict[str, object]) -> DrivingParallelEnv:
     """The PettingZoo ``ParallelEnv`` of the registered ``scenario`` (``mazone.envs.<scenario>_v0``)."""
     return scenario_module(scenario).parallel_env(num_learned=num_learned, **env_config)
-
-
-ENGINE_ARGS = {
-    "scenario": "use --scenario / scenario=",
-    "num_learned": "use --num-learned / num_learned=",
-    "num_worlds": "evaluation sizes the worlds from the number of trips",
-    "seed": "use --seed / seed=",
-    "device": "evaluation runs on the CPU",
-    "final_observation": "evaluation sets it",
-}
-"""Arguments of the env constructors that evaluation sets itself (not scenario config keys)."""
 
 
 def scenario_config(config: dict[str, Any]) -> dict[str, Any]:

@@ -28,9 +28,10 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import torch
+from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
 
 from mazone.policies.checkpoint import save_atomic
@@ -38,15 +39,24 @@ from mazone.policies.config import TrainConfig
 from mazone.policies.networks import PolicyModel
 from mazone.policies.optim import adam
 from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
+from mazone.policies.stats import EpisodeStats
 
-if TYPE_CHECKING:
-    from mazone.policies.runner import SelfPlayRunner
+
+class TrainingRun(Protocol):
+    """What the imitation phases use of the training runner
+    (:class:`mazone.policies.runner.SelfPlayRunner`): its config, env, PPO modules and statistics."""
+
+    train_config: TrainConfig
+    env: MazoneVecEnv
+    alg: PPO
+    stats: EpisodeStats
+
 
 EXPERT_ACTION_TYPES = ("continuous", "meta")
 """Action types whose scripted expert exists (:meth:`mazone.vector.VectorEnv.scripted_actions`)."""
 
 
-def dagger(runner: SelfPlayRunner, log: Callable[[str], None] = print) -> list[dict[str, float]]:
+def dagger(runner: TrainingRun, log: Callable[[str], None] = print) -> list[dict[str, float]]:
     """Run ``cfg.imitation_iterations`` DAgger iterations on ``runner``'s actor and critic.
 
     Args:
@@ -65,7 +75,7 @@ class Dagger:
     state (modules, engine, RNG, episode stats): the iteration count, the Adam state and the
     labelled states of the last ``imitation_buffer`` iterations (the actor's input groups only)."""
 
-    def __init__(self, runner: SelfPlayRunner) -> None:
+    def __init__(self, runner: TrainingRun) -> None:
         self.runner = runner
         self.cfg = runner.train_config
         self.env = env = runner.env
@@ -281,7 +291,7 @@ class Anchor:
     2018, as alternating steps).
     """
 
-    def __init__(self, runner: SelfPlayRunner) -> None:
+    def __init__(self, runner: TrainingRun) -> None:
         self.cfg = runner.train_config
         self.env = runner.env
         self.actor = runner.alg.actor

@@ -32,7 +32,7 @@ from rsl_rl.utils import check_nan
 
 import mazone
 from mazone.atomic import write_bytes_atomic
-from mazone.policies.checkpoint import Checkpoint, read_checkpoint, restore_runner, runner_payload, save_checkpoint
+from mazone.policies.checkpoint import Checkpoint, CheckpointError, plain_data, read_checkpoint, save_checkpoint
 from mazone.policies.config import TrainConfig, config_to_toml
 from mazone.policies.imitation import BUFFER_DIR, Anchor, Dagger
 from mazone.policies.loader import load_policy
@@ -40,6 +40,7 @@ from mazone.policies.networks import layout_to_ranges
 from mazone.policies.optim import fuse_rsl_optimizer
 from mazone.policies.rsl_adapter import OUTCOME_KEYS, MazoneVecEnv
 from mazone.policies.selfplay import OpponentPool, as_opponent
+from mazone.policies.stats import EpisodeStats
 
 LAST = "last.pt"
 """The run's latest full training state (``--resume`` continues from it)."""
@@ -113,42 +114,6 @@ def build_rsl_cfg(cfg: TrainConfig, env: MazoneVecEnv) -> dict[str, object]:
         "actor": actor,
         "critic": copy.deepcopy(model),
     }
-
-
-class EpisodeStats:
-    """Per-iteration statistics from the adapter's ``extras["log"]`` and the rewards.
-
-    Episode returns are accumulated per row ``[num_envs]`` (in place: rollouts run under
-    inference mode); the returns of episodes that end during an iteration are averaged.
-    """
-
-    def __init__(self, num_envs: int, device: str | torch.device) -> None:
-        self.returns = torch.zeros(num_envs, device=device)
-        self._finished: list[torch.Tensor] = []
-        self._logs: dict[str, list[torch.Tensor]] = {}
-
-    def step(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict) -> None:
-        self.returns += rewards
-        self._finished.append(self.returns[dones])
-        self.returns.masked_fill_(dones, 0.0)
-        for key, value in extras["log"].items():
-            self._logs.setdefault(key, []).append(value.reshape(-1))
-
-    def summary(self) -> dict[str, float]:
-        """Means over the iteration (NaN where nothing was observed); then clears the buffers."""
-        finished = torch.cat(self._finished) if self._finished else torch.zeros(0)
-        out = {"episodes": float(finished.numel()), "mean_return": _mean(finished)}
-        for key, values in self._logs.items():
-            out[key] = _mean(torch.cat(values))
-        self._finished.clear()
-        self._logs.clear()
-        return out
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {"returns": self.returns.clone()}
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        self.returns.copy_(state["returns"])
 
 
 class SelfPlayRunner(OnPolicyRunner):
@@ -506,5 +471,107 @@ def train(
     return runner
 
 
-def _mean(values: torch.Tensor) -> float:
-    return float(values.float().mean()) if values.numel() else math.nan
+def runner_payload(
+    runner: SelfPlayRunner, training: bool = True, infos: dict[str, object] | None = None, store: Path | None = None
+) -> Checkpoint:
+    """The checkpoint of ``runner`` (plain data and tensors, the keys of the module docstring):
+    the full training state, or with ``training=False`` the inference policy only; ``store``:
+    where a DAgger phase in progress keeps its buffer (``None``: inline)."""
+    env, venv = runner.env, runner.env.venv
+    spaces = {
+        "obs_dim": int(venv.obs_dim),
+        "critic_obs_dim": int(venv.critic_obs_dim),
+        "action_type": env.action_type,
+        "num_actions": env.num_actions,
+        "discrete": env.discrete,
+        "feature_names": [str(n) for n in venv.feature_names],
+        "observation_layout": layout_to_ranges(venv.observation_layout),
+    }
+    config = venv.config.to_dict() if hasattr(venv.config, "to_dict") else vars(venv.config)
+    payload: Checkpoint = {
+        "kind": "training" if training else "policy",
+        "mazone_version": mazone.__version__,
+        "scenario": runner.train_config.scenario,
+        "train_config": runner.train_config.to_dict(),
+        "env_config": plain_data({k: v for k, v in config.items() if k != "compile"}),  # (the training engine's)
+        "spaces": spaces,
+        "rsl_cfg": copy.deepcopy(runner.rsl_cfg),
+        "iteration": runner.iteration,
+        "actor_state_dict": runner.alg.get_policy().state_dict(),
+        "history": [dict(h) for h in runner.history],
+        "imitation_history": [dict(h) for h in runner.imitation_history],
+        "best_validation": dict(runner.best_validation) if runner.best_validation is not None else None,
+    }
+    if training:
+        payload.update(
+            critic_state_dict=runner.alg._raw_critic.state_dict(),
+            optimizer_state_dict=runner.alg.optimizer.state_dict(),
+            learning_rate=float(runner.alg.learning_rate),
+            rng_state=torch.get_rng_state(),
+            env_state=runner.env.state_dict(),
+            stats_state=runner.stats.state_dict(),
+            opponent_state=runner.pool.state_dict() if runner.pool is not None else None,
+            anchor_optimizer_state_dict=runner.anchor.optimizer.state_dict() if runner.anchor is not None else None,
+            imitation_state=(
+                runner.dagger.state_dict(store) if runner.dagger is not None and not runner.dagger.done else None
+            ),
+            infos=infos,
+        )
+    return payload
+
+
+def restore_runner(
+    runner: SelfPlayRunner,
+    data: Checkpoint,
+    path: str | Path,
+    load_cfg: dict[str, bool] | None = None,
+    strict: bool = True,
+) -> dict[str, object]:
+    """Restore ``runner`` from the training checkpoint ``data`` read from ``path`` (checks that it
+    is one, for the runner's scenario and network/PPO config); returns its ``infos``."""
+    if data.get("scenario") != runner.train_config.scenario:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained on scenario {data.get('scenario')!r}, "
+            f"not {runner.train_config.scenario!r}"
+        )
+    if data.get("kind") != "training":
+        raise CheckpointError(f"checkpoint {str(path)!r} holds no training state (kind {data.get('kind')!r})")
+    if data["rsl_cfg"] != runner.rsl_cfg:
+        raise CheckpointError(f"checkpoint {str(path)!r} was made with another network/PPO configuration")
+    runner.alg.load(data, load_cfg, strict)
+    runner.iteration = int(data["iteration"])
+    runner.current_learning_iteration = runner.iteration
+    runner.history = list(data["history"])
+    runner.imitation_history = list(data.get("imitation_history", []))
+    runner.best_validation = data.get("best_validation")
+    torch.set_rng_state(data["rng_state"])
+    if data["env_state"] is not None:
+        runner.env.load_state_dict(data["env_state"])
+    else:
+        # The engine could not save its state: continue from freshly reset worlds (seeded by
+        # the iteration), which is reproducible but not the run that would have continued.
+        runner.env.reset(seed=runner.train_config.seed + 1_000_003 * runner.iteration)
+        runner.log_fn(
+            f"resume: the engine has no state_dict(); worlds were reset at iteration "
+            f"{runner.iteration} (the continuation is reproducible, not bit-identical)"
+        )
+    runner.stats.load_state_dict(data["stats_state"])
+    imitation = data.get("imitation_state")
+    if imitation is not None:  # interrupted during DAgger: continue the phase where it was
+        if int(imitation["iteration"]) != len(runner.imitation_history):
+            raise CheckpointError(
+                f"checkpoint {str(path)!r}: its DAgger state ({imitation['iteration']} iterations) does "
+                f"not match its imitation history ({len(runner.imitation_history)} records)"
+            )
+        runner.dagger = Dagger(runner)
+        try:
+            runner.dagger.load_state_dict(imitation, store=Path(path).parent / BUFFER_DIR)
+        except ValueError as exc:
+            raise CheckpointError(f"checkpoint {str(path)!r}: {exc}") from None
+    if runner.anchor is not None and data.get("anchor_optimizer_state_dict") is not None:
+        runner.anchor.optimizer.load_state_dict(data["anchor_optimizer_state_dict"])
+    if runner.pool is not None:
+        runner.pool.load_state_dict(data["opponent_state"])
+        if runner.pool.current is not None:
+            runner.env.set_opponent(as_opponent(runner.pool.policy(runner.pool.current)))
+    return data.get("infos") or {}
