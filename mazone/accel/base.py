@@ -74,24 +74,55 @@ class BrakeCars:
     yielding: torch.Tensor
 
 
+@dataclass
+class CarBoxes:
+    """Per-car oriented boxes ``[W, V]`` of the collision test.
+
+    Attributes:
+        x, y: centre [m]; heading: [rad]; length, width: [m].
+    """
+
+    x: torch.Tensor
+    y: torch.Tensor
+    heading: torch.Tensor
+    length: torch.Tensor
+    width: torch.Tensor
+
+
+def check_pairs(idx: torch.Tensor, valid: torch.Tensor, k_first: bool, per_car: torch.Tensor) -> None:
+    """Raise ValueError unless ``idx`` and ``valid`` are the same pair layout (``[K, W, V]``, or
+    ``[W, V, K]`` without ``k_first``) over the per-car ``[W, V]`` shape of ``per_car`` (a native
+    kernel would read past its buffers otherwise)."""
+    rows = idx.shape[1:] if k_first else idx.shape[:2]
+    if idx.dim() != 3 or valid.shape != idx.shape or rows != per_car.shape:
+        raise ValueError(
+            f"pairs must be {'[K, W, V]' if k_first else '[W, V, K]'} over the cars' [W, V]: idx "
+            f"{tuple(idx.shape)}, valid {tuple(valid.shape)}, cars {tuple(per_car.shape)}"
+        )
+
+
 class PairOps(ABC):
     """The pair part of the controllers and of the collision test, over ``nb``'s pairs
-    (``[K, W, V]`` layout). Outputs are ``[W, V]``."""
+    (``[K, W, V]`` layout). Outputs are ``[W, V]``.
 
-    @abstractmethod
+    Each operation is documented here once, and checks its arguments here (:func:`check_pairs`);
+    an implementation provides the underscored method of the same name on checked arguments."""
+
     def path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
         """``(d_front, k_front)``: the nearest neighbour ahead along each car's own route, its
         centre distance [m] (``INF``: none) and its neighbour rank (the first of equal ones)."""
+        check_pairs(nb.idx, nb.valid, nb.k_first, st.s)
+        return self._path_leader(st, routes, nb)
 
-    @abstractmethod
     def yield_pairs(
         self, nb: Neighbors, cars: YieldCars, conf: ConflictTable, gap_margin: float, yield_horizon: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(yields, zone)``: bool, the car must give way to one of its neighbours (before the
         caller's "still deciding" mask), and the entry [m] of the nearest conflict zone a
         neighbour occupies that the car has not reached (``INF``: none)."""
+        check_pairs(nb.idx, nb.valid, nb.k_first, cars.s)
+        return self._yield_pairs(nb, cars, conf, gap_margin, yield_horizon)
 
-    @abstractmethod
     def yield_pairs_with_leaders(
         self,
         nb: Neighbors,
@@ -104,21 +135,18 @@ class PairOps(ABC):
         """:meth:`yield_pairs` and, for the cars ``may_follow`` (bool: no stop line, deciding),
         the car they yield to as a leader: ``(yields, zone, d_lead, j_lead)``, its centre distance
         along the car's route [m] (mapped through the zone's entries; ``INF``: none) and slot."""
+        check_pairs(nb.idx, nb.valid, nb.k_first, cars.s)
+        return self._yield_pairs_with_leaders(nb, cars, conf, gap_margin, yield_horizon, may_follow)
 
-    @abstractmethod
     def brake_pairs(
-        self,
-        nb: Neighbors,
-        cars: BrakeCars,
-        conflicts: torch.Tensor | None,
-        margin: float,
-        horizon: float,
+        self, nb: Neighbors, cars: BrakeCars, conflicts: torch.Tensor | None, margin: float, horizon: float
     ) -> torch.Tensor:
         """bool: a neighbour ahead comes closer than the half widths plus ``margin`` [m] within
         ``horizon`` [s] at constant velocities, or (with ``conflicts``, the ``[R, R]`` table of
         conflicting routes) a crossing neighbour's box comes within ``margin`` of the car's."""
+        check_pairs(nb.idx, nb.valid, nb.k_first, cars.x)
+        return self._brake_pairs(nb, cars, conflicts, margin, horizon)
 
-    @abstractmethod
     def collisions(
         self,
         x: torch.Tensor,
@@ -129,5 +157,40 @@ class PairOps(ABC):
         idx: torch.Tensor,
         valid: torch.Tensor,
     ) -> torch.Tensor:
-        """bool: the car's box overlaps the box of one of its ``valid`` neighbours ``idx``
-        (``[K, W, V]``), or it is a neighbour whose box such a car overlaps."""
+        """bool: the car's box (``x``, ``y`` [m], ``heading`` [rad], ``length``, ``width`` [m], all
+        ``[W, V]``) overlaps the box of one of its ``valid`` neighbours ``idx`` (``[K, W, V]``), or
+        it is a neighbour whose box such a car overlaps."""
+        check_pairs(idx, valid, True, x)
+        return self._collisions(CarBoxes(x, y, heading, length, width), idx, valid)
+
+    @abstractmethod
+    def _path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`path_leader` on checked arguments."""
+
+    @abstractmethod
+    def _yield_pairs(
+        self, nb: Neighbors, cars: YieldCars, conf: ConflictTable, gap_margin: float, yield_horizon: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`yield_pairs` on checked arguments."""
+
+    @abstractmethod
+    def _yield_pairs_with_leaders(
+        self,
+        nb: Neighbors,
+        cars: YieldCars,
+        conf: ConflictTable,
+        gap_margin: float,
+        yield_horizon: float,
+        may_follow: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`yield_pairs_with_leaders` on checked arguments."""
+
+    @abstractmethod
+    def _brake_pairs(
+        self, nb: Neighbors, cars: BrakeCars, conflicts: torch.Tensor | None, margin: float, horizon: float
+    ) -> torch.Tensor:
+        """:meth:`brake_pairs` on checked arguments."""
+
+    @abstractmethod
+    def _collisions(self, boxes: CarBoxes, idx: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """:meth:`collisions` on checked arguments (``idx`` and ``valid`` ``[K, W, V]``)."""

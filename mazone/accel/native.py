@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from mazone.accel.base import BrakeCars, YieldCars
+from mazone.accel.base import BrakeCars, CarBoxes, YieldCars
 from mazone.accel.reference import ReferencePairOps
 from mazone.core.geometry.conflicts import ConflictTable
 from mazone.core.geometry.road import RouteSet
@@ -174,10 +174,10 @@ def reason() -> str:
     return str(_state.get("why", ""))
 
 
-def _pairs(nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
-    """``nb``'s ``(idx [K, N], valid [K, N])`` as the kernels take them (``N = W * V``)."""
-    k_n = nb.idx.shape[0]
-    return nb.idx.reshape(k_n, -1).contiguous(), nb.valid.reshape(k_n, -1).contiguous()
+def _pairs(idx: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``[K, W, V]`` pairs as the kernels take them: ``(idx [K, N], valid [K, N])``, ``N = W * V``."""
+    k_n = idx.shape[0]
+    return idx.reshape(k_n, -1).contiguous(), valid.reshape(k_n, -1).contiguous()
 
 
 def _flat(*tensors: torch.Tensor) -> list[torch.Tensor]:
@@ -189,22 +189,22 @@ class NativePairOps(ReferencePairOps):
     """:class:`mazone.accel.base.PairOps` through the kernels (CPU tensors; :func:`available`
     must be True). The right of way's leaders to follow have no kernel: the reference's."""
 
-    def path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
+    def _path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
         w_n, v_n = st.s.shape
         lane, local, lane_p, local_p = lane_coordinates(st, routes)
         per_car = _flat(lane, local, lane_p, local_p, st.prev_route != st.route, st.route, st.route, st.s, st.length)
         d_front, k_front = torch.ops.mazone_native.path_leader(
-            *_pairs(nb), *per_car, routes.lane_offset, routes.shared_until, v_n
+            *_pairs(nb.idx, nb.valid), *per_car, routes.lane_offset, routes.shared_until, v_n
         )
         return d_front.view(w_n, v_n), k_front.view(w_n, v_n)
 
-    def yield_pairs(
+    def _yield_pairs(
         self, nb: Neighbors, cars: YieldCars, conf: ConflictTable, gap_margin: float, yield_horizon: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         w_n, v_n = cars.s.shape
         c = cars
         yields, zone = torch.ops.mazone_native.row_pairs(
-            *_pairs(nb),
+            *_pairs(nb.idx, nb.valid),
             *_flat(c.route, c.s, c.half, c.v_go, c.v_fast, c.v_slow, c.d_front, c.wait),
             *_flat(c.vid, c.waiting, c.committed, c.can_stop),
             conf.exists,
@@ -218,19 +218,14 @@ class NativePairOps(ReferencePairOps):
         )
         return yields.view(w_n, v_n), zone.view(w_n, v_n)
 
-    def brake_pairs(
-        self,
-        nb: Neighbors,
-        cars: BrakeCars,
-        conflicts: torch.Tensor | None,
-        margin: float,
-        horizon: float,
+    def _brake_pairs(
+        self, nb: Neighbors, cars: BrakeCars, conflicts: torch.Tensor | None, margin: float, horizon: float
     ) -> torch.Tensor:
         w_n, v_n = cars.x.shape
         c = cars
         exists = conflicts if conflicts is not None else torch.zeros((1, 1), dtype=torch.bool, device=c.x.device)
         out = torch.ops.mazone_native.brake_pairs(
-            *_pairs(nb),
+            *_pairs(nb.idx, nb.valid),
             *_flat(c.x, c.y, c.c, c.s, c.speed, c.v_self, c.width, c.radius, c.half_l, c.half_w, c.route, c.yielding),
             exists,
             v_n,
@@ -240,21 +235,10 @@ class NativePairOps(ReferencePairOps):
         )
         return out.view(w_n, v_n)
 
-    def collisions(
-        self,
-        x: torch.Tensor,
-        y: torch.Tensor,
-        heading: torch.Tensor,
-        length: torch.Tensor,
-        width: torch.Tensor,
-        idx: torch.Tensor,
-        valid: torch.Tensor,
-    ) -> torch.Tensor:
-        k_n, w_n, v_n = idx.shape
+    def _collisions(self, boxes: CarBoxes, idx: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        _, w_n, v_n = idx.shape
+        b = boxes
         hit = torch.ops.mazone_native.collide_pairs(
-            idx.reshape(k_n, -1).contiguous(),
-            valid.reshape(k_n, -1).contiguous(),
-            *_flat(x, y, torch.cos(heading), torch.sin(heading), length, width),
-            v_n,
+            *_pairs(idx, valid), *_flat(b.x, b.y, torch.cos(b.heading), torch.sin(b.heading), b.length, b.width), v_n
         )
         return hit.view(w_n, v_n)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from mazone.accel.base import BrakeCars, PairOps, YieldCars
+from mazone.accel.base import BrakeCars, CarBoxes, PairOps, YieldCars
 from mazone.core.collision import neighbor_collisions, overlap_parts
 from mazone.core.geometry.conflicts import ConflictTable
 from mazone.core.geometry.road import RouteSet
@@ -40,17 +40,17 @@ MIN_LEAD_DISTANCE = 0.1
 class ReferencePairOps(PairOps):
     """:class:`PairOps` in torch (the definition the other implementations are tested against)."""
 
-    def path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
+    def _path_leader(self, st: VehicleState, routes: RouteSet, nb: Neighbors) -> tuple[torch.Tensor, torch.Tensor]:
         s_q = path_positions(st, routes, st.route, nb)
         return leader(nb.valid_f, s_q, st.s, nb.dim)
 
-    def yield_pairs(
+    def _yield_pairs(
         self, nb: Neighbors, cars: YieldCars, conf: ConflictTable, gap_margin: float, yield_horizon: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         yields, zone, _ = self._yield(nb, cars, conf, gap_margin, yield_horizon)
         return yields, zone
 
-    def yield_pairs_with_leaders(
+    def _yield_pairs_with_leaders(
         self,
         nb: Neighbors,
         cars: YieldCars,
@@ -111,13 +111,8 @@ class ReferencePairOps(PairOps):
         zone = torch.where(exists & blocked, s_in_i, INF).amin(nb.dim)
         return yields, zone, (exists, pair_yields, s_in_i, s_j, s_in_j)
 
-    def brake_pairs(
-        self,
-        nb: Neighbors,
-        cars: BrakeCars,
-        conflicts: torch.Tensor | None,
-        margin: float,
-        horizon: float,
+    def _brake_pairs(
+        self, nb: Neighbors, cars: BrakeCars, conflicts: torch.Tensor | None, margin: float, horizon: float
     ) -> torch.Tensor:
         c, s = cars.c, cars.s
         vx, vy = cars.speed * c, cars.speed * s
@@ -160,14 +155,6 @@ class ReferencePairOps(PairOps):
         )
         return any_along(threat | (cand & ok & boxes), nb.dim)
 
-    def collisions(
-        self,
-        x: torch.Tensor,
-        y: torch.Tensor,
-        heading: torch.Tensor,
-        length: torch.Tensor,
-        width: torch.Tensor,
-        idx: torch.Tensor,
-        valid: torch.Tensor,
-    ) -> torch.Tensor:
-        return neighbor_collisions(x, y, heading, length, width, idx, valid, k_first=True)
+    def _collisions(self, boxes: CarBoxes, idx: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        b = boxes
+        return neighbor_collisions(b.x, b.y, b.heading, b.length, b.width, idx, valid, k_first=True)

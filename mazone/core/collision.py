@@ -126,19 +126,12 @@ def neighbor_collisions(
     valid: torch.Tensor,
     k_first: bool = False,
 ) -> torch.Tensor:
-    """Like :func:`pairwise_collisions` but only over candidate pairs ``(i, idx[w, i, k])``.
+    """:meth:`mazone.accel.base.PairOps.collisions` in torch (the reference's), with the candidate
+    pairs ``idx`` / ``valid`` in the ``[W, V, K]`` layout, or ``[K, W, V]`` with ``k_first`` (the
+    same pairs, so the same result: a slot's flag does not depend on the order of its pairs).
 
     Every pair goes through the broad phase and the exact test (fixed shapes: the same code eager
-    and compiled; :mod:`mazone.accel`'s native kernel tests the candidates only).
-
-    Args:
-        x, y, heading, length, width: ``[W, V]`` boxes.
-        idx: ``[W, V, K]`` candidate partner of each slot; valid: ``[W, V, K]`` which are real.
-        k_first: ``idx`` and ``valid`` are ``[K, W, V]`` (the control neighbour layout; the same
-            pairs, so the same result: a slot's flag does not depend on the order of its pairs).
-
-    Returns:
-        ``[W, V]`` bool: the slot overlaps one of its candidates (or is a candidate that overlaps).
+    and compiled; the native kernel tests the candidates only).
     """
     if not k_first:
         idx, valid = idx.permute(2, 0, 1), valid.permute(2, 0, 1)
