@@ -48,6 +48,19 @@ class ActorView(nn.Module):
         return self.model.actor_output(obs, action_mask)
 
 
+def observation_rows(obs: Mapping[str, Any], agents: list[str]) -> tuple[np.ndarray, np.ndarray | None]:
+    """Stack PettingZoo observations into ``[N, F]`` (and action masks ``[N, n]`` if given)."""
+    rows, masks = [], []
+    for agent in agents:
+        value = obs[agent]
+        if isinstance(value, Mapping):
+            rows.append(np.asarray(value["observation"], dtype=np.float32))
+            masks.append(np.asarray(value["action_mask"], dtype=bool))
+        else:
+            rows.append(np.asarray(value, dtype=np.float32))
+    return np.stack(rows), (np.stack(masks) if masks else None)
+
+
 class Policy:
     """A policy for the learned cars of a scenario.
 
@@ -161,17 +174,9 @@ class Policy:
             return {agent: scripted[agent] for agent in agents}
         if not agents:
             return {}
-        rows, masks = [], []
-        for agent in agents:
-            value = obs[agent]
-            if isinstance(value, Mapping):
-                rows.append(np.asarray(value["observation"], dtype=np.float32))
-                masks.append(np.asarray(value["action_mask"], dtype=bool))
-            else:
-                rows.append(np.asarray(value, dtype=np.float32))
-        x = torch.from_numpy(np.stack(rows))
-        mask = torch.from_numpy(np.stack(masks)) if masks and self.discrete else None
-        out = self._act_tensor(x, deterministic, mask).cpu().numpy()
+        rows, masks = observation_rows(obs, agents)
+        mask = torch.from_numpy(masks) if masks is not None and self.discrete else None
+        out = self._act_tensor(torch.from_numpy(rows), deterministic, mask).cpu().numpy()
         if self.discrete:
             return {agent: int(out[i]) for i, agent in enumerate(agents)}
         return {agent: out[i].astype(np.float32) for i, agent in enumerate(agents)}

@@ -25,6 +25,7 @@ import torch
 
 from mazone.explain.attribution import neighbor_slots, resolve_baseline
 from mazone.explain.ig import integrated_gradients_refined, policy_output_fn
+from mazone.policies.loader import observation_rows
 from mazone.viz.frame import RoadDrawing, VehicleEvent, VehicleFrame
 from mazone.viz.rerun_logger import RerunLogger
 
@@ -57,19 +58,6 @@ class RolloutSummary:
     attributions: int = 0
     baseline: str | None = None
     seconds: float = 0.0
-
-
-def _observation_rows(obs: Mapping[str, Any], agents: list[str]) -> tuple[np.ndarray, np.ndarray | None]:
-    """Stack PettingZoo observations into ``[N, F]`` (and action masks ``[N, n]`` if given)."""
-    rows, masks = [], []
-    for agent in agents:
-        value = obs[agent]
-        if isinstance(value, Mapping):
-            rows.append(np.asarray(value["observation"], dtype=np.float32))
-            masks.append(np.asarray(value["action_mask"], dtype=bool))
-        else:
-            rows.append(np.asarray(value, dtype=np.float32))
-    return np.stack(rows), (np.stack(masks) if masks else None)
 
 
 def _lookup_xy(frame: VehicleFrame, ids: np.ndarray) -> np.ndarray:
@@ -218,7 +206,7 @@ def record_rollout(
                     values[a]["action_names"] = list(action_names)
         explained = None
         if explainer is not None and actions:
-            x, mask = _observation_rows(obs, agents)
+            x, mask = observation_rows(obs, agents)
             nb_ids = np.stack([np.asarray(infos[a]["neighbor_ids"], np.int64) for a in agents])
             explained = explainer(x, mask, [actions[a] for a in agents], nb_ids)
             for i, a in enumerate(agents):
