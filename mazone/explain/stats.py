@@ -128,8 +128,16 @@ def one_sided_t_tests(
     return out
 
 
-def _testable_groups(rows: list[np.ndarray]) -> list[int]:
-    return [g for g, r in enumerate(rows) if len(r) >= 2]
+def _testable_samples(
+    shares: np.ndarray, groups: np.ndarray, n_groups: int, feature_names: Sequence[str], features: Sequence[str]
+) -> tuple[list[int], dict[str, list[np.ndarray]]]:
+    """The arguments of :func:`welch_anova` and :func:`games_howell` checked and split: the
+    groups with >= 2 samples, and each feature's samples in those groups."""
+    _check_columns(shares, feature_names, "shares")
+    rows = _group_rows(groups, n_groups)
+    usable = [g for g, r in enumerate(rows) if len(r) >= 2]
+    index = {f: i for i, f in enumerate(feature_names)}
+    return usable, {f: [shares[:, index[f]][rows[g]] for g in usable] for f in features}
 
 
 def welch_anova(
@@ -150,16 +158,12 @@ def welch_anova(
         difference of its mean is significant), see :func:`_welch_f`.
 
     """
-    _check_columns(shares, feature_names, "shares")
-    rows = _group_rows(groups, len(group_names))
-    index = {f: i for i, f in enumerate(feature_names)}
+    usable, samples = _testable_samples(shares, groups, len(group_names), feature_names, features)
     out: dict[str, dict[str, object]] = {}
-    for f in features:
-        col = shares[:, index[f]]
-        usable = _testable_groups(rows)
+    for f, per_group in samples.items():
         stat = p = float("nan")
         if len(usable) >= 2:
-            stat, p = _welch_f([col[rows[g]] for g in usable])
+            stat, p = _welch_f(per_group)
         out[f] = {
             "F": _num(stat),
             "p": _num(p),
@@ -216,17 +220,13 @@ def games_howell(
         :func:`one_sided_t_tests`.)
 
     """
-    _check_columns(shares, feature_names, "shares")
-    rows = _group_rows(groups, len(group_names))
-    index = {f: i for i, f in enumerate(feature_names)}
+    usable, samples = _testable_samples(shares, groups, len(group_names), feature_names, features)
     out: dict[str, list[dict[str, object]]] = {}
-    for f in features:
-        col = shares[:, index[f]]
-        usable = _testable_groups(rows)
+    for f, per_group in samples.items():
         pairs: list[dict[str, object]] = []
         if len(usable) >= 2:
             with np.errstate(invalid="ignore", divide="ignore"):
-                res = stats.tukey_hsd(*[col[rows[g]] for g in usable], equal_var=False)
+                res = stats.tukey_hsd(*per_group, equal_var=False)
             for i in range(len(usable)):
                 for j in range(i + 1, len(usable)):
                     p = float(res.pvalue[i, j])
