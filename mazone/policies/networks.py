@@ -205,37 +205,22 @@ class PolicyModel(nn.Module):
 
 
 class MLPPolicyModel(PolicyModel):
-    """Plain MLP model (rsl-rl's ``MLP``) with the mazone heads (tanh mean, masked categorical)."""
+    """Plain MLP model (rsl-rl's ``MLP``) with the mazone heads (tanh mean, masked categorical).
 
-    def __init__(
+    The arguments are :class:`PolicyModel`'s, with ``hidden_dims`` (the hidden layer widths, >= 1
+    layer; default ``(128, 128)``) and ``activation`` (default ``"elu"``) as the core's.
+    """
+
+    def _build_core(
         self,
-        obs: TensorDict,
-        obs_groups: dict[str, list[str]],
-        obs_set: str,
+        input_dim: int,
         output_dim: int,
         hidden_dims: tuple[int, ...] | list[int] = (128, 128),
         activation: str = "elu",
-        obs_normalization: bool = False,
-        distribution_cfg: dict | None = None,
-        output_activation: str | None = None,
-    ) -> None:
-        """See :class:`PolicyModel`; ``hidden_dims`` are the hidden layer widths (>= 1 layer)."""
+    ) -> nn.Module:
         if len(hidden_dims) == 0 or min(hidden_dims) < 1:
             raise ValueError(f"hidden_dims must be a non-empty list of positive ints, got {hidden_dims}")
-        super().__init__(
-            obs,
-            obs_groups,
-            obs_set,
-            output_dim,
-            obs_normalization=obs_normalization,
-            distribution_cfg=distribution_cfg,
-            output_activation=output_activation,
-            hidden_dims=list(hidden_dims),
-            activation=activation,
-        )
-
-    def _build_core(self, input_dim: int, output_dim: int, hidden_dims: list[int], activation: str) -> nn.Module:
-        return MLP(input_dim, output_dim, hidden_dims, activation)
+        return MLP(input_dim, output_dim, list(hidden_dims), activation)
 
 
 class ResidualBlock(nn.Module):
@@ -375,38 +360,11 @@ class ResidualSetNet(nn.Module):
 
 
 class ResidualSetModel(PolicyModel):
-    """rsl-rl model around :class:`ResidualSetNet` (the highway paper's architecture)."""
+    """rsl-rl model around :class:`ResidualSetNet` (the highway paper's architecture).
 
-    def __init__(
-        self,
-        obs: TensorDict,
-        obs_groups: dict[str, list[str]],
-        obs_set: str,
-        output_dim: int,
-        observation_layout: dict[str, list[int]],
-        encoder_dim: int = 64,
-        hidden_dim: int = 128,
-        num_residual_blocks: int = 3,
-        activation: str = "elu",
-        obs_normalization: bool = False,
-        distribution_cfg: dict | None = None,
-        output_activation: str | None = None,
-    ) -> None:
-        """See :class:`PolicyModel` and :class:`ResidualSetNet` for the arguments."""
-        super().__init__(
-            obs,
-            obs_groups,
-            obs_set,
-            output_dim,
-            obs_normalization=obs_normalization,
-            distribution_cfg=distribution_cfg,
-            output_activation=output_activation,
-            observation_layout=observation_layout,
-            encoder_dim=encoder_dim,
-            hidden_dim=hidden_dim,
-            num_residual_blocks=num_residual_blocks,
-            activation=activation,
-        )
+    The arguments are :class:`PolicyModel`'s, with :class:`ResidualSetNet`'s (``observation_layout``,
+    ``encoder_dim``, ``hidden_dim``, ``num_residual_blocks``, ``activation``) as the core's.
+    """
 
     def _build_core(self, input_dim: int, output_dim: int, **kwargs: object) -> nn.Module:
         return ResidualSetNet(input_dim, output_dim, **kwargs)
