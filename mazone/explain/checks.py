@@ -241,51 +241,50 @@ _SPEED = ("ego_speed", "ego_vel_s")
 _POSITIONS = ("neighbors_x", "neighbors_y", "objects_pos_s", "objects_pos_d")
 _BRAKING = ("brake", "SLOWER")
 
+
+def _more_while(name: str, description: str, features: tuple[str, ...], groups: tuple[str, ...]) -> Expectation:
+    """A ``group_greater`` row of the default table (versus every other group)."""
+    return Expectation(name=name, description=description, kind="group_greater", features=features, groups=groups)
+
+
+def _grows_with_speed(name: str, description: str, features: tuple[str, ...]) -> Expectation:
+    """A ``correlation`` row of the default table: the share grows with the ego speed."""
+    return Expectation(name=name, description=description, kind="correlation", features=features, value=_SPEED, sign=1)
+
+
 DEFAULT_EXPECTATIONS: tuple[Expectation, ...] = (
-    Expectation(
-        name="nearest_car_while_braking",
-        description="the nearest car (vehicle slot 0) matters more while braking",
-        kind="group_greater",
-        features=("neighbor_0_*", "object_0_*"),
-        groups=_BRAKING,
+    _more_while(
+        "nearest_car_while_braking",
+        "the nearest car (vehicle slot 0) matters more while braking",
+        ("neighbor_0_*", "object_0_*"),
+        _BRAKING,
     ),
-    Expectation(
-        name="speed_limit_with_speed",
-        description="the speed-limit feature matters more as speed grows",
-        kind="correlation",
-        features=("ego_speed_limit", "ego_vel_s_limit_exec"),
-        value=_SPEED,
-        sign=1,
+    _grows_with_speed(
+        "speed_limit_with_speed",
+        "the speed-limit feature matters more as speed grows",
+        ("ego_speed_limit", "ego_vel_s_limit_exec"),
     ),
-    Expectation(
-        name="neighbor_positions_with_speed",
-        description="the other cars' positions matter more as speed grows (the gap must grow with speed)",
-        kind="correlation",
-        features=_POSITIONS,
-        value=_SPEED,
-        sign=1,
+    _grows_with_speed(
+        "neighbor_positions_with_speed",
+        "the other cars' positions matter more as speed grows (the gap must grow with speed)",
+        _POSITIONS,
     ),
-    Expectation(
-        name="neighbor_positions_while_braking",
-        description="the other cars' positions matter more while braking (the paper's Fig. 5)",
-        kind="group_greater",
-        features=_POSITIONS,
-        groups=_BRAKING,
+    _more_while(
+        "neighbor_positions_while_braking",
+        "the other cars' positions matter more while braking (the paper's Fig. 5)",
+        _POSITIONS,
+        _BRAKING,
     ),
-    Expectation(
-        name="accel_with_speed",
-        description="the faster the car drives, the more it attends to its acceleration",
-        kind="correlation",
-        features=("ego_accel", "ego_acc_s"),
-        value=_SPEED,
-        sign=1,
+    _grows_with_speed(
+        "accel_with_speed",
+        "the faster the car drives, the more it attends to its acceleration",
+        ("ego_accel", "ego_acc_s"),
     ),
-    Expectation(
-        name="lateral_position_in_lane_changes",
-        description="the lateral position matters more in lane changes (the paper's Fig. 3)",
-        kind="group_greater",
-        features=("ego_lateral", "ego_pos_d"),
-        groups=(
+    _more_while(
+        "lateral_position_in_lane_changes",
+        "the lateral position matters more in lane changes (the paper's Fig. 3)",
+        ("ego_lateral", "ego_pos_d"),
+        (
             "LANE_LEFT",
             "LANE_RIGHT",
             "lane_change_left",
