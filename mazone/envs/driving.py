@@ -5,10 +5,19 @@ Agents are the learned cars, named ``learned_<n>`` with a fresh ``<n>`` for ever
 arrives (terminated) or reaches ``max_steps`` (truncated). With ``respawn=False`` (default) the
 episode ends when every learned car has left; with ``respawn=True`` a new agent enters each freed
 slot and the episode ends after ``max_steps`` environment steps (all agents truncated).
+
+``possible_agents`` is bounded by what an episode can hold: ``num_learned`` names without respawn;
+with it, ``num_learned * (1 + (max_steps - 1) // trip_steps)``, where ``trip_steps`` is the
+shortest trip (the shortest distance from a learned spawn to its goal at the top speed
+:data:`mazone.core.dynamics.MAX_SPEED`), i.e. every slot refilled after each of its cars arrives
+as fast as a car can. Cars that crash or leave the road early can use the names up sooner: a step
+whose respawns would need a name beyond the bound ends the episode instead (every agent
+truncated, as at ``max_steps``).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -19,6 +28,7 @@ import torch
 from pettingzoo import ParallelEnv
 
 from mazone.core.config import ScenarioConfig
+from mazone.core.dynamics import MAX_SPEED
 from mazone.core.outcome import EVENT_NAMES
 from mazone.core.variant import Variant
 from mazone.core.world import World, check_seed
@@ -96,7 +106,7 @@ class DrivingParallelEnv(ParallelEnv):
             self.metadata, name=f"mazone_{self.config.scenario}_v0", render_fps=int(round(1 / self.config.dt))
         )
         n_l = self.config.num_learned
-        self._max_cars = n_l * (self.config.max_steps + 1) if self.config.respawn else n_l
+        self._max_cars = n_l * (1 + (self.config.max_steps - 1) // self._trip_steps()) if self.config.respawn else n_l
         self.possible_agents = [f"learned_{i}" for i in range(self._max_cars)]
         obs_set = self.variant.obs_set
         vec = gymnasium.spaces.Box(-1.0, 1.0, (spec.size,), np.float32)
@@ -136,6 +146,12 @@ class DrivingParallelEnv(ParallelEnv):
         return self._act_space
 
     # ---------------------------------------------------------------- helpers
+    def _trip_steps(self) -> int:
+        """The fewest steps a learned car takes from its spawn to its goal (at the top speed)."""
+        routes = self.world.routes
+        trip = float((routes.arrive_s - routes.learned_spawn[:, 1]).clamp(min=0.0).min())  # [m]
+        return max(1, math.ceil(trip / (MAX_SPEED * self.config.dt)))
+
     def _name_slots(self, slots: list[int]) -> None:
         for s in slots:
             name = f"learned_{self._next_name}"
@@ -217,9 +233,10 @@ class DrivingParallelEnv(ParallelEnv):
         self._t = 0
         self._name_slots(list(range(self.config.num_learned)))
         obs, infos = self._observe()
-        for name in infos:
+        speed = self.world.state.speed[0].tolist()
+        for s, name in enumerate(self._slot_agent):
             zero_terms = dict.fromkeys(self.variant.term_names, 0.0)
-            infos[name].update({"reward_terms": zero_terms, "event": None, "speed": 0.0})
+            infos[name].update({"reward_terms": zero_terms, "event": None, "speed": speed[s]})
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -258,7 +275,7 @@ class DrivingParallelEnv(ParallelEnv):
         kpis = self.variant.last_kpis
         self._t += 1
         rewards, terms, truncs, infos = {}, {}, {}, {}
-        env_over = self.config.respawn and self._t >= self.config.max_steps
+        timeout = self.config.respawn and self._t >= self.config.max_steps
         stepped: dict[str, int] = {}
         finished: list[int] = []
         # The [1, L] results as Python lists once (not one tensor index per agent and field).
@@ -267,6 +284,10 @@ class DrivingParallelEnv(ParallelEnv):
         speed, vid = res.speed[0].tolist(), res.vid[0].tolist()
         term_vals = {k: v[0].tolist() for k, v in res.terms.items()}
         live = set(self.agents)
+        leaving = sum(1 for s, n in enumerate(self._slot_agent) if n in live and (term_l[s] or trunc_l[s]))
+        # Respawns beyond the bound of possible_agents end the episode instead (module docstring).
+        out_of_names = self.config.respawn and self._next_name + leaving > self._max_cars
+        env_over = timeout or out_of_names
         for s, name in enumerate(self._slot_agent):
             if name is None or name not in live:
                 continue
@@ -275,7 +296,8 @@ class DrivingParallelEnv(ParallelEnv):
             term, trunc = bool(term_l[s]), bool(trunc_l[s])
             if env_over and not term:
                 trunc = True
-                code = code or EVENT_NAMES.index("timeout")
+                if timeout:
+                    code = code or EVENT_NAMES.index("timeout")
             rewards[name] = reward[s]
             terms[name], truncs[name] = term, trunc
             infos[name] = {

@@ -315,3 +315,76 @@ def test_human_envs_share_the_window_and_the_last_one_closes_it(monkeypatch):
     assert pygame.display.get_surface() is not None
     b.close()
     assert not pygame.display.get_init()
+
+
+def _module(scenario, **config):
+    """A stand-in for the versioned module of ``scenario`` whose envs take ``config`` (PettingZoo's
+    ``max_cycles_test`` builds its envs from a module)."""
+    from functools import partial
+    from types import SimpleNamespace
+
+    mod = scenario_module(scenario)
+    return SimpleNamespace(parallel_env=partial(mod.parallel_env, **config), env=partial(mod.env, **config))
+
+
+def _pettingzoo_test_set(scenario, respawn, monkeypatch):
+    """PettingZoo's whole test set (but ``performance_benchmark``) on one scenario and config."""
+    from pettingzoo.test import max_cycles_test, render_test, seed_test
+
+    mod = _module(scenario, respawn=respawn, num_learned=3)
+    parallel_api_test(mod.parallel_env(max_steps=60), num_cycles=80)
+    api_test(mod.env(max_steps=60), num_cycles=80)
+    parallel_seed_test(lambda: mod.parallel_env(max_steps=40), num_cycles=40)
+    seed_test(lambda: mod.env(max_steps=40), num_cycles=40)
+    max_cycles_test(mod)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    render_test(lambda render_mode=None: mod.env(render_mode=render_mode, max_steps=20))
+
+
+@pytest.mark.parametrize("respawn", [False, True])
+def test_pettingzoo_test_set_intersection(respawn, monkeypatch):
+    _pettingzoo_test_set("intersection", respawn, monkeypatch)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("respawn", [False, True])
+@pytest.mark.parametrize("scenario", [s for s in scenario_names() if s != "intersection"])
+def test_pettingzoo_test_set_every_scenario(scenario, respawn, monkeypatch):
+    _pettingzoo_test_set(scenario, respawn, monkeypatch)
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_possible_agents_are_bounded_by_the_episode(scenario):
+    """With respawn, ``possible_agents`` holds the names an episode can use (one per slot and
+    fastest trip), not one per slot and step; without, one per slot."""
+    mod = scenario_module(scenario)
+    env = mod.parallel_env(num_learned=3, respawn=True)
+    steps = env.config.max_steps
+    assert len(env.possible_agents) < 3 * (steps + 1) // 4
+    assert len(mod.parallel_env(num_learned=3, respawn=True, max_cycles=4).possible_agents) == 3
+    assert len(mod.parallel_env(num_learned=3).possible_agents) == 3
+
+
+def test_an_episode_that_runs_out_of_names_ends_with_every_agent_truncated():
+    """Cars that crash at once use the names up before ``max_steps``: the step that would need a
+    name beyond ``possible_agents`` truncates every agent instead, and every name used is possible."""
+    env = intersection_v0.parallel_env(num_learned=4, respawn=True, max_steps=200, traffic_density=1.0)
+    env.reset(seed=0)
+    seen, steps, last = set(env.agents), 0, {}
+    while env.agents:
+        hard = {a: np.array([1.0, 1.0], np.float32) for a in env.agents}  # full throttle, full lock
+        _, _, term, trunc, _ = env.step(hard)
+        seen |= set(env.agents) | set(term)
+        steps += 1
+        last = {a: term[a] or trunc[a] for a in term}
+    assert steps < 200 and all(last.values())
+    assert seen <= set(env.possible_agents)
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_reset_infos_carry_the_cars_speeds(scenario):
+    env = scenario_module(scenario).parallel_env(num_learned=3)
+    _, infos = env.reset(seed=0)
+    speeds = [infos[a]["speed"] for a in env.agents]
+    assert speeds == env.world.state.speed[0, :3].tolist()
+    assert all(v > 0 for v in speeds)
