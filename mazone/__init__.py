@@ -2,7 +2,8 @@
 
 The public entry points are :func:`mazone.vector_env` (batched, torch) and the PettingZoo modules
 ``mazone.envs.<scenario>_v0``, one per registered scenario (:mod:`mazone.scenarios.registry`:
-``intersection``, ``highway``, ``roundabout``, ``merge``).
+``intersection``, ``highway``, ``roundabout``, ``merge``). Importing it registers the single-agent
+envs with Gymnasium: ``gymnasium.make("mazone/Intersection-v0")`` (:mod:`mazone.envs.registration`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ if TYPE_CHECKING:
     import torch
 
     from mazone.vector import VectorEnv
+
+from mazone.envs.registration import register_envs
 
 __version__ = "0.1.0"
 
@@ -25,3 +28,6 @@ def vector_env(scenario: str, num_worlds: int = 1, device: str | torch.device = 
     from mazone.vector import VectorEnv
 
     return VectorEnv(scenario, num_worlds=num_worlds, device=device, **config)
+
+
+register_envs()

@@ -156,6 +156,12 @@ class ScenarioConfig:
     )
     bev_size: int = config_field(84, "side of the 'bev' raster [px]", range=(16, 256))
     bev_resolution: float = config_field(1.0, "metres per pixel of the 'bev' raster [m]", range=(0.1, 5.0))
+    warmup_s: float = config_field(
+        8.0,
+        "time scripted traffic flows in at every reset before the learned cars are placed [s]; 0: the "
+        "learned cars start on an empty road and traffic enters as the episode runs",
+        range=(0.0, 120.0),
+    )
 
     def __post_init__(self) -> None:
         feats = tuple(self.carintersect_features) if isinstance(self.carintersect_features, (list, tuple)) else ()

@@ -20,8 +20,6 @@ from mazone.core.state import VehicleState
 if TYPE_CHECKING:
     from mazone.core.world import World
 
-WARMUP_S = 8.0
-"""Time [s] scripted traffic flows in at a reset before the learned cars are placed."""
 WARMUP_ARRIVAL_RATE = 3.0
 """Factor on ``traffic_density`` during the warm-up [-] (the road fills faster)."""
 TIME_WANTED = 1.5

@@ -25,7 +25,7 @@ from mazone.core.outcome import learned_outcome, scripted_leaving
 from mazone.core.rewards.base import base_terms
 from mazone.core.rewards.presets import combine, resolve_weights
 from mazone.core.scenario import ScenarioDef
-from mazone.core.spawn import WARMUP_ARRIVAL_RATE, WARMUP_S, Spawner
+from mazone.core.spawn import WARMUP_ARRIVAL_RATE, Spawner
 from mazone.core.state import VehicleState
 
 ACCEL_RANGE = (-5.0, 5.0)
@@ -331,9 +331,12 @@ class World:
         return torch.rand(*shape, generator=self.gen, device=self.device)
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seed: int | None = None, warmup_s: float = WARMUP_S, spawn_learned: bool = True) -> None:
-        """Empty the worlds, let scripted traffic flow in for ``warmup_s`` seconds, place learned cars."""
+    def reset(self, seed: int | None = None, warmup_s: float | None = None, spawn_learned: bool = True) -> None:
+        """Empty the worlds, let scripted traffic flow in for ``warmup_s`` [s] (None: the config's
+        ``warmup_s``), place learned cars."""
         seed = check_seed(seed)
+        if warmup_s is None:
+            warmup_s = self.cfg.warmup_s
         if seed is not None:
             self.gen.manual_seed(int(seed))
         self.state = VehicleState.empty(self.num_worlds, self.num_slots, self.num_learned, self.device)

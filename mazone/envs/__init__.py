@@ -1,8 +1,9 @@
 """PettingZoo environments: one versioned module ``mazone.envs.<name>_v0`` per registered scenario
 (``intersection_v0``, ``highway_v0``, ``roundabout_v0``, ``merge_v0``: the batched engine, see
 :mod:`mazone.scenarios.registry`), each with ``parallel_env``, ``env`` (AEC) and ``raw_env`` (AEC,
-unwrapped); ``highway_env_v0`` (highway-env's own envs), :func:`single_agent` (a Gymnasium env) and
-:func:`from_config` (any scenario from a TOML file)."""
+unwrapped); ``highway_env_v0`` (highway-env's own envs), :func:`single_agent` (a Gymnasium env, also
+``gymnasium.make("mazone/Intersection-v0")``), :func:`from_config` (any scenario from a TOML file) and
+:func:`to_supersuit_vec_env` (SuperSuit's vector env, ``respawn=False`` only)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from types import ModuleType
 
 from mazone.envs.driving import DrivingParallelEnv
 from mazone.envs.single_agent import single_agent
+from mazone.envs.supersuit_vec import to_supersuit_vec_env
 from mazone.scenarios.registry import get
 
 
@@ -40,4 +42,4 @@ def from_config(path: str | Path, render_mode: str | None = None, **overrides: o
     return DrivingParallelEnv(cfg, num_learned=cfg.num_learned, render_mode=render_mode)
 
 
-__all__ = ["from_config", "scenario_module", "single_agent"]
+__all__ = ["from_config", "scenario_module", "single_agent", "to_supersuit_vec_env"]
