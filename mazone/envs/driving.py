@@ -8,7 +8,7 @@ slot and the episode ends after ``max_steps`` environment steps (all agents trun
 
 ``possible_agents`` is bounded by what an episode can hold: ``num_learned`` names without respawn;
 with it, ``num_learned * (1 + (max_steps - 1) // trip_steps)``, where ``trip_steps`` is the
-shortest trip (the shortest distance from a learned spawn to its goal at the top speed
+shortest trip (the shortest distance from a learned spawn cell to its goal, at the top speed
 :data:`mazone.core.dynamics.MAX_SPEED`), i.e. every slot refilled after each of its cars arrives
 as fast as a car can. Cars that crash or leave the road early can use the names up sooner: a step
 whose respawns would need a name beyond the bound ends the episode instead (every agent
@@ -147,9 +147,16 @@ class DrivingParallelEnv(ParallelEnv):
 
     # ---------------------------------------------------------------- helpers
     def _trip_steps(self) -> int:
-        """The fewest steps a learned car takes from its spawn to its goal (at the top speed)."""
-        routes = self.world.routes
-        trip = float((routes.arrive_s - routes.learned_spawn[:, 1]).clamp(min=0.0).min())  # [m]
+        """The fewest steps a learned car takes from its spawn to its goal (at the top speed): from
+        the far end of a spawn cell to its route's ``arrive_s``, or the scenario's ``trip_length``."""
+        sd = self.world.scenario
+        if sd.trip_length is not None:
+            trip = sd.trip_length  # [m]
+        else:
+            cells = sd.learned_cells
+            routes = sd.learned_routes[cells[:, 0].long()]  # [C, K] (-1 pad)
+            left = self.world.routes.arrive_s[routes.clamp(min=0)] - cells[:, 2:3]  # [C, K] [m]
+            trip = float(left[routes >= 0].min().clamp(min=0.0))
         return max(1, math.ceil(trip / (MAX_SPEED * self.config.dt)))
 
     def _name_slots(self, slots: list[int]) -> None:
