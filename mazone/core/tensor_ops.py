@@ -66,15 +66,27 @@ def not_zero(x: torch.Tensor, eps: float = 1e-2) -> torch.Tensor:
     return torch.where(x.abs() > eps, x, torch.where(x >= 0, torch.full_like(x, eps), torch.full_like(x, -eps)))
 
 
-@torch.library.custom_op("mazone::materialize", mutates_args=())
+MATERIALIZE_MIN_NUMEL = 1024
+"""The smallest tensor :func:`materialize` computes into a buffer: below it, recomputing the
+producer at every reader costs less than the opaque call (shapes are fixed inside a compiled
+graph, so this is decided when the graph is traced)."""
+
+
 def materialize(x: torch.Tensor) -> torch.Tensor:
-    """A copy of ``x`` that a compiled graph computes into a buffer of its own. Inductor inlines a
-    pointwise producer into every reader: a per-car ``cos(heading)`` gathered at every neighbour
-    would be recomputed for each pair. It cannot inline through an opaque operator, so ``x`` is
-    computed once (at the cost of one call and a copy). Eager code has no use for it."""
+    """``x`` computed once into a buffer of its own inside a compiled graph, where it has at least
+    :data:`MATERIALIZE_MIN_NUMEL` elements. Inductor inlines a pointwise producer into every
+    reader: a per-car ``cos(heading)`` gathered at every neighbour would be recomputed for each
+    pair. It cannot inline through an opaque operator (:func:`_materialized`), so ``x`` is computed
+    once (at the cost of one call and a copy). Eager code has no use for it."""
+    return _materialized(x) if x.numel() >= MATERIALIZE_MIN_NUMEL else x
+
+
+@torch.library.custom_op("mazone::materialize", mutates_args=())
+def _materialized(x: torch.Tensor) -> torch.Tensor:
+    """A copy of ``x`` (an operator the compiler cannot see into)."""
     return x.clone()
 
 
-@materialize.register_fake
-def _materialize_fake(x: torch.Tensor) -> torch.Tensor:
+@_materialized.register_fake
+def _materialized_fake(x: torch.Tensor) -> torch.Tensor:
     return torch.empty_like(x)

@@ -3,7 +3,7 @@
 
 import torch
 
-from mazone.core.tensor_ops import amin_first, any_along, as_float, materialize
+from mazone.core.tensor_ops import MATERIALIZE_MIN_NUMEL, _materialized, amin_first, any_along, as_float, materialize
 
 
 def test_masks_and_first_minimum_are_the_plain_torch_values():
@@ -20,6 +20,8 @@ def test_masks_and_first_minimum_are_the_plain_torch_values():
 
 
 def test_materialize_is_a_copy_and_compiles_into_a_buffer_of_its_own():
+    """Large tensors go through the opaque copy (a buffer of their own in a compiled graph);
+    small ones stay as they are (inlined into their readers)."""
     from torch._inductor.utils import run_and_get_code
 
     from mazone.core.compile import compile_fn
@@ -27,7 +29,9 @@ def test_materialize_is_a_copy_and_compiles_into_a_buffer_of_its_own():
     x = torch.randn(64, 16)
     y = materialize(x)
     assert torch.equal(y, x) and y.data_ptr() != x.data_ptr()
-    torch.library.opcheck(materialize, (x,))
+    torch.library.opcheck(_materialized, (x,))
+    small = torch.randn(MATERIALIZE_MIN_NUMEL - 1)
+    assert materialize(small) is small
     index = torch.randint(0, x.numel(), (x.numel(), 8), generator=torch.Generator().manual_seed(0))
 
     def pairs(a: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
