@@ -14,6 +14,7 @@ import numbers
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
+from mazone.core.dynamics import MAX_REVERSE_SPEED
 from mazone.core.observation.carintersect import CARINTERSECT_DEFAULT, CARINTERSECT_FEATURES
 from mazone.core.rewards.presets import PRESETS, validate_reward_spec
 
@@ -102,6 +103,12 @@ class ScenarioConfig:
     num_scripted: int = config_field(12, "scripted-traffic vehicle slots per world", range=(0, 256))
     traffic_density: float = config_field(0.12, "scripted arrivals per entry lane and second [veh/s]", range=(0.0, 2.0))
     action_type: str = config_field("continuous", "action space of learned cars", choices=ACTION_TYPES)
+    max_reverse_speed: float = config_field(
+        0.0,
+        "fastest reverse of a learned 'continuous' car [m/s] (a negative acceleration at rest reverses up to it); "
+        "every other action type, and every scripted car, brakes to a stop and never reverses",
+        range=(0.0, MAX_REVERSE_SPEED),
+    )
     observation: str = config_field("default", "observation feature set", choices=OBSERVATIONS)
     reward: Any = config_field(
         "default", "reward preset name, or a dict of term name -> weight (see mazone.core.rewards.presets)"

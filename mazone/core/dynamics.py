@@ -7,13 +7,31 @@ import torch
 MAX_SPEED = 40.0
 """Maximum reachable speed [m/s] (highway-env ``Vehicle.MAX_SPEED``)."""
 MIN_SPEED = -40.0
-"""Minimum reachable speed [m/s] (highway-env ``Vehicle.MIN_SPEED``)."""
+"""Minimum reachable speed [m/s] (highway-env ``Vehicle.MIN_SPEED``); the speed floors of
+:func:`limit_braking` keep every car far above it."""
+MAX_REVERSE_SPEED = 5.0
+"""Largest reverse speed an action space may declare [m/s] (the range of ``max_reverse_speed``): a
+real car reverses at a few m/s."""
 
 
 def clip_acceleration(speed: torch.Tensor, accel: torch.Tensor) -> torch.Tensor:
     """highway-env's ``clip_actions`` speed bounds: no acceleration past ``MAX_SPEED``/``MIN_SPEED``."""
     accel = torch.where(speed > MAX_SPEED, torch.minimum(accel, MAX_SPEED - speed), accel)
     return torch.where(speed < MIN_SPEED, torch.maximum(accel, MIN_SPEED - speed), accel)
+
+
+def limit_braking(speed: torch.Tensor, accel: torch.Tensor, dt: float, floor: float = 0.0) -> torch.Tensor:
+    """``accel`` [m/s^2] limited so that one step of :func:`bicycle_step` takes ``speed`` [m/s] no
+    lower than ``floor`` [m/s] (``<= 0``): a brake stops the car within the step and holds it (the
+    scripted controller's ``accel >= -speed / dt``); a car already below ``floor`` gets no further
+    negative acceleration. ``dt`` is the step [s]."""
+    least = (floor - speed).clamp(max=0.0) / dt
+    # Rounding of ``speed + least * dt`` can land an ulp or two below the floor: step ``least``
+    # towards zero where it does, twice (enough for the rounding of that sum).
+    zero = torch.zeros_like(least)
+    for _ in range(2):
+        least = torch.where(speed + least * dt < floor, torch.nextafter(least, zero), least)
+    return torch.maximum(accel, least)
 
 
 def bicycle_step(

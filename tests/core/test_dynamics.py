@@ -5,7 +5,7 @@ import pytest
 import torch
 from highway_env.vehicle.kinematics import Vehicle
 
-from mazone.core.dynamics import MAX_SPEED, MIN_SPEED, bicycle_step, clip_acceleration
+from mazone.core.dynamics import MAX_SPEED, MIN_SPEED, bicycle_step, clip_acceleration, limit_braking
 
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
@@ -120,3 +120,21 @@ def test_speed_stays_bounded_under_full_throttle():
         x, y, h, v = bicycle_step(x, y, h, v, a, torch.zeros(2), 5.0, 0.1)
         assert float(v[0]) <= MAX_SPEED + 0.6 + 1e-5 and float(v[1]) >= MIN_SPEED - 0.6 - 1e-5
     assert float(v[0]) == pytest.approx(MAX_SPEED, abs=0.6) and float(v[1]) == pytest.approx(MIN_SPEED, abs=0.6)
+
+
+@pytest.mark.parametrize("dt", [0.1, 1 / 15, 0.05])
+@pytest.mark.parametrize("floor", [0.0, -0.7, -3.0])
+def test_limit_braking_stops_exactly_at_the_floor(dt, floor):
+    """A full brake at any speed ends the step at ``floor`` or above, never an ulp below (float32
+    rounding of ``speed + accel * dt``), and within rounding of it. Accelerations
+    above the limit, and cars already below the floor, are left alone."""
+    gen = torch.Generator().manual_seed(0)
+    v = torch.cat([torch.rand(100_000, generator=gen) * 30 + floor, torch.rand(10_000, generator=gen) * 1e-3 + floor])
+    a = limit_braking(v, torch.full_like(v, -1e6), dt, floor)
+    v_new = bicycle_step(v, v, v, v, a, torch.zeros_like(v), 5.0, dt)[3]
+    assert bool((v_new >= floor).all())
+    assert float((v_new - floor).max()) < 1e-5
+    gas = torch.full_like(v, 2.0)
+    assert torch.equal(limit_braking(v, gas, dt, floor), gas)
+    below = torch.tensor([floor - 1.0])
+    assert float(limit_braking(below, torch.tensor([-8.0]), dt, floor)) == 0.0

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from mazone.core import traffic
+from mazone.core.dynamics import limit_braking
 from mazone.core.state import VehicleState
 
 if TYPE_CHECKING:
@@ -55,11 +56,16 @@ class ActionAdapter:
     discrete = False
     state_fields: ClassVar[tuple[str, ...]] = ("vid", "last", "changed")
     """The adapter's per-slot state (:mod:`mazone.core.snapshot`)."""
+    reverses = False
+    """The action space declares reversing (up to the config's ``max_reverse_speed``); every other
+    action type brakes to a stop and holds it."""
 
     def __init__(self, world: World) -> None:
         self.world = world
         self.num_learned = world.num_learned
         self.device = world.device
+        self.min_speed = -float(world.cfg.max_reverse_speed) if self.reverses else 0.0
+        """The learned cars' speed floor [m/s]: no command takes a car below it."""
         self.space = self._make_space()
         self.num_actions: int | None = int(self.space.n) if isinstance(self.space, gymnasium.spaces.Discrete) else None
         self.action_dim = 1 if self.discrete else int(self.space.shape[0])
@@ -222,9 +228,12 @@ class ActionAdapter:
 
     # ------------------------------------------------------------------ commands
     def command(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``actions [W, L, dim]`` (float) or ``[W, L]`` (long) -> ``(accel, steer)`` ``[W, L]``."""
+        """``actions [W, L, dim]`` (float) or ``[W, L]`` (long) -> ``(accel, steer)`` ``[W, L]``;
+        no acceleration takes a car below :attr:`min_speed` within the step."""
         self.sync()
         accel, steer = self._command(actions)
+        w = self.world
+        accel = limit_braking(w.state.speed[:, : self.num_learned], accel, w.dt, self.min_speed)
         first = actions[..., 0].float() if not self.discrete else actions.float()
         self.changed = first != self.last
         self.last = first.clone()

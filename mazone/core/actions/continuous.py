@@ -11,9 +11,11 @@ from mazone.core.actions.base import ACCEL_MAX, STEER_MAX, ActionAdapter, pedals
 
 
 class ContinuousActions(ActionAdapter):
-    """``[acceleration, steering]`` in ``[-1, 1]`` (clipped), x ``[5 m/s^2, pi/4 rad]``."""
+    """``[acceleration, steering]`` in ``[-1, 1]`` (clipped), x ``[5 m/s^2, pi/4 rad]``; a negative
+    acceleration at rest reverses, up to the config's ``max_reverse_speed`` (default 0: it holds)."""
 
     name = "continuous"
+    reverses = True
 
     def _make_space(self) -> gymnasium.Space:
         return gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
