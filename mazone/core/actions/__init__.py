@@ -14,7 +14,9 @@ and turns it into ``(accel [W, L] m/s^2, steer [W, L] rad)`` for :meth:`mazone.c
 | ``acc`` | ``Box(-1, 1, (1,))`` | highway paper's ACC agent: acceleration x 5 m/s^2, the lane controller steers |
 | ``maneuver`` | ``Discrete(6)`` + mask | highway paper's Maneuver agent (see :class:`.maneuver.ManeuverActions`) |
 
-Steering is positive to the right (``y`` down, highway-env's frame). The lane and speed
+A brake stops the car and holds it: no command takes a learned car's speed below 0 within a step
+(``continuous`` alone reverses, up to the config's ``max_reverse_speed``, default 0). Steering is
+positive to the right (``y`` down, highway-env's frame). The lane and speed
 controllers of ``meta``, ``acc`` and ``maneuver`` are the scripted cars' own
 (:func:`mazone.core.traffic.steering_control`, IDM); per-slot controller state (target lane, target
 speed, current maneuver) is reset whenever a new car enters a slot.
