@@ -7,8 +7,8 @@ import torch
 MAX_SPEED = 40.0
 """Maximum reachable speed [m/s] (highway-env ``Vehicle.MAX_SPEED``)."""
 MIN_SPEED = -40.0
-"""Minimum reachable speed [m/s] (highway-env ``Vehicle.MIN_SPEED``); the speed floors of
-:func:`limit_braking` keep every car far above it."""
+"""Minimum reachable speed [m/s] (highway-env ``Vehicle.MIN_SPEED``). No car comes near it: the
+learned cars' commands are floored by :func:`limit_braking`, the scripted controller stops at 0."""
 MAX_REVERSE_SPEED = 5.0
 """Largest reverse speed an action space may declare [m/s] (the range of ``max_reverse_speed``): a
 real car reverses at a few m/s."""
