@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+from tiny_runs import TINY
 
 import mazone
 from mazone.policies.config import TrainConfig
@@ -13,18 +14,6 @@ from mazone.policies.rsl_adapter import MazoneVecEnv
 from mazone.policies.runner import train
 
 torch.set_num_threads(1)
-
-TINY = dict(
-    num_worlds=4,
-    num_learned=2,
-    num_steps_per_env=8,
-    num_mini_batches=2,
-    num_learning_epochs=1,
-    encoder_dim=8,
-    hidden_dim=16,
-    save_interval=1,
-    env={"max_steps": 30},
-)
 
 
 def test_adapter_matches_the_vector_env():

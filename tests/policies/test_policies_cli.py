@@ -9,18 +9,6 @@ from mazone.cli import main as cli_main
 
 torch.set_num_threads(1)
 
-TINY = dict(
-    num_worlds=4,
-    num_learned=2,
-    num_steps_per_env=8,
-    num_mini_batches=2,
-    num_learning_epochs=1,
-    encoder_dim=8,
-    hidden_dim=16,
-    save_interval=1,
-    env={"max_steps": 30},
-)
-
 
 def test_eval_cli_json_for_scripted(capsys):
     code = cli_main(

@@ -3,6 +3,7 @@ import math
 import pytest
 import torch
 from mazone_fake_venv import FakeVectorEnv
+from tiny_runs import TINY
 
 from mazone.policies.checkpoint import CheckpointError, read_checkpoint
 from mazone.policies.config import TrainConfig
@@ -265,26 +266,12 @@ def test_first_opponent_is_the_policy_after_the_imitation_phase(tmp_path, monkey
     assert all(torch.equal(first[k], v) for k, v in after.items())
 
 
-ENGINE_TINY = dict(
-    num_worlds=4,
-    num_learned=2,
-    num_steps_per_env=8,
-    num_mini_batches=2,
-    num_learning_epochs=1,
-    encoder_dim=8,
-    hidden_dim=16,
-    save_interval=1,
-    env={"max_steps": 30},
-)
-"""A training run of a few samples on the real engine."""
-
-
 def test_record_every_writes_readable_recordings(tmp_path):
     """``mazone train --record-every N`` writes one Rerun recording every N iterations."""
     from rerun.chunk import RrdReader
 
     lines = []
-    train(TrainConfig(**ENGINE_TINY, iterations=2, record_every=1, record_steps=5), tmp_path, log=lines.append)
+    train(TrainConfig(**TINY, iterations=2, record_every=1, record_steps=5), tmp_path, log=lines.append)
     recs = sorted((tmp_path / "recordings").glob("*.rrd"))
     assert [p.name for p in recs] == ["iter_1.rrd", "iter_2.rrd"]
     assert not list((tmp_path / "recordings").glob(".*"))  # no temporary policy files left
@@ -298,7 +285,7 @@ def test_same_seed_same_checkpoint_on_the_engine(tmp_path):
     third with another seed does not)."""
     weights = []
     for name, seed in (("a", 3), ("b", 3), ("c", 4)):
-        train(TrainConfig(**ENGINE_TINY, iterations=2, seed=seed), tmp_path / name, log=lambda line: None)
+        train(TrainConfig(**TINY, iterations=2, seed=seed), tmp_path / name, log=lambda line: None)
         weights.append(read_checkpoint(tmp_path / name / "policy.pt")["actor_state_dict"])
     assert weights[0].keys() == weights[1].keys()
     assert all(torch.equal(v, weights[1][k]) for k, v in weights[0].items())
